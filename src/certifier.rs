@@ -8,7 +8,7 @@ use cbf_filter::{Barrier, FilterSettings, FilterStatus, InputBounds, LinearModel
 use mav_model::{
     IdentifierSettings, PositionIdentifier, PositionVelocityIdentifier, QuadrotorState,
 };
-use nalgebra::{SVector, Vector3};
+use nalgebra::{SVector, UnitQuaternion, Vector3};
 
 use crate::{MarginSource, PipelineError};
 
@@ -70,15 +70,22 @@ pub(crate) struct Certifier {
     lag: usize,
     pending: VecDeque<(SVector<f64, 6>, Vector3<f64>)>,
     margin_m: f64,
+    /// Body-frame envelope points.
+    body_points: Vec<Vector3<f64>>,
+    /// Their world-frame offsets at the current attitude (scratch).
+    offsets: Vec<Vector3<f64>>,
+    offsets6: Vec<SVector<f64, 6>>,
 }
 
 impl Certifier {
-    /// `lag` is the number of `record` calls between a sample and the state it predicts.
+    /// `lag` is the number of `record` calls between a sample and the state it predicts;
+    /// `body_points` the envelope in the body frame (`settings.margin_m` is their offset `d`).
     pub(crate) fn new(
         model: FilterModel,
         settings: FilterSettings,
         margin: MarginSource,
         lag: usize,
+        body_points: Vec<Vector3<f64>>,
     ) -> Result<Self, PipelineError> {
         let kind = match model {
             FilterModel::Position => Kind::Position {
@@ -98,10 +105,14 @@ impl Certifier {
             lag: lag.max(1),
             pending: VecDeque::new(),
             margin_m: settings.margin_m,
+            offsets: Vec::with_capacity(body_points.len()),
+            offsets6: Vec::with_capacity(body_points.len()),
+            body_points,
         })
     }
 
-    /// Certifies `reference` at `state`, the certified input within `step_m` of the position.
+    /// Certifies `reference` at `state`, the certified input within `step_m` of the position,
+    /// the envelope turned by the attitude `q_w_b`.
     pub(crate) fn certify(
         &mut self,
         state: &QuadrotorState,
@@ -110,6 +121,8 @@ impl Certifier {
         step_m: f64,
     ) -> Result<Verdict, PipelineError> {
         let bounds = InputBounds::around(&state.position_w, step_m)?;
+        let q_w_b: UnitQuaternion<f64> = state.q_w_b;
+        crate::extent::world_offsets(&self.body_points, &q_w_b, &mut self.offsets);
         let margin = self.margin;
         let eps_of = |identified: f64| match margin {
             MarginSource::Fixed(eps) => eps,
@@ -120,12 +133,20 @@ impl Certifier {
                 let m = identifier.model();
                 let model = LinearModel::new(m.a, m.b, eps_of(m.eps))?;
                 filter.set_input_bounds(Some(bounds));
+                filter.set_envelope(&self.offsets)?;
                 filter.filter(&state.position_w, reference, barrier, &model)?
             }
             Kind::Lookahead { filter, identifier } => {
                 let m = identifier.model();
                 let model = LinearModel::new(m.a, m.b, eps_of(m.eps))?;
                 filter.set_input_bounds(Some(bounds));
+                self.offsets6.clear();
+                self.offsets6.extend(
+                    self.offsets
+                        .iter()
+                        .map(|o| SVector::<f64, 6>::new(o.x, o.y, o.z, 0.0, 0.0, 0.0)),
+                );
+                filter.set_envelope(&self.offsets6)?;
                 let x = state.position_velocity_w();
                 filter.filter(&x, reference, &PositionPart(barrier), &model)?
             }

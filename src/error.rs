@@ -36,4 +36,12 @@ pub enum PipelineError {
         /// What is wrong, with the line number where it applies.
         reason: String,
     },
+    /// An output file (CSV, JSON, PNG, PLY) could not be written.
+    #[error("cannot write {path}: {reason}")]
+    Output {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
 }

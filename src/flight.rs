@@ -1,16 +1,20 @@
 //! A closed-loop flight: operator → safety filter → PX4-style controller → quadrotor, in a
 //! simulated world, with the paper's metrics and ground-truth collision checks.
 
+use std::time::Instant;
+
 use cbf_filter::{FilterSettings, FilterStatus};
 use mav_model::{
     ClosedLoop, ControllerSettings, DynamicsSettings, PositionReference, QuadrotorState,
     VehicleParams,
 };
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
-use sim_sensors::{BodyBox, World};
+use sensor_types::Timestamp;
+use sim_sensors::{BodyBox, ImuSettings, ImuSimulator, StereoCamera, TrueState, World};
 
 use crate::certifier::{Certifier, FilterModel};
-use crate::{Operator, Perception, PipelineError};
+use crate::estimation::{EstimatorHealth, GroundTruthState, StateEstimate, StateEstimator};
+use crate::{Operator, Perception, PipelineError, VehicleExtent};
 
 /// Where the filter's noise bound `ε` comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -53,6 +57,16 @@ pub struct FlightSettings {
     pub margin: MarginSource,
     /// Where the vehicle starts (hovering), world frame, m.
     pub start_w: Vector3<f64>,
+    /// How the filter accounts for the vehicle's size.
+    pub extent: VehicleExtent,
+    /// The fail-safe holds the vehicle when the state estimate is older than this, s.
+    pub max_state_age_s: f64,
+    /// The fail-safe holds the vehicle when the map has not been updated for this long, s.
+    pub max_map_age_s: f64,
+    /// The simulated IMU (used when the estimator asks for IMU data).
+    pub imu: ImuSettings,
+    /// Stereo frames per second (rendered when the estimator asks for them), Hz.
+    pub stereo_rate_hz: f64,
 }
 
 impl Default for FlightSettings {
@@ -70,7 +84,55 @@ impl Default for FlightSettings {
             }),
             margin: MarginSource::Fixed(0.1),
             start_w: Vector3::new(0.0, 0.0, 1.0),
+            extent: VehicleExtent::default(),
+            max_state_age_s: 0.1,
+            max_map_age_s: 0.5,
+            imu: ImuSettings::default(),
+            stereo_rate_hz: 20.0,
         }
+    }
+}
+
+/// Why the fail-safe held the vehicle at a filter tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FailSafe {
+    /// The filter found no input satisfying every constraint.
+    Infeasible,
+    /// The estimator's health said the state cannot be trusted (or there is none).
+    EstimatorUntrusted,
+    /// The state estimate was older than `max_state_age_s`.
+    StateStale,
+    /// The map was older than `max_map_age_s`.
+    MapStale,
+}
+
+/// How often each fail-safe reason occurred, in filter ticks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FailSafeCounts {
+    /// [`FailSafe::Infeasible`].
+    pub infeasible: usize,
+    /// [`FailSafe::EstimatorUntrusted`].
+    pub estimator_untrusted: usize,
+    /// [`FailSafe::StateStale`].
+    pub state_stale: usize,
+    /// [`FailSafe::MapStale`].
+    pub map_stale: usize,
+}
+
+impl FailSafeCounts {
+    fn count(&mut self, reason: FailSafe) {
+        match reason {
+            FailSafe::Infeasible => self.infeasible += 1,
+            FailSafe::EstimatorUntrusted => self.estimator_untrusted += 1,
+            FailSafe::StateStale => self.state_stale += 1,
+            FailSafe::MapStale => self.map_stale += 1,
+        }
+    }
+
+    /// All fail-safe ticks.
+    #[must_use]
+    pub fn total(&self) -> usize {
+        self.infeasible + self.estimator_untrusted + self.state_stale + self.map_stale
     }
 }
 
@@ -81,16 +143,23 @@ pub struct TickRecord {
     pub t_s: f64,
     /// True position at the tick, m.
     pub position_w: Vector3<f64>,
+    /// The estimated position the filter used (`None` without an estimate), m.
+    pub estimated_w: Option<Vector3<f64>>,
     /// The operator's reference.
     pub teleop_w: Vector3<f64>,
     /// The reference sent to the controller.
     pub applied_w: Vector3<f64>,
-    /// The barrier at the vehicle, `h(x) − d`, m.
+    /// The barrier at the vehicle's envelope, `min h − d`, m (NaN without an estimate).
     pub h_m: f64,
     /// `‖applied − teleop‖`, m.
     pub correction_m: f64,
-    /// The filter's verdict on the operator's reference.
-    pub status: FilterStatus,
+    /// The filter's verdict on the operator's reference (`None` when it could not run).
+    pub status: Option<FilterStatus>,
+    /// Why the vehicle was held, if it was.
+    pub fail_safe: Option<FailSafe>,
+    /// Smallest true clearance bound of the body (centre distance − circumscribed radius)
+    /// until the next filter tick, m.
+    pub clearance_m: f64,
     /// Whether the body box touched the world before the next filter tick.
     pub collided: bool,
 }
@@ -104,22 +173,27 @@ pub struct FlightSummary {
     /// input; a reference only clipped by the step bound does not count).
     pub unsafe_teleop_ticks: usize,
     /// Filter ticks whose *applied* reference violated it (`N_c` of the filtered input: the
-    /// infeasible ticks with the filter, the teleop count without it).
+    /// ticks the filter could not certify, the teleop count without the filter).
     pub unsafe_applied_ticks: usize,
-    /// Smallest `h(x) − d` of the filter's barrier at the filter ticks, m (`h_min`; the
+    /// Smallest `h − d` of the filter's barrier at the filter ticks, m (`h_min`; the
     /// mapped TESDF when mapping, not the truth: see `min_clearance_bound_m` for that).
     pub h_min_m: f64,
     /// Mean correction `‖δu‖` over the ticks, m.
     pub mean_correction_m: f64,
-    /// Filter ticks at which the filter was infeasible and the vehicle was told to hold its
-    /// position.
+    /// Filter ticks at which the fail-safe held the vehicle.
     pub fail_safe_ticks: usize,
+    /// The same, by reason.
+    pub fail_safe: FailSafeCounts,
     /// Dynamics steps at which the body box intersected the true geometry.
     pub collision_steps: usize,
     /// Smallest true distance from the vehicle's centre to the geometry, minus the body's
     /// circumscribed radius, over the dynamics steps: a lower bound on the true clearance of
     /// the body, m.
     pub min_clearance_bound_m: f64,
+    /// Root mean square of the estimated position's error at the filter ticks, m.
+    pub position_error_rms_m: f64,
+    /// Largest error of the estimated position at the filter ticks, m.
+    pub position_error_max_m: f64,
 }
 
 /// A flight and its record.
@@ -129,13 +203,26 @@ pub struct FlightReport {
     pub ticks: Vec<TickRecord>,
     /// The metrics.
     pub summary: FlightSummary,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// Wall-clock time of the run, s (not part of the deterministic results).
+    pub wall_time_s: f64,
 }
 
-/// A closed-loop flight in a world.
+impl FlightReport {
+    /// Simulated seconds per wall-clock second (≥ 1: faster than real time).
+    #[must_use]
+    pub fn real_time_factor(&self) -> f64 {
+        self.sim_time_s / self.wall_time_s.max(1e-9)
+    }
+}
+
+/// A closed-loop flight in a simulated world: the vehicle and its sensors are simulated; the
+/// on-board part (estimator, perception, filter, fail-safe) sees only the sensor data.
 ///
-/// This increment flies with the true state and a barrier handed in by the caller (e.g.
-/// [`GroundTruthBarrier`](crate::GroundTruthBarrier)); the perception pipeline (VIO, map,
-/// TESDF) plugs in as another barrier source.
+/// Per controller tick: the operator's reference, the depth frame due (integrated with the
+/// *estimated* pose), the filter (at every tick or at `filter_rate_hz`), then the dynamics
+/// steps, with the IMU samples and stereo frames the estimator asks for.
 pub struct Flight<'w> {
     world: &'w World,
     settings: FlightSettings,
@@ -145,6 +232,12 @@ pub struct Flight<'w> {
     body_radius_m: f64,
     steps_per_tick: usize,
     ticks_per_filter: usize,
+    steps_per_imu: usize,
+    steps_per_stereo: usize,
+    imu: ImuSimulator,
+    stereo: Option<StereoCamera>,
+    t_b_l: Isometry3<f64>,
+    progress: Option<Box<dyn FnMut(f64) + 'w>>,
 }
 
 impl<'w> Flight<'w> {
@@ -175,6 +268,22 @@ impl<'w> Flight<'w> {
                 requirement: "control_rate_hz divided by a whole number",
             });
         }
+        let imu_ratio = settings.dynamics_rate_hz / settings.imu.rate_hz;
+        if !whole(imu_ratio) {
+            return Err(PipelineError::InvalidSetting {
+                name: "imu.rate_hz",
+                value: settings.imu.rate_hz,
+                requirement: "dynamics_rate_hz divided by a whole number",
+            });
+        }
+        let stereo_ratio = settings.dynamics_rate_hz / settings.stereo_rate_hz;
+        if !whole(stereo_ratio) {
+            return Err(PipelineError::InvalidSetting {
+                name: "stereo_rate_hz",
+                value: settings.stereo_rate_hz,
+                requirement: "dynamics_rate_hz divided by a whole number",
+            });
+        }
         // Certification ticks between an identification sample and the state it predicts.
         let lag = match settings.filter_model {
             FilterModel::Position => 1.0,
@@ -187,12 +296,18 @@ impl<'w> Flight<'w> {
                 requirement: "a whole number (>= 1) of control ticks",
             });
         }
-        if !(settings.max_reference_step_m.is_finite() && settings.max_reference_step_m > 0.0) {
-            return Err(PipelineError::InvalidSetting {
-                name: "max_reference_step_m",
-                value: settings.max_reference_step_m,
-                requirement: "finite and > 0",
-            });
+        for (name, value) in [
+            ("max_reference_step_m", settings.max_reference_step_m),
+            ("max_state_age_s", settings.max_state_age_s),
+            ("max_map_age_s", settings.max_map_age_s),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PipelineError::InvalidSetting {
+                    name,
+                    value,
+                    requirement: "finite and > 0",
+                });
+            }
         }
         if let MarginSource::Fixed(eps) = settings.margin
             && !(eps.is_finite() && eps >= 0.0)
@@ -219,10 +334,9 @@ impl<'w> Flight<'w> {
         )?;
         let half_extents_m = settings.vehicle.body_box_m / 2.0;
         let body_radius_m = half_extents_m.norm();
-        // The envelope is the centre with the offset d = the body's circumscribed radius: the
-        // ball it keeps clear contains the box at every attitude.
+        let (points, d) = settings.extent.points(&half_extents_m);
         let filter_settings = FilterSettings {
-            margin_m: body_radius_m,
+            margin_m: d,
             ..settings.filter.unwrap_or_default()
         };
         Ok(Self {
@@ -233,30 +347,76 @@ impl<'w> Flight<'w> {
                 filter_settings,
                 settings.margin,
                 lag.round() as usize,
+                points,
             )?,
             body: BodyBox { half_extents_m },
             body_radius_m,
             steps_per_tick: ratio.round() as usize,
             ticks_per_filter: filter_ratio.round() as usize,
+            steps_per_imu: imu_ratio.round() as usize,
+            steps_per_stereo: stereo_ratio.round() as usize,
+            imu: ImuSimulator::new(settings.imu)?,
+            stereo: None,
+            t_b_l: sim_sensors::forward_camera_t_b_c(0.1),
+            progress: None,
             settings,
         })
     }
 
-    /// Flies `duration_s` seconds with references from `operator`, the filter seeing the
-    /// barrier of `perception` (which senses the world at every filter tick).
+    /// Calls `progress` with the fraction of the flight done, once per simulated second.
+    #[must_use]
+    pub fn with_progress(mut self, progress: impl FnMut(f64) + 'w) -> Self {
+        self.progress = Some(Box::new(progress));
+        self
+    }
+
+    /// The stereo camera to render for estimators that ask for images, mounted at `t_b_l`
+    /// (left camera in the body frame). Without it, a stereo-hungry estimator gets the
+    /// D455-like default 0.1 m ahead of the body origin.
+    #[must_use]
+    pub fn with_stereo_camera(mut self, camera: StereoCamera, t_b_l: Isometry3<f64>) -> Self {
+        self.stereo = Some(camera);
+        self.t_b_l = t_b_l;
+        self
+    }
+
+    /// Flies `duration_s` seconds with the true state as the estimate (see
+    /// [`run_with`](Self::run_with)).
     ///
     /// # Errors
-    /// A filter, vehicle or perception error (non-finite data, sensor failures); infeasible
-    /// ticks are not errors.
+    /// As [`run_with`](Self::run_with).
     pub fn run(
         &mut self,
         operator: &mut dyn Operator,
         perception: &mut dyn Perception,
         duration_s: f64,
     ) -> Result<FlightReport, PipelineError> {
-        let period_s = self.ticks_per_filter as f64 / self.settings.control_rate_hz;
-        let ticks = (duration_s.max(0.0) / period_s).round() as usize;
-        let mut records = Vec::with_capacity(ticks);
+        self.run_with(
+            operator,
+            perception,
+            &mut GroundTruthState::new(),
+            duration_s,
+        )
+    }
+
+    /// Flies `duration_s` seconds with references from `operator`, the filter seeing the
+    /// barrier of `perception` and the state of `estimator`.
+    ///
+    /// # Errors
+    /// A filter, vehicle, perception or estimator error (non-finite data, sensor failures);
+    /// infeasible ticks and untrusted estimates are not errors but fail-safe ticks.
+    pub fn run_with(
+        &mut self,
+        operator: &mut dyn Operator,
+        perception: &mut dyn Perception,
+        estimator: &mut dyn StateEstimator,
+        duration_s: f64,
+    ) -> Result<FlightReport, PipelineError> {
+        let wall = Instant::now();
+        let control_period_s = 1.0 / self.settings.control_rate_hz;
+        let dt_s = 1.0 / self.settings.dynamics_rate_hz;
+        let ticks = (duration_s.max(0.0) / control_period_s).round() as usize;
+        let mut records = Vec::with_capacity(ticks / self.ticks_per_filter + 1);
         let mut summary = FlightSummary {
             distance_m: 0.0,
             unsafe_teleop_ticks: 0,
@@ -264,86 +424,212 @@ impl<'w> Flight<'w> {
             h_min_m: f64::INFINITY,
             mean_correction_m: 0.0,
             fail_safe_ticks: 0,
+            fail_safe: FailSafeCounts::default(),
             collision_steps: 0,
             min_clearance_bound_m: f64::INFINITY,
+            position_error_rms_m: 0.0,
+            position_error_max_m: 0.0,
         };
-        let filtering = self.settings.filter.is_some();
+        let mut error_sq_sum = 0.0;
+        let mut estimated_ticks = 0usize;
+        if estimator.wants_stereo() && self.stereo.is_none() {
+            self.stereo = Some(StereoCamera::d455());
+        }
+        let (want_imu, want_stereo) = (estimator.wants_imu(), estimator.wants_stereo());
+        let start_step = (self.vehicle.time_s() / dt_s).round() as u64;
+        let mut step = start_step;
+        let mut command = PositionReference::new(self.vehicle.state().position_w, 0.0);
+        let mut last_applied = self.vehicle.state().position_w;
+        let mut imu_velocity = self.vehicle.state().velocity_w;
+        let t0 = step as f64 * dt_s;
+        let ticks_per_second = self.settings.control_rate_hz.round().max(1.0) as usize;
         for tick in 0..ticks {
-            let t_s = tick as f64 * period_s;
-            let state = *self.vehicle.state();
-            let x = state.position_w;
-            let reference = operator.reference(t_s, &x);
-            perception.sense(t_s, &state)?;
-            let verdict = self.certifier.certify(
-                &state,
-                &reference.position_w,
-                &*perception,
-                self.settings.max_reference_step_m,
-            )?;
-            let applied = match (filtering, verdict.status) {
-                (false, _) => reference.position_w,
-                // Fail-safe: nothing can be certified, so hold where the vehicle is.
-                (true, FilterStatus::Infeasible { .. }) => {
-                    summary.fail_safe_ticks += 1;
-                    x
-                }
-                (true, _) => verdict.input,
-            };
-            if verdict.teleop_unsafe {
-                summary.unsafe_teleop_ticks += 1;
-                if !filtering {
-                    summary.unsafe_applied_ticks += 1;
-                }
+            let t_s = t0 + tick as f64 * control_period_s;
+            if tick % ticks_per_second == 0
+                && let Some(progress) = self.progress.as_mut()
+            {
+                progress(tick as f64 / ticks as f64);
             }
-            if filtering && !verdict.status.is_certified() {
-                summary.unsafe_applied_ticks += 1;
+            let truth = *self.vehicle.state();
+            estimator.push_truth(t_s, &truth);
+            let estimate = estimator.estimate(t_s);
+            let true_t_w_b =
+                Isometry3::from_parts(Translation3::from(truth.position_w), truth.q_w_b);
+            let estimated_t_w_b = estimate.as_ref().map(StateEstimate::t_w_b);
+            perception.sense(t_s, &true_t_w_b, estimated_t_w_b.as_ref())?;
+            if tick % self.ticks_per_filter == 0 {
+                let reference = operator.reference(t_s, &truth.position_w);
+                let (record, applied) = self.filter_tick(
+                    t_s,
+                    &truth,
+                    estimate.as_ref(),
+                    estimator.health(),
+                    &reference,
+                    &*perception,
+                    last_applied,
+                    &mut summary,
+                )?;
+                if let Some(e) = &record.estimated_w {
+                    let err = (e - truth.position_w).norm();
+                    error_sq_sum += err * err;
+                    estimated_ticks += 1;
+                    summary.position_error_max_m = summary.position_error_max_m.max(err);
+                }
+                last_applied = applied;
+                command = PositionReference::new(applied, reference.yaw_rad);
+                records.push(record);
             }
-            self.certifier.record(&state, &applied)?;
-            let command = PositionReference::new(applied, reference.yaw_rad);
             let mut collided = false;
-            for control_tick in 0..self.ticks_per_filter {
-                if control_tick > 0 {
-                    // The sensors run at their own rates, between filter ticks too.
-                    let t_c = t_s + control_tick as f64 / self.settings.control_rate_hz;
-                    perception.sense(t_c, self.vehicle.state())?;
+            let mut clearance = f64::INFINITY;
+            for _ in 0..self.steps_per_tick {
+                let before = self.vehicle.state().position_w;
+                let state = *self.vehicle.step(&command)?;
+                step += 1;
+                summary.distance_m += (state.position_w - before).norm();
+                let t_w_b =
+                    Isometry3::from_parts(Translation3::from(state.position_w), state.q_w_b);
+                if self.world.collides(&self.body, &t_w_b) {
+                    collided = true;
+                    summary.collision_steps += 1;
                 }
-                for _ in 0..self.steps_per_tick {
-                    let before = self.vehicle.state().position_w;
-                    let state = self.vehicle.step(&command)?;
-                    summary.distance_m += (state.position_w - before).norm();
-                    let t_w_b =
-                        Isometry3::from_parts(Translation3::from(state.position_w), state.q_w_b);
-                    if self.world.collides(&self.body, &t_w_b) {
-                        collided = true;
-                        summary.collision_steps += 1;
-                    }
-                    let clearance =
-                        self.world.distance(&Point3::from(state.position_w)) - self.body_radius_m;
-                    summary.min_clearance_bound_m = summary.min_clearance_bound_m.min(clearance);
+                clearance = clearance
+                    .min(self.world.distance(&Point3::from(state.position_w)) - self.body_radius_m);
+                let k = step - start_step;
+                let now = Timestamp::from_secs_f64(step as f64 * dt_s);
+                if want_imu && k.is_multiple_of(self.steps_per_imu as u64) {
+                    // The mean acceleration over the IMU period integrates to the true velocity
+                    // change, as a real accelerometer's (filtered) output does.
+                    let period = self.steps_per_imu as f64 * dt_s;
+                    let truth = TrueState {
+                        t_w_b,
+                        velocity_m_s: state.velocity_w,
+                        accel_m_s2: (state.velocity_w - imu_velocity) / period,
+                        angular_velocity_rad_s: state.angular_velocity_b,
+                    };
+                    imu_velocity = state.velocity_w;
+                    let sample = self.imu.sample(&truth, now);
+                    estimator.push_imu(&sample)?;
+                }
+                if want_stereo
+                    && k.is_multiple_of(self.steps_per_stereo as u64)
+                    && let Some(camera) = self.stereo.as_mut()
+                {
+                    let frame = camera.render(self.world, &(t_w_b * self.t_b_l));
+                    estimator.push_stereo(now, &frame)?;
                 }
             }
-            let h_m = verdict.h_m;
-            summary.h_min_m = summary.h_min_m.min(h_m);
-            let correction_m = (applied - reference.position_w).norm();
-            summary.mean_correction_m += correction_m;
-            records.push(TickRecord {
-                t_s,
-                position_w: x,
-                teleop_w: reference.position_w,
-                applied_w: applied,
-                h_m,
-                correction_m,
-                status: verdict.status,
-                collided,
-            });
+            summary.min_clearance_bound_m = summary.min_clearance_bound_m.min(clearance);
+            if let Some(last) = records.last_mut() {
+                last.collided |= collided;
+                last.clearance_m = last.clearance_m.min(clearance);
+            }
         }
         if !records.is_empty() {
             summary.mean_correction_m /= records.len() as f64;
         }
+        if estimated_ticks > 0 {
+            summary.position_error_rms_m = (error_sq_sum / estimated_ticks as f64).sqrt();
+        }
         Ok(FlightReport {
             ticks: records,
             summary,
+            sim_time_s: ticks as f64 * control_period_s,
+            wall_time_s: wall.elapsed().as_secs_f64(),
         })
+    }
+
+    /// One certification: the fail-safe checks, the filter, the metrics.
+    #[allow(clippy::too_many_arguments)]
+    fn filter_tick(
+        &mut self,
+        t_s: f64,
+        truth: &QuadrotorState,
+        estimate: Option<&StateEstimate>,
+        health: EstimatorHealth,
+        reference: &crate::Reference,
+        perception: &dyn Perception,
+        last_applied: Vector3<f64>,
+        summary: &mut FlightSummary,
+    ) -> Result<(TickRecord, Vector3<f64>), PipelineError> {
+        let filtering = self.settings.filter.is_some();
+        let mut record = TickRecord {
+            t_s,
+            position_w: truth.position_w,
+            estimated_w: estimate.map(|e| e.position_w),
+            teleop_w: reference.position_w,
+            applied_w: reference.position_w,
+            h_m: f64::NAN,
+            correction_m: 0.0,
+            status: None,
+            fail_safe: None,
+            clearance_m: f64::INFINITY,
+            collided: false,
+        };
+        let Some(estimate) = estimate else {
+            // Nothing to certify with: hold the last reference (the start, before the first).
+            let applied = if filtering {
+                last_applied
+            } else {
+                reference.position_w
+            };
+            if filtering {
+                summary.fail_safe.count(FailSafe::EstimatorUntrusted);
+                summary.fail_safe_ticks += 1;
+                summary.unsafe_applied_ticks += 1;
+                record.fail_safe = Some(FailSafe::EstimatorUntrusted);
+            }
+            record.applied_w = applied;
+            record.correction_m = (applied - reference.position_w).norm();
+            summary.mean_correction_m += record.correction_m;
+            return Ok((record, applied));
+        };
+        let state = estimate.as_vehicle_state();
+        let verdict = self.certifier.certify(
+            &state,
+            &reference.position_w,
+            perception,
+            self.settings.max_reference_step_m,
+        )?;
+        let map_age = perception.last_update_s().map(|t| t_s - t);
+        let reason = if health != EstimatorHealth::Trusted {
+            Some(FailSafe::EstimatorUntrusted)
+        } else if t_s - estimate.based_on_s > self.settings.max_state_age_s {
+            Some(FailSafe::StateStale)
+        } else if map_age.is_some_and(|a| a > self.settings.max_map_age_s) {
+            Some(FailSafe::MapStale)
+        } else if matches!(verdict.status, FilterStatus::Infeasible { .. }) {
+            Some(FailSafe::Infeasible)
+        } else {
+            None
+        };
+        let applied = match (filtering, reason) {
+            (false, _) => reference.position_w,
+            // Fail-safe: hold where the vehicle (believes it) is.
+            (true, Some(r)) => {
+                summary.fail_safe.count(r);
+                summary.fail_safe_ticks += 1;
+                record.fail_safe = Some(r);
+                estimate.position_w
+            }
+            (true, None) => verdict.input,
+        };
+        if verdict.teleop_unsafe {
+            summary.unsafe_teleop_ticks += 1;
+            if !filtering {
+                summary.unsafe_applied_ticks += 1;
+            }
+        }
+        if filtering && !verdict.status.is_certified() {
+            summary.unsafe_applied_ticks += 1;
+        }
+        self.certifier.record(&state, &applied)?;
+        summary.h_min_m = summary.h_min_m.min(verdict.h_m);
+        record.h_m = verdict.h_m;
+        record.status = Some(verdict.status);
+        record.applied_w = applied;
+        record.correction_m = (applied - reference.position_w).norm();
+        summary.mean_correction_m += record.correction_m;
+        Ok((record, applied))
     }
 
     /// The vehicle's state now.

@@ -31,15 +31,25 @@
 mod barriers;
 mod certifier;
 mod error;
+mod estimation;
+mod extent;
+pub mod figures;
 mod flight;
 mod operator;
 mod oracle;
 mod perception;
+pub mod record;
+pub mod scenario;
 
 pub use barriers::TesdfBarrier;
 pub use certifier::FilterModel;
 pub use error::PipelineError;
-pub use flight::{Flight, FlightReport, FlightSettings, FlightSummary, MarginSource, TickRecord};
+pub use estimation::{EstimatorHealth, GroundTruthState, StateEstimate, StateEstimator};
+pub use extent::VehicleExtent;
+pub use flight::{
+    FailSafe, FailSafeCounts, Flight, FlightReport, FlightSettings, FlightSummary, MarginSource,
+    TickRecord,
+};
 pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, ScriptedOperator};
 pub use oracle::GroundTruthBarrier;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};

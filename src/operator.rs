@@ -40,6 +40,8 @@ pub trait Operator {
 pub struct ScriptedOperator {
     waypoints: Vec<Vector3<f64>>,
     speed_m_s: f64,
+    lead_m: Option<f64>,
+    progress_m: f64,
 }
 
 impl ScriptedOperator {
@@ -59,7 +61,19 @@ impl ScriptedOperator {
         Self {
             waypoints,
             speed_m_s,
+            lead_m: None,
+            progress_m: 0.0,
         }
+    }
+
+    /// Keeps the reference at most `lead_m` along the path ahead of the vehicle's progress
+    /// (its nearest point on the path, which never goes back), as a person holding the stick
+    /// towards the goal does; the reference still moves at most at the script's speed.
+    /// Non-finite or negative leads are ignored.
+    #[must_use]
+    pub fn with_lead(mut self, lead_m: f64) -> Self {
+        self.lead_m = (lead_m.is_finite() && lead_m >= 0.0).then_some(lead_m);
+        self
     }
 
     /// Total length of the script, m.
@@ -69,11 +83,9 @@ impl ScriptedOperator {
             .map(|w| (w[1] - w[0]).norm())
             .sum()
     }
-}
 
-impl Operator for ScriptedOperator {
-    fn reference(&mut self, t_s: f64, _position_w: &Vector3<f64>) -> Reference {
-        let mut along = (self.speed_m_s * t_s.max(0.0)).max(0.0);
+    /// The point `along` metres down the path, and the heading of its leg.
+    fn point_at(&self, mut along: f64) -> Reference {
         let mut yaw_rad = 0.0;
         for leg in self.waypoints.windows(2) {
             let delta = leg[1] - leg[0];
@@ -83,7 +95,7 @@ impl Operator for ScriptedOperator {
             }
             if along <= length && length > 0.0 {
                 return Reference {
-                    position_w: leg[0] + delta * (along / length),
+                    position_w: leg[0] + delta * (along.max(0.0) / length),
                     yaw_rad,
                 };
             }
@@ -92,6 +104,41 @@ impl Operator for ScriptedOperator {
         Reference {
             position_w: self.waypoints[self.waypoints.len() - 1],
             yaw_rad,
+        }
+    }
+
+    /// The arc length of the path point nearest to `x` within `[lo, hi]` (legs clipped).
+    fn nearest_along(&self, x: &Vector3<f64>, lo: f64, hi: f64) -> f64 {
+        let (mut best, mut best_d) = (lo, f64::INFINITY);
+        let mut start = 0.0;
+        for leg in self.waypoints.windows(2) {
+            let delta = leg[1] - leg[0];
+            let length = delta.norm();
+            if length > 0.0 && start + length >= lo && start <= hi {
+                let t = ((x - leg[0]).dot(&delta) / (length * length)).clamp(0.0, 1.0);
+                let along = (start + t * length).clamp(lo, hi);
+                let d = (self.point_at(along).position_w - x).norm();
+                if d < best_d {
+                    (best, best_d) = (along, d);
+                }
+            }
+            start += length;
+        }
+        best
+    }
+}
+
+impl Operator for ScriptedOperator {
+    fn reference(&mut self, t_s: f64, position_w: &Vector3<f64>) -> Reference {
+        let along = (self.speed_m_s * t_s.max(0.0)).max(0.0);
+        match self.lead_m {
+            None => self.point_at(along),
+            Some(lead) => {
+                let reach = self.progress_m + lead;
+                let nearest = self.nearest_along(position_w, self.progress_m, reach);
+                self.progress_m = self.progress_m.max(nearest).min(along);
+                self.point_at(along.min(self.progress_m + lead))
+            }
         }
     }
 }
@@ -218,6 +265,12 @@ impl ReplayOperator {
         }
         Ok(Self { samples })
     }
+
+    /// Time of the last reference, s.
+    #[must_use]
+    pub fn duration_s(&self) -> f64 {
+        self.samples.last().map_or(0.0, |(t, _)| *t)
+    }
 }
 
 impl Operator for ReplayOperator {
@@ -230,6 +283,30 @@ impl Operator for ReplayOperator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_lead_keeps_the_reference_near_a_stopped_vehicle() {
+        let line = vec![Vector3::zeros(), Vector3::new(10.0, 0.0, 0.0)];
+        let mut op = ScriptedOperator::new(line, 1.0).with_lead(0.5);
+        // The vehicle stays at the start: the reference waits 0.5 m ahead.
+        for k in 0..50 {
+            let r = op.reference(f64::from(k) * 0.2, &Vector3::zeros());
+            assert!(r.position_w.x <= 0.5 + 1e-12, "{r:?}");
+        }
+        // The vehicle moves on: the reference follows, 0.5 m ahead of it.
+        for k in 1..=30 {
+            let x = f64::from(k) * 0.1;
+            let r = op.reference(10.0 + f64::from(k) * 0.1, &Vector3::new(x, 0.2, 0.0));
+            assert!((r.position_w.x - (x + 0.5)).abs() < 1e-12, "{k}: {r:?}");
+        }
+        // Progress never goes back.
+        let r = op.reference(13.2, &Vector3::new(1.0, 0.0, 0.0));
+        assert!((r.position_w.x - 3.5).abs() < 1e-12, "{r:?}");
+        // And the reference never outruns the script's speed.
+        let mut fresh =
+            ScriptedOperator::new(vec![Vector3::zeros(), Vector3::x() * 10.0], 1.0).with_lead(5.0);
+        assert!((fresh.reference(1.0, &Vector3::zeros()).position_w.x - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn scripted_lines_follow_the_waypoints() {

@@ -2,8 +2,7 @@
 //! the TESDF (the paper's pipeline), or the ground truth.
 
 use cbf_filter::Barrier;
-use mav_model::QuadrotorState;
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use occmap_octree::{MapSettings, OccupancyMap};
 use sensor_types::PinholeCamera;
 use sim_sensors::{DepthCamera, DepthSettings, World};
@@ -13,24 +12,43 @@ use crate::{GroundTruthBarrier, PipelineError};
 
 /// A barrier that may update itself from the vehicle's sensors as the flight goes on.
 pub trait Perception: Barrier<3> {
-    /// Called at every controller tick (before the filter on filter ticks), with the time and
-    /// the vehicle's true state (the sensors see the world from the true pose); an
-    /// implementation takes its frames at its own rate.
+    /// Called at every controller tick (before the filter on filter ticks), with the time, the
+    /// vehicle's true pose (the simulated sensors see the world from it) and the estimated
+    /// pose (what the map must use; `None` while there is no estimate). An implementation
+    /// takes its frames at its own rate.
     ///
     /// # Errors
     /// A sensor or map error.
-    fn sense(&mut self, t_s: f64, state: &QuadrotorState) -> Result<(), PipelineError>;
+    fn sense(
+        &mut self,
+        t_s: f64,
+        true_t_w_b: &Isometry3<f64>,
+        estimated_t_w_b: Option<&Isometry3<f64>>,
+    ) -> Result<(), PipelineError>;
+
+    /// Time of the newest sensor data in the barrier, s; `None` for a barrier that does not
+    /// age (the ground truth). The fail-safe holds the vehicle when it is too old.
+    fn last_update_s(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl Perception for GroundTruthBarrier<'_> {
-    fn sense(&mut self, _t_s: f64, _state: &QuadrotorState) -> Result<(), PipelineError> {
+    fn sense(
+        &mut self,
+        _t_s: f64,
+        _true_t_w_b: &Isometry3<f64>,
+        _estimated_t_w_b: Option<&Isometry3<f64>>,
+    ) -> Result<(), PipelineError> {
         Ok(())
     }
 }
 
 /// Settings of [`MappedPerception`]. `Default`: the paper's D455-like 640 x 480 depth camera
-/// 0.1 m ahead of the body looking forward, 15 Hz, a 0.05 m map, `h_b = 0.5` m, and the
-/// ball of radius 0.4 m around the start marked free (the vehicle stands there).
+/// 0.1 m ahead of the body looking forward, 15 Hz, reporting returns up to 40 m (the map
+/// places surfaces up to its own 5 m range and carves free space to 5 m along farther
+/// returns), a 0.05 m map, `h_b = 0.5` m, and the upright cylinder of radius 1.2 m and
+/// half height 0.7 m around the start marked free (the take-off area is known to be clear: the vehicle was put there).
 #[derive(Clone, Debug)]
 pub struct PerceptionSettings {
     /// The depth camera's intrinsics.
@@ -45,27 +63,35 @@ pub struct PerceptionSettings {
     pub map: MapSettings,
     /// The distance field.
     pub tesdf: TesdfSettings,
-    /// Radius of the ball around the start that is marked free before the first frame, m.
+    /// Radius of the upright cylinder around the start that is marked free before the first
+    /// frame, m (the take-off area the user knows to be clear; keep it clear of obstacles).
     pub start_free_radius_m: f64,
+    /// Half height of that cylinder, m (keep it above the floor).
+    pub start_free_half_height_m: f64,
 }
 
 impl Default for PerceptionSettings {
     fn default() -> Self {
         Self {
             camera: PinholeCamera::d455_like(),
-            depth: DepthSettings::default(),
+            depth: DepthSettings {
+                max_range_m: 40.0,
+                ..DepthSettings::default()
+            },
             depth_rate_hz: 15.0,
             camera_offset_m: 0.1,
             map: MapSettings::default(),
             tesdf: TesdfSettings::default(),
-            start_free_radius_m: 0.4,
+            start_free_radius_m: 1.2,
+            start_free_half_height_m: 0.7,
         }
     }
 }
 
-/// The paper's perception with the true pose: depth frames of the simulated camera are
-/// integrated into the occupancy map, the TESDF is updated from it, and the filter's barrier is
-/// the TESDF (free space positive; occupied and unknown space negative).
+/// The paper's perception: depth frames of the simulated camera (rendered at the true pose) are
+/// integrated into the occupancy map at the *estimated* pose, the TESDF is updated from it,
+/// and the filter's barrier is the TESDF (free space positive; occupied and unknown space
+/// negative).
 pub struct MappedPerception<'w> {
     world: &'w World,
     camera: DepthCamera,
@@ -75,10 +101,11 @@ pub struct MappedPerception<'w> {
     period_s: f64,
     next_frame_s: f64,
     frames: usize,
+    last_frame_s: Option<f64>,
 }
 
 impl<'w> MappedPerception<'w> {
-    /// An empty map (all unknown) but for the ball around `start_w`.
+    /// An empty map (all unknown) but for the cylinder around `start_w`.
     ///
     /// # Errors
     /// [`PipelineError::InvalidSetting`] and the sensor, map and field constructors' errors.
@@ -98,15 +125,18 @@ impl<'w> MappedPerception<'w> {
         let mut map = OccupancyMap::new(settings.map)?;
         let radius = settings.start_free_radius_m.max(0.0);
         let s = settings.map.resolution_m;
+        let half_height = settings.start_free_half_height_m.max(0.0);
         let cells = (radius / s).ceil() as i32;
+        let cells_z = (half_height / s).ceil() as i32;
         let free = settings.map.log_odds_min;
         let center = Point3::from(*start_w);
         if let Some(c) = map.voxel_of_point(&center) {
             for dx in -cells..=cells {
                 for dy in -cells..=cells {
-                    for dz in -cells..=cells {
+                    for dz in -cells_z..=cells_z {
                         let v = [c[0] + dx, c[1] + dy, c[2] + dz];
-                        if (map.voxel_center(v) - center).norm() <= radius {
+                        let d = map.voxel_center(v) - center;
+                        if d.xy().norm() <= radius && d.z.abs() <= half_height {
                             map.set_voxel_log_odds(v, free);
                         }
                     }
@@ -125,6 +155,7 @@ impl<'w> MappedPerception<'w> {
             period_s: 1.0 / settings.depth_rate_hz,
             next_frame_s: 0.0,
             frames: 0,
+            last_frame_s: None,
         })
     }
 
@@ -151,7 +182,17 @@ impl Barrier<3> for MappedPerception<'_> {
 }
 
 impl Perception for MappedPerception<'_> {
-    fn sense(&mut self, t_s: f64, state: &QuadrotorState) -> Result<(), PipelineError> {
+    fn last_update_s(&self) -> Option<f64> {
+        // Before the first frame the map is the start ball, as fresh as the start.
+        Some(self.last_frame_s.unwrap_or(0.0))
+    }
+
+    fn sense(
+        &mut self,
+        t_s: f64,
+        true_t_w_b: &Isometry3<f64>,
+        estimated_t_w_b: Option<&Isometry3<f64>>,
+    ) -> Result<(), PipelineError> {
         // Every frame due by now (at most one per call: the frame is taken at the current pose).
         if t_s + 1e-9 < self.next_frame_s {
             return Ok(());
@@ -159,12 +200,16 @@ impl Perception for MappedPerception<'_> {
         self.next_frame_s += self.period_s
             * ((t_s - self.next_frame_s) / self.period_s).floor().max(0.0)
             + self.period_s;
-        let t_w_b = Isometry3::from_parts(Translation3::from(state.position_w), state.q_w_b);
-        let t_w_c = t_w_b * self.t_b_c;
-        let depth = self.camera.render(self.world, &t_w_c);
+        let Some(estimated) = estimated_t_w_b else {
+            // A frame without a pose cannot be placed in the map.
+            return Ok(());
+        };
+        let depth = self.camera.render(self.world, &(true_t_w_b * self.t_b_c));
+        let t_w_c = estimated * self.t_b_c;
         self.map.integrate(&depth, self.camera.camera(), &t_w_c)?;
         self.field.update(&self.map)?;
         self.frames += 1;
+        self.last_frame_s = Some(t_s);
         Ok(())
     }
 }

@@ -51,14 +51,13 @@ fn what_the_field_calls_safe_is_truly_free() {
     // After the first frames, every point the TESDF puts inside the safe set (h > 0) must be
     // free in the true world, at least h − one voxel away from any surface.
     use cbf_filter::Barrier;
-    use mav_model::{QuadrotorState, VehicleParams};
-    use nalgebra::Point3;
+    use nalgebra::{Isometry3, Point3, Translation3};
     use teleop_safety::Perception;
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
     let mut perception = MappedPerception::new(&world, &start, perception_settings()).unwrap();
-    let state = QuadrotorState::hover(start, 0.0, &VehicleParams::rmf_owl());
-    perception.sense(0.0, &state).unwrap();
+    let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
+    perception.sense(0.0, &pose, Some(&pose)).unwrap();
     assert_eq!(perception.frames(), 1);
     let (mut safe, mut unsafe_points) = (0, 0);
     for i in 0..60 {
@@ -90,11 +89,14 @@ fn unknown_space_is_not_entered() {
     let start = worlds::START_POINT.coords;
     let behind = start - Vector3::x() * 3.0;
     let (report, _) = fly(&world, vec![start, behind], true, 5.0);
-    let end = report.ticks.last().unwrap().position_w;
-    assert!(
-        (end - start).norm() < 0.5,
-        "went {} m into unknown space",
-        (end - start).norm()
-    );
+    // It may use the start region it knows to be free, but not go beyond it.
+    let known_free = perception_settings().start_free_radius_m;
+    for tick in &report.ticks {
+        let gone = (tick.position_w - start).xy().norm();
+        assert!(
+            gone < known_free,
+            "went {gone} m from the start, into unknown space"
+        );
+    }
     assert!(report.summary.unsafe_teleop_ticks > 0);
 }

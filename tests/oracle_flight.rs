@@ -189,7 +189,12 @@ fn in_open_free_space_the_reference_is_untouched() {
     );
     let report = fly(&world, &mut operator, true, MarginSource::Fixed(0.1), 8.0);
     for tick in &report.ticks {
-        assert_eq!(tick.status, FilterStatus::Unchanged, "at {} s", tick.t_s);
+        assert_eq!(
+            tick.status,
+            Some(FilterStatus::Unchanged),
+            "at {} s",
+            tick.t_s
+        );
         assert_eq!(tick.applied_w, tick.teleop_w);
     }
     assert!(report.summary.mean_correction_m.abs() < 1e-15);

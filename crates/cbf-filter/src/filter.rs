@@ -377,13 +377,22 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 };
                 violated = true;
                 if round < self.settings.max_refinements {
-                    // h(A x + B u' + oᵢ) ≈ h(z) + ∇h(z)ᵀ B (u' − u).
-                    let row = model.b.tr_mul(&gradient);
+                    // Where the field is flat (a truncated, e.g. unknown, region) a cut at `z`
+                    // would be `0 ≥ deficit`: cut instead at the edge of the flat region on
+                    // the way from the current point, where the field still has a slope.
+                    let (z_cut, h_cut, g_cut) = if gradient.norm() < FLAT_GRADIENT {
+                        flat_edge(barrier, &(x + self.envelope[point]), &z, point)?
+                            .unwrap_or((z, h_next, gradient))
+                    } else {
+                        (z, h_next, gradient)
+                    };
+                    // h(A x + B u' + oᵢ) ≈ h(z_c) + ∇h(z_c)ᵀ (z + B (u' − u) − z_c).
+                    let row = model.b.tr_mul(&g_cut);
                     self.rhs.push(
-                        row.dot(&u) - h_next
+                        row.dot(&u) - g_cut.dot(&(z - z_cut)) - h_cut
                             + report.h
                             + report.required_change
-                            + gradient.norm() * model.eps,
+                            + g_cut.norm() * model.eps,
                     );
                     self.rows.push(row);
                     out.refinements += 1;
@@ -402,6 +411,47 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
             out.iterations += self.solution.iterations;
         }
     }
+}
+
+/// A gradient below this norm is taken as a flat (truncated) field.
+const FLAT_GRADIENT: f64 = 1e-12;
+
+/// The last point with a slope on the segment from `start` (where the field has a slope) to
+/// `end` (where it is flat), by bisection: its position, value and gradient. `None` if the
+/// field is flat at `start` too.
+#[allow(clippy::type_complexity)]
+fn flat_edge<const N: usize, B: Barrier<N> + ?Sized>(
+    barrier: &B,
+    start: &SVector<f64, N>,
+    end: &SVector<f64, N>,
+    point: usize,
+) -> Result<Option<(SVector<f64, N>, f64, SVector<f64, N>)>, FilterError> {
+    let eval = |z: &SVector<f64, N>| {
+        let (h, g) = barrier.value_and_gradient(z);
+        if h.is_finite() && all_finite(&g) {
+            Ok((h, g))
+        } else {
+            Err(FilterError::NonFiniteBarrier { point })
+        }
+    };
+    let (h0, g0) = eval(start)?;
+    if g0.norm() < FLAT_GRADIENT {
+        return Ok(None);
+    }
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    let mut best = (*start, h0, g0);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        let z = start + (end - start) * mid;
+        let (h, g) = eval(&z)?;
+        if g.norm() < FLAT_GRADIENT {
+            hi = mid;
+        } else {
+            lo = mid;
+            best = (z, h, g);
+        }
+    }
+    Ok(Some(best))
 }
 
 /// The true condition at a predicted envelope point `z`: `None` when it holds, otherwise the
@@ -607,6 +657,43 @@ mod tests {
             .unwrap();
         assert!(matches!(out.status, FilterStatus::Infeasible { .. }));
         assert_eq!(out.input, teleop);
+    }
+
+    /// A free ball of radius 1 in unknown space, as a truncated field sees it: `h = 1 − |p|`
+    /// clamped to `±0.5`, flat (zero gradient) where clamped.
+    fn free_ball(p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        let r = p.norm();
+        let h = 1.0 - r;
+        if h.abs() >= 0.5 || r == 0.0 {
+            (h.clamp(-0.5, 0.5), Vector3::zeros())
+        } else {
+            (h, -p / r)
+        }
+    }
+
+    #[test]
+    fn a_prediction_into_a_flat_region_is_cut_at_its_edge() {
+        // Sideways out of the ball: the linearisation (gradient along -x) sees no change of h,
+        // the true field at the predicted point is flat.
+        let model = LinearModel::new(Matrix3::zeros(), Matrix3::identity(), 0.0).unwrap();
+        let x = Vector3::new(0.6, 0.0, 0.0);
+        let teleop = Vector3::new(0.6, 3.0, 0.0);
+        let settings = FilterSettings {
+            max_refinements: 8,
+            ..FilterSettings::default()
+        };
+        let mut filter = SafetyFilter::new(settings).unwrap();
+        let out = filter.filter(&x, &teleop, &free_ball, &model).unwrap();
+        assert!(out.teleop_was_unsafe());
+        // A cut with the flat gradient would read 0 ≥ deficit: infeasible.
+        assert!(out.status.is_certified(), "{:?}", out.status);
+        assert_eq!(out.refinements, 8);
+        // The true condition at the certified input, h(u) ≥ (1 − p1) h(x), up to what 8 cuts
+        // on this concave field reach (cutting planes approach it from outside).
+        let (h_u, _) = free_ball(&out.input);
+        assert!(h_u >= 0.55 * 0.4 - 1e-4, "h(u) = {h_u}");
+        // It still moves the way the operator asked.
+        assert!(out.input.y > 0.3, "{:?}", out.input);
     }
 
     #[test]

@@ -31,16 +31,21 @@ pub struct IntegrationReport {
     pub blocks_updated_per_voxel: usize,
 }
 
-/// A min / max pyramid of the sanitised depth image (invalid pixels are `0`).
+/// A pyramid over the pixels' update intervals: per tile, the smallest depth up to which every
+/// pixel observes free space (`-inf` if a pixel is invalid) and the largest depth any pixel
+/// updates (`-inf` if none does).
 #[derive(Debug)]
 struct Pyramid {
-    /// `(width, height, min, max)` per level; level `k` tiles are `2^k` pixels square.
+    /// `(width, height, min free limit, max update limit)` per level; level `k` tiles are `2^k`
+    /// pixels square.
     levels: Vec<(usize, usize, Vec<f32>, Vec<f32>)>,
 }
 
 impl Pyramid {
-    fn new(depth: &[f32], w: usize, h: usize) -> Self {
-        let mut levels = vec![(w, h, depth.to_vec(), depth.to_vec())];
+    /// `free[i]`: depth below which pixel `i` observes free space; `reach[i]`: depth up to
+    /// which it updates anything.
+    fn new(free: Vec<f32>, reach: Vec<f32>, w: usize, h: usize) -> Self {
+        let mut levels = vec![(w, h, free, reach)];
         while let Some((pw, ph, pmin, pmax)) = levels.last() {
             if *pw <= 1 && *ph <= 1 {
                 break;
@@ -60,8 +65,9 @@ impl Pyramid {
         Self { levels }
     }
 
-    /// Min and max over a superset of the inclusive pixel rectangle: the tiles of the finest
-    /// level that covers it with at most 4 x 4 tiles (so at most 1.7 times its size per axis).
+    /// The smallest free limit and the largest update limit over a superset of the inclusive
+    /// pixel rectangle: the tiles of the finest level that covers it with at most 4 x 4 tiles
+    /// (so at most 1.7 times its size per axis). Conservative (`(-inf, inf)`) if out of range.
     fn query(&self, x0: usize, x1: usize, y0: usize, y1: usize) -> (f32, f32) {
         let (mut min, mut max) = (f32::INFINITY, f32::NEG_INFINITY);
         for (k, (w, _, lmin, lmax)) in self.levels.iter().enumerate() {
@@ -69,14 +75,14 @@ impl Pyramid {
                 for ty in (y0 >> k)..=(y1 >> k) {
                     for tx in (x0 >> k)..=(x1 >> k) {
                         let i = ty * w + tx;
-                        min = min.min(lmin.get(i).copied().unwrap_or(0.0));
-                        max = max.max(lmax.get(i).copied().unwrap_or(0.0));
+                        min = min.min(lmin.get(i).copied().unwrap_or(f32::NEG_INFINITY));
+                        max = max.max(lmax.get(i).copied().unwrap_or(f32::INFINITY));
                     }
                 }
                 return (min, max);
             }
         }
-        (0.0, f32::INFINITY)
+        (f32::NEG_INFINITY, f32::INFINITY)
     }
 }
 
@@ -106,11 +112,13 @@ pub(crate) struct Frame {
     t_c_w: Vec3,
     /// Camera-frame offsets of one voxel step along world x, y, z.
     step: [Vec3; 3],
-    /// Sanitised depth, metres; `0` marks a pixel without information.
+    /// Sanitised depth, metres; `0` marks a pixel without information, `+inf` a return beyond
+    /// `max_range` that observes free space up to `max_range` (when the settings carve them).
     depth: Vec<f32>,
     pyramid: Pyramid,
     res: f32,
     min_range: f32,
+    max_range: f32,
     band_k: f32,
     band_min: f32,
     hit: f32,
@@ -153,11 +161,36 @@ impl Frame {
         );
         let tv = t_c_w.translation.vector;
         let (min_r, max_r) = (settings.min_range_m as f32, settings.max_range_m as f32);
+        let carve_far = settings.carve_beyond_max_range;
         let sanitised: Vec<f32> = depth
             .as_slice()
             .iter()
-            .map(|&d| if d >= min_r && d <= max_r { d } else { 0.0 })
+            .map(|&d| {
+                if d >= min_r && d <= max_r {
+                    d
+                } else if carve_far && d > max_r && d.is_finite() {
+                    f32::INFINITY
+                } else {
+                    0.0
+                }
+            })
             .collect();
+        let band_k = (settings.occupied_band_sigmas * settings.noise_sigma_at_1m_m) as f32;
+        let band_min = settings.occupied_band_min_m as f32;
+        let band = |d: f32| (band_k * d * d).max(band_min);
+        // Per pixel: free below `free`, updated up to `reach` (see `update_at`).
+        let (free, reach): (Vec<f32>, Vec<f32>) = sanitised
+            .iter()
+            .map(|&d| {
+                if d.is_infinite() {
+                    (max_r, max_r)
+                } else if d > 0.0 {
+                    (d - band(d), d + band(d))
+                } else {
+                    (f32::NEG_INFINITY, f32::NEG_INFINITY)
+                }
+            })
+            .unzip();
         let (w, h) = (camera.width, camera.height);
         // Bounding box of the frustum up to the farthest possible update.
         let far = settings.max_range_m + settings.occupied_band_m(settings.max_range_m);
@@ -194,12 +227,13 @@ impl Frame {
             ],
             r_c_w,
             t_c_w: Vec3::new(tv.x as f32, tv.y as f32, tv.z as f32),
-            pyramid: Pyramid::new(&sanitised, w, h),
+            pyramid: Pyramid::new(free, reach, w, h),
             depth: sanitised,
             res: res as f32,
             min_range: min_r,
-            band_k: (settings.occupied_band_sigmas * settings.noise_sigma_at_1m_m) as f32,
-            band_min: settings.occupied_band_min_m as f32,
+            max_range: max_r,
+            band_k,
+            band_min,
             hit: settings.log_odds_hit,
             miss: settings.log_odds_miss,
             lo: [to_voxel(lo.x), to_voxel(lo.y), to_voxel(lo.z)],
@@ -276,6 +310,10 @@ impl Frame {
         if d <= 0.0 {
             return 0.0;
         }
+        if d.is_infinite() {
+            // A return beyond the range: free up to the range, nothing known beyond.
+            return if z < self.max_range { self.miss } else { 0.0 };
+        }
         let band = self.band(d);
         if z < d - band {
             self.miss
@@ -349,13 +387,13 @@ impl Frame {
         }
         let inside = x0 >= 0.0 && y0 >= 0.0 && x1 < w && y1 < h;
         let clamp = |x: f32, n: f32| x.clamp(0.0, n - 1.0) as usize;
-        let (d_min, d_max) =
+        let (free_min, reach_max) =
             self.pyramid
                 .query(clamp(x0, w), clamp(x1, w), clamp(y0, h), clamp(y1, h));
-        if z_min > d_max + self.band(d_max) + MARGIN_M {
+        if z_min > reach_max + MARGIN_M {
             return CubeKind::Skip;
         }
-        if inside && d_min > 0.0 && z_max < d_min - self.band(d_min) - MARGIN_M {
+        if inside && z_max < free_min - MARGIN_M {
             return CubeKind::AllMiss;
         }
         CubeKind::Mixed

@@ -162,11 +162,16 @@ fn parallel_and_serial_integration_agree() {
 /// projection): agrees with the map up to float rounding at class boundaries.
 #[test]
 fn the_sensor_model_matches_an_independent_f64_implementation() {
-    let s = settings(false);
+    // A range shorter than the room, so that returns beyond it occur.
+    let s = MapSettings {
+        max_range_m: 2.5,
+        ..settings(false)
+    };
     let frames = render(true, 2);
     let cam = small_camera();
     let (lo, hi) = grid();
     let (mut agree, mut differ) = (0usize, 0usize);
+    let mut far_pixels = 0usize;
     for (depth, t) in &frames {
         let frame = Frame::new(&s, depth, &cam, t).unwrap();
         let t_c_w = t.inverse();
@@ -189,6 +194,14 @@ fn the_sensor_model_matches_an_independent_f64_implementation() {
                         }
                         let d =
                             f64::from(*depth.get(px.x.round() as usize, px.y.round() as usize)?);
+                        if s.carve_beyond_max_range && d > s.max_range_m && d.is_finite() {
+                            far_pixels += 1;
+                            return Some(if p_c.z < s.max_range_m {
+                                s.log_odds_miss
+                            } else {
+                                0.0
+                            });
+                        }
                         if !(d >= s.min_range_m && d <= s.max_range_m) {
                             return Some(0.0);
                         }
@@ -213,6 +226,10 @@ fn the_sensor_model_matches_an_independent_f64_implementation() {
     }
     assert!(agree > 200_000, "{agree}");
     assert!(differ * 10_000 <= agree, "{differ} of {agree} differ");
+    assert!(
+        far_pixels > 1000,
+        "returns beyond the range were exercised: {far_pixels}"
+    );
 }
 
 /// The coarse tests never claim more than the per-voxel model gives.
@@ -327,10 +344,26 @@ fn invalid_pixels_carry_no_information() {
     let cam = small_camera();
     let t = poses()[0];
     let mut map = OccupancyMap::new(settings(true)).unwrap();
-    for bad in [0.0, f32::NAN, f32::INFINITY, -1.0, 0.05, 4.5, 1e9] {
+    for bad in [0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 0.05] {
         let depth = DepthImage::new(cam.width, cam.height, bad);
         let report = map.integrate(&depth, &cam, &t).unwrap();
         assert!(report.changed_blocks.is_empty(), "{bad}");
+    }
+    // Beyond the range, without carving: no information either.
+    let mut no_carve = OccupancyMap::new(MapSettings {
+        carve_beyond_max_range: false,
+        ..settings(true)
+    })
+    .unwrap();
+    for far in [4.5, 1e9] {
+        let depth = DepthImage::new(cam.width, cam.height, far);
+        assert!(
+            no_carve
+                .integrate(&depth, &cam, &t)
+                .unwrap()
+                .changed_blocks
+                .is_empty()
+        );
     }
     assert_eq!(map.revision(), 0);
     assert_eq!(map.block_count(), 0);
@@ -344,6 +377,59 @@ fn invalid_pixels_carry_no_information() {
     let mut distorted = cam;
     distorted.distortion.k1 = 0.1;
     assert!(map.integrate(&depth, &distorted, &t).is_err());
+}
+
+/// A frame of returns beyond the range marks exactly the frustum up to the range free, and
+/// nothing else: checked voxel by voxel against the analytic frustum.
+#[test]
+fn returns_beyond_the_range_carve_the_frustum_up_to_the_range() {
+    let s = settings(false);
+    let cam = small_camera();
+    let t = poses()[0];
+    let depth = DepthImage::new(cam.width, cam.height, 9.0);
+    let mut map = OccupancyMap::new(s).unwrap();
+    let report = map.integrate(&depth, &cam, &t).unwrap();
+    assert!(report.blocks_updated_coarse > 50, "{report:?}");
+    let t_c_w = t.inverse();
+    let (lo, hi) = ([-100, -100, -100], [100, 100, 120]);
+    let (mut free, mut boundary) = (0usize, 0usize);
+    for z in (lo[2]..=hi[2]).step_by(3) {
+        for y in (lo[1]..=hi[1]).step_by(3) {
+            for x in (lo[0]..=hi[0]).step_by(3) {
+                let p_w = Point3::new(
+                    (f64::from(x) + 0.5) * s.resolution_m,
+                    (f64::from(y) + 0.5) * s.resolution_m,
+                    (f64::from(z) + 0.5) * s.resolution_m,
+                );
+                let p_c = t_c_w * p_w;
+                let in_frustum = p_c.z >= s.min_range_m
+                    && p_c.z < s.max_range_m
+                    && cam.project(&p_c).is_some_and(|px| cam.contains(&px));
+                let expected = if in_frustum { s.log_odds_miss } else { 0.0 };
+                let got = map.voxel_log_odds([x, y, z]);
+                if got.to_bits() == expected.to_bits() {
+                    free += usize::from(in_frustum);
+                } else {
+                    // Only float rounding at the frustum's faces may differ.
+                    let near_face = (p_c.z - s.max_range_m).abs() < 1e-4
+                        || (p_c.z - s.min_range_m).abs() < 1e-4
+                        || cam.project(&p_c).is_some_and(|px| {
+                            let (w, h) = (cam.width as f64, cam.height as f64);
+                            let d = [px.x + 0.5, w - 0.5 - px.x, px.y + 0.5, h - 0.5 - px.y];
+                            d.iter().any(|v| v.abs() < 1e-3)
+                        });
+                    assert!(near_face, "voxel {:?}: {got} vs {expected}", [x, y, z]);
+                    boundary += 1;
+                }
+            }
+        }
+    }
+    assert!(free > 10_000, "{free}");
+    assert!(boundary * 1000 <= free, "{boundary}");
+    // Nothing occupied: a far return places no surface.
+    let mut blocks = Vec::new();
+    map.observed_blocks(&mut blocks);
+    assert!(!blocks.is_empty());
 }
 
 impl Frame {

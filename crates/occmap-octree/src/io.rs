@@ -1,12 +1,13 @@
 //! Save and load: a versioned little-endian binary format with a CRC32 checksum.
 //!
-//! Layout (version 1):
+//! Layout (version 2; version 1 files, without the `carve_beyond_max_range` byte, are still
+//! read, with that setting off as it was then):
 //!
 //! | bytes | content |
 //! |---|---|
 //! | 8 | magic `OCCMAPv\0` |
 //! | 4 | format version (`u32`) |
-//! | 65 | settings: `resolution_m` f64, hit / miss / min / max f32, `min_range_m`, `max_range_m`, `noise_sigma_at_1m_m`, `occupied_band_sigmas`, `occupied_band_min_m` f64, `parallel` u8 |
+//! | 65 | settings: `resolution_m` f64, hit / miss / min / max f32, `min_range_m`, `max_range_m`, `noise_sigma_at_1m_m`, `occupied_band_sigmas`, `occupied_band_min_m` f64, `parallel` u8, `carve_beyond_max_range` u8 (66 bytes) |
 //! | 8 | revision (`u64`) |
 //! | 8 | block count (`u64`) |
 //! | per block | index `3 x i32`, `changed_at` u64, kind u8 (0 coarse, 1 dense), 1 or 512 `f32` |
@@ -22,7 +23,7 @@ use crate::{BLOCK_VOXELS, BlockIndex, MapError, MapSettings};
 
 const MAGIC: &[u8; 8] = b"OCCMAPv\0";
 /// The map file format version this crate writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 const BLOCK_HEADER: usize = 12 + 8 + 1;
 
 struct Reader<'a> {
@@ -51,6 +52,13 @@ impl<'a> Reader<'a> {
     }
     fn u8(&mut self) -> Result<u8, MapError> {
         Ok(self.array::<1>()?[0])
+    }
+    fn flag(&mut self, name: &str) -> Result<bool, MapError> {
+        match self.u8()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            v => Err(MapError::Corrupt(format!("{name} flag {v}"))),
+        }
     }
     fn u32(&mut self) -> Result<u32, MapError> {
         Ok(u32::from_le_bytes(self.array()?))
@@ -102,6 +110,7 @@ impl OccupancyMap {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.push(u8::from(s.parallel));
+        out.push(u8::from(s.carve_beyond_max_range));
         out.extend_from_slice(&self.revision.to_le_bytes());
         out.extend_from_slice(&(self.blocks.len() as u64).to_le_bytes());
         let mut keys: Vec<&BlockIndex> = self.blocks.keys().collect();
@@ -149,7 +158,7 @@ impl OccupancyMap {
             pos: MAGIC.len(),
         };
         let version = r.u32()?;
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != 1 {
             return Err(MapError::UnsupportedVersion {
                 found: version,
                 supported: FORMAT_VERSION,
@@ -182,10 +191,11 @@ impl OccupancyMap {
             noise_sigma_at_1m_m: r.f64()?,
             occupied_band_sigmas: r.f64()?,
             occupied_band_min_m: r.f64()?,
-            parallel: match r.u8()? {
-                0 => false,
-                1 => true,
-                v => return Err(MapError::Corrupt(format!("parallel flag {v}"))),
+            parallel: r.flag("parallel")?,
+            carve_beyond_max_range: if version >= 2 {
+                r.flag("carve_beyond_max_range")?
+            } else {
+                false
             },
         };
         let mut map = OccupancyMap::new(settings)?;
@@ -362,12 +372,41 @@ mod tests {
             OccupancyMap::from_bytes(b"NOTAMAP!xxxxxxxx"),
             Err(MapError::BadMagic)
         ));
-        let mut v2 = bytes.clone();
-        v2[8] = 2;
+        let mut v3 = bytes.clone();
+        v3[8] = 3;
         assert!(matches!(
-            OccupancyMap::from_bytes(&v2),
-            Err(MapError::UnsupportedVersion { found: 2, .. })
+            OccupancyMap::from_bytes(&v3),
+            Err(MapError::UnsupportedVersion { found: 3, .. })
         ));
+    }
+
+    /// A version 1 file (no `carve_beyond_max_range` byte) reads with that setting off.
+    #[test]
+    fn version_1_files_are_read() {
+        let map = sample_map();
+        let bytes = map.to_bytes();
+        // The settings end 12 + 65 bytes in; byte 77 is the new flag.
+        let mut v1 = bytes[..bytes.len() - 4].to_vec();
+        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        v1.remove(12 + 65);
+        let crc = crc32fast::hash(&v1);
+        v1.extend_from_slice(&crc.to_le_bytes());
+        let back = OccupancyMap::from_bytes(&v1).unwrap();
+        assert!(!back.settings().carve_beyond_max_range);
+        assert_eq!(
+            MapSettings {
+                carve_beyond_max_range: map.settings().carve_beyond_max_range,
+                ..*back.settings()
+            },
+            *map.settings()
+        );
+        let (a, b) = (back.to_bytes(), map.to_bytes());
+        let first_difference = a[12 + 66..a.len() - 4]
+            .iter()
+            .zip(&b[12 + 66..b.len() - 4])
+            .position(|(x, y)| x != y);
+        assert_eq!(first_difference, None);
+        assert_eq!(a.len(), b.len());
     }
 
     #[test]

@@ -11,6 +11,9 @@ use crate::MapError;
 /// - `log_odds_hit` if `d - band(d) <= z <= d + band(d)` (the occupied band),
 /// - nothing if `z > d + band(d)` (behind the surface), or if the pixel is invalid,
 ///
+/// and, with `carve_beyond_max_range`, a pixel whose depth is finite but beyond `max_range_m`
+/// gives `log_odds_miss` to voxels with `z < max_range_m` and nothing beyond,
+///
 /// with `band(d) = max(occupied_band_min_m, occupied_band_sigmas * noise_sigma_at_1m_m * d^2)`,
 /// and the result clamped to `[log_odds_min, log_odds_max]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -28,8 +31,13 @@ pub struct MapSettings {
     /// Depths below this are invalid, and voxels nearer than this to the camera plane are not
     /// updated, metres.
     pub min_range_m: f64,
-    /// Depths above this are invalid (carry no information), metres.
+    /// Depths above this are not integrated as surfaces, metres (see
+    /// `carve_beyond_max_range` for what they say about free space).
     pub max_range_m: f64,
+    /// Whether a finite depth beyond `max_range_m` marks the ray free up to `max_range_m`
+    /// (the surface is too far to be placed, but nothing is nearer). Without it such pixels
+    /// carry no information, and a camera looking down a long aisle maps no free space.
+    pub carve_beyond_max_range: bool,
     /// Depth noise standard deviation at 1 m, metres; `sigma(d) = noise_sigma_at_1m_m * d^2`.
     pub noise_sigma_at_1m_m: f64,
     /// Half-width of the occupied band in standard deviations of the depth noise.
@@ -51,6 +59,7 @@ impl Default for MapSettings {
             log_odds_max: 3.5,
             min_range_m: 0.1,
             max_range_m: 5.0,
+            carve_beyond_max_range: true,
             // RealSense D455-like active stereo (0.08 px subpixel error, 386 px, 9.5 cm).
             noise_sigma_at_1m_m: 0.08 / (386.0 * 0.095),
             occupied_band_sigmas: 3.0,

@@ -1,0 +1,339 @@
+//! The main job: fly a simulated world with the perceptive safety filter and write what
+//! happened.
+//!
+//! ```text
+//! cargo run --release --example teleop_depot                      # the depot, scripted operator
+//! cargo run --release --example teleop_depot -- --world forest --seed 2 --out out/forest
+//! cargo run --release --example teleop_depot -- --no-filter       # the raw teleop input
+//! cargo run --release --example teleop_depot -- --table1          # the paper's Table I protocol
+//! ```
+//!
+//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`, `--state ground-truth`,
+//! `--filter-rate <Hz>|tick` (the paper's position model at 6 Hz, the default, or any rate
+//! dividing 60 Hz; `tick`: every controller tick with the 6-state look-ahead model), `--duration S`, `--no-filter`, `--table1`,
+//! `--operator scripted|random|<references.csv>`, `--camera-scale F` (depth image scale,
+//! 1 = 640 x 480), `--out DIR` (default `teleop_out`).
+//!
+//! Writes to the out folder: `ticks.csv` (every filter tick), `summary.json`, `fig6_h_du.png`
+//! (h − d and |δu| over time), `fig7_top_down.png` (the trajectory, teleop references in red,
+//! filtered ones in blue, over the map at flight height), `fig3_tesdf_slice.png` (occupancy
+//! and TESDF slice) and `map.ply` (the map's surface mesh). `--table1` writes one sub-folder
+//! per trial and `table1.md`.
+
+// A command-line program: it prints its results.
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use sim_sensors::{World, worlds};
+use teleop_safety::scenario::{ScriptSettings, through_obstacles};
+use teleop_safety::{
+    FilterModel, Flight, FlightReport, FlightSettings, MappedPerception, Operator,
+    PerceptionSettings, PipelineError, RandomOperator, ReplayOperator, figures, record,
+};
+
+#[derive(Clone, Debug)]
+struct Options {
+    world: String,
+    seed: u64,
+    state: String,
+    filter_rate: Option<f64>,
+    duration_s: Option<f64>,
+    filter: bool,
+    table1: bool,
+    operator: String,
+    camera_scale: f64,
+    out: PathBuf,
+}
+
+const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
+[--state ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--operator scripted|random|<references.csv>] [--camera-scale F] [--out DIR]";
+
+fn parse(args: &[String]) -> Result<Options, String> {
+    let mut o = Options {
+        world: "depot".into(),
+        seed: 1,
+        state: "ground-truth".into(),
+        filter_rate: Some(6.0),
+        duration_s: None,
+        filter: true,
+        table1: false,
+        operator: "scripted".into(),
+        camera_scale: 1.0,
+        out: PathBuf::from("teleop_out"),
+    };
+    let mut it = args.iter();
+    while let Some(flag) = it.next() {
+        let mut value = |name: &str| {
+            it.next()
+                .cloned()
+                .ok_or_else(|| format!("{name} needs a value"))
+        };
+        let number = |name: &str, v: String| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x > 0.0)
+                .ok_or_else(|| format!("{name}: expected a positive number, got `{v}`"))
+        };
+        match flag.as_str() {
+            "--world" => o.world = value("--world")?,
+            "--seed" => {
+                let v = value("--seed")?;
+                o.seed = v
+                    .parse()
+                    .map_err(|_| format!("--seed: expected a whole number, got `{v}`"))?;
+            }
+            "--state" => {
+                let v = value("--state")?;
+                if v != "ground-truth" {
+                    return Err(format!(
+                        "--state: `{v}` is not available in this build (ground-truth)"
+                    ));
+                }
+                o.state = v;
+            }
+            "--filter-rate" => {
+                let v = value("--filter-rate")?;
+                o.filter_rate = if v == "tick" {
+                    None
+                } else {
+                    Some(number("--filter-rate", v)?)
+                };
+            }
+            "--duration" => o.duration_s = Some(number("--duration", value("--duration")?)?),
+            "--camera-scale" => {
+                o.camera_scale = number("--camera-scale", value("--camera-scale")?)?;
+                if o.camera_scale > 1.0 {
+                    return Err("--camera-scale: at most 1".into());
+                }
+            }
+            "--no-filter" => o.filter = false,
+            "--table1" => o.table1 = true,
+            "--operator" => o.operator = value("--operator")?,
+            "--out" => o.out = PathBuf::from(value("--out")?),
+            "--help" | "-h" => return Err(USAGE.into()),
+            other => return Err(format!("unknown option `{other}`\n{USAGE}")),
+        }
+    }
+    Ok(o)
+}
+
+fn load_world(name: &str) -> Result<World, String> {
+    match name {
+        "depot" => Ok(worlds::depot()),
+        "forest" => Ok(worlds::forest()),
+        "bridge" => Ok(worlds::bridge()),
+        path => World::load_scene(path).map_err(|e| format!("--world {path}: {e}")),
+    }
+}
+
+/// The flight settings for the options: the look-ahead model at every controller tick, or the
+/// paper's position model at the given rate.
+fn flight_settings(o: &Options) -> FlightSettings {
+    let base = FlightSettings::default();
+    let (filter_model, filter_rate_hz) = match o.filter_rate {
+        None => (
+            FilterModel::Lookahead { horizon_s: 0.5 },
+            base.filter_rate_hz,
+        ),
+        Some(hz) => (FilterModel::Position, hz),
+    };
+    FlightSettings {
+        filter_model,
+        filter_rate_hz,
+        filter: if o.filter { base.filter } else { None },
+        start_w: worlds::START_POINT.coords,
+        ..base
+    }
+}
+
+struct Trial {
+    report: FlightReport,
+    frames: usize,
+}
+
+fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::error::Error>> {
+    let start = worlds::START_POINT;
+    let (mut operator, script_s): (Box<dyn Operator>, f64) = match o.operator.as_str() {
+        "scripted" => {
+            let (op, t) = through_obstacles(world, &start, o.seed, &ScriptSettings::default());
+            // The reference waits for the vehicle (it leads by 1 m): allow for half speed.
+            (Box::new(op), 2.0 * t + 5.0)
+        }
+        "random" => (Box::new(RandomOperator::new(o.seed, 3.0, 2.0)), 30.0),
+        path => {
+            let op = ReplayOperator::from_file(path)?;
+            let t = op.duration_s() + 3.0;
+            (Box::new(op), t)
+        }
+    };
+    let duration = o.duration_s.unwrap_or(script_s);
+    let mut perception_settings = PerceptionSettings::default();
+    perception_settings.camera = perception_settings.camera.scaled(o.camera_scale);
+    perception_settings.depth.seed = o.seed;
+    let mut perception = MappedPerception::new(world, &start.coords, perception_settings)?;
+    let mut last_percent = None;
+    let label = label.to_string();
+    let mut flight = Flight::new(world, flight_settings(o))?.with_progress(move |f| {
+        let percent = (f * 100.0).round() as usize;
+        if last_percent != Some(percent) {
+            last_percent = Some(percent);
+            let bar = "#".repeat(percent / 5) + &".".repeat(20 - percent / 5);
+            eprint!("\r{label} [{bar}] {percent:3}%");
+            let _ = std::io::stderr().flush();
+        }
+    });
+    let report = flight.run(operator.as_mut(), &mut perception, duration)?;
+    eprintln!("\r{:<60}", "");
+    write_outputs(&o.out, &report, &perception)?;
+    Ok(Trial {
+        report,
+        frames: perception.frames(),
+    })
+}
+
+fn write_outputs(
+    dir: &Path,
+    report: &FlightReport,
+    perception: &MappedPerception<'_>,
+) -> Result<(), PipelineError> {
+    let err = |e: std::io::Error| PipelineError::Output {
+        path: dir.display().to_string(),
+        reason: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(err)?;
+    record::write_ticks_csv(report, dir.join("ticks.csv"))?;
+    record::write_json(&record::summary_json(report), dir.join("summary.json"))?;
+    figures::barrier_and_correction(&report.ticks).write_png(dir.join("fig6_h_du.png"))?;
+    let z = worlds::START_POINT.z;
+    figures::top_down(&report.ticks, perception.map(), z)
+        .write_png(dir.join("fig7_top_down.png"))?;
+    if let Some(spec) = tesdf::SliceSpec::around_observed(perception.map(), z) {
+        tesdf::write_slice_png(
+            perception.field(),
+            perception.map(),
+            &spec,
+            dir.join("fig3_tesdf_slice.png"),
+        )?;
+    }
+    perception
+        .map()
+        .extract_mesh()
+        .write_ply_file(dir.join("map.ply"))?;
+    Ok(())
+}
+
+fn print_summary(name: &str, trial: &Trial) {
+    let s = &trial.report.summary;
+    println!("{name}");
+    println!("  distance flown d          {:8.2} m", s.distance_m);
+    println!("  unsafe teleop ticks N_c   {:8}", s.unsafe_teleop_ticks);
+    println!("  unsafe applied ticks N_c  {:8}", s.unsafe_applied_ticks);
+    println!("  h_min (mapped TESDF)      {:8.3} m", s.h_min_m);
+    println!("  mean |du|                 {:8.3} m", s.mean_correction_m);
+    println!("  fail-safe ticks           {:8}", s.fail_safe_ticks);
+    println!(
+        "  true clearance (min)      {:8.3} m",
+        s.min_clearance_bound_m
+    );
+    println!("  collisions (steps)        {:8}", s.collision_steps);
+    println!(
+        "  real-time factor          {:8.2} ({} depth frames, {:.1} s simulated in {:.1} s)",
+        trial.report.real_time_factor(),
+        trial.frames,
+        trial.report.sim_time_s,
+        trial.report.wall_time_s
+    );
+}
+
+/// The paper's protocol: three worlds, three trials each (seeds 1-3), filter on and off.
+fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
+    let mut rows = Vec::new();
+    for world_name in ["depot", "forest", "bridge"] {
+        let world = load_world(world_name)?;
+        for seed in 1..=3u64 {
+            let mut results = Vec::new();
+            for filter in [false, true] {
+                let trial_o = Options {
+                    seed,
+                    filter,
+                    out: o.out.join(format!(
+                        "{world_name}_{seed}_{}",
+                        if filter { "filtered" } else { "raw" }
+                    )),
+                    ..o.clone()
+                };
+                let label = format!(
+                    "{world_name} #{seed} {}",
+                    if filter { "filtered" } else { "raw" }
+                );
+                results.push(fly(&trial_o, &world, &label)?);
+            }
+            rows.push((world_name, seed, results));
+        }
+    }
+    let mut md = String::new();
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for (world, seed, r) in &rows {
+        let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
+        md.push_str(&format!(
+            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} | {} / {} | {:.3} | {:.2} |\n",
+            fil.distance_m,
+            raw.unsafe_teleop_ticks,
+            raw.h_min_m,
+            fil.unsafe_applied_ticks,
+            fil.h_min_m,
+            fil.mean_correction_m,
+            fil.fail_safe_ticks,
+            raw.collision_steps,
+            fil.collision_steps,
+            fil.min_clearance_bound_m,
+            r[1].report.real_time_factor(),
+        ));
+    }
+    std::fs::create_dir_all(&o.out)?;
+    std::fs::write(o.out.join("table1.md"), &md)?;
+    println!("{md}");
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let o = match parse(&args) {
+        Ok(o) => o,
+        Err(message) => {
+            eprintln!("{message}");
+            return ExitCode::from(2);
+        }
+    };
+    let result = if o.table1 {
+        table1(&o)
+    } else {
+        load_world(&o.world)
+            .map_err(Into::into)
+            .and_then(|world| fly(&o, &world, &o.world))
+            .map(|trial| {
+                print_summary(
+                    &format!(
+                        "{} (seed {}, filter {}), outputs in {}",
+                        o.world,
+                        o.seed,
+                        if o.filter { "on" } else { "off" },
+                        o.out.display()
+                    ),
+                    &trial,
+                );
+            })
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,126 @@
+//! Where the pipeline's state comes from: a state estimator fed by timestamped sensor data
+//! (the VIO of `vio-core` on a robot), or the simulator's ground truth.
+
+use mav_model::QuadrotorState;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use sensor_types::{ImuSample, Timestamp};
+use sim_sensors::StereoFrame;
+
+use crate::PipelineError;
+
+/// The state the filter and the map use, as the estimator gives it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateEstimate {
+    /// Position of the body origin, world frame, m.
+    pub position_w: Vector3<f64>,
+    /// Velocity, world frame, m/s.
+    pub velocity_w: Vector3<f64>,
+    /// Attitude (body to world).
+    pub q_w_b: UnitQuaternion<f64>,
+    /// Time of the newest data the estimate rests on, s (for the staleness check).
+    pub based_on_s: f64,
+}
+
+impl StateEstimate {
+    /// The estimate of a true state (what a perfect estimator gives).
+    #[must_use]
+    pub fn exact(t_s: f64, truth: &QuadrotorState) -> Self {
+        Self {
+            position_w: truth.position_w,
+            velocity_w: truth.velocity_w,
+            q_w_b: truth.q_w_b,
+            based_on_s: t_s,
+        }
+    }
+
+    /// The body pose.
+    #[must_use]
+    pub fn t_w_b(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(self.position_w), self.q_w_b)
+    }
+
+    /// As a vehicle state (rotor speeds and rates zero), for the filter's models.
+    #[must_use]
+    pub(crate) fn as_vehicle_state(&self) -> QuadrotorState {
+        let mut s = QuadrotorState::at_rest(self.position_w, 0.0);
+        s.velocity_w = self.velocity_w;
+        s.q_w_b = self.q_w_b;
+        s
+    }
+}
+
+/// Whether the estimate can be trusted.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum EstimatorHealth {
+    /// Tracking.
+    Trusted,
+    /// Not initialised yet, or lost: the pipeline holds the vehicle.
+    Untrusted(String),
+}
+
+/// A state estimator fed by timestamped sensor data. The simulator calls the `push_*` methods
+/// at the sensors' rates; the pipeline calls [`estimate`](Self::estimate) at the controller rate.
+pub trait StateEstimator {
+    /// Whether the simulator should produce IMU samples for it.
+    fn wants_imu(&self) -> bool {
+        false
+    }
+    /// Whether the simulator should render stereo frames for it (expensive).
+    fn wants_stereo(&self) -> bool {
+        false
+    }
+    /// One IMU sample.
+    ///
+    /// # Errors
+    /// An estimator failure that is not a health status (e.g. invalid settings).
+    fn push_imu(&mut self, _sample: &ImuSample) -> Result<(), PipelineError> {
+        Ok(())
+    }
+    /// One stereo frame seen by the left camera at `t`.
+    ///
+    /// # Errors
+    /// As [`push_imu`](Self::push_imu).
+    fn push_stereo(&mut self, _t: Timestamp, _frame: &StereoFrame) -> Result<(), PipelineError> {
+        Ok(())
+    }
+    /// Simulation only: the true state at `t_s` (ground-truth sources use it; an estimator
+    /// must ignore it).
+    fn push_truth(&mut self, _t_s: f64, _truth: &QuadrotorState) {}
+    /// The state at `t_s`, if there is one.
+    fn estimate(&self, t_s: f64) -> Option<StateEstimate>;
+    /// Whether [`estimate`](Self::estimate) can be trusted.
+    fn health(&self) -> EstimatorHealth;
+}
+
+/// The simulator's true state as the estimate (`--state ground-truth`): isolates control and
+/// mapping from estimation error.
+#[derive(Clone, Debug, Default)]
+pub struct GroundTruthState {
+    last: Option<StateEstimate>,
+}
+
+impl GroundTruthState {
+    /// No state until the first [`push_truth`](StateEstimator::push_truth).
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl StateEstimator for GroundTruthState {
+    fn push_truth(&mut self, t_s: f64, truth: &QuadrotorState) {
+        self.last = Some(StateEstimate::exact(t_s, truth));
+    }
+
+    fn estimate(&self, _t_s: f64) -> Option<StateEstimate> {
+        self.last
+    }
+
+    fn health(&self) -> EstimatorHealth {
+        if self.last.is_some() {
+            EstimatorHealth::Trusted
+        } else {
+            EstimatorHealth::Untrusted("no state yet".into())
+        }
+    }
+}

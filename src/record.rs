@@ -1,0 +1,130 @@
+//! A flight's record on disk: a CSV of every filter tick and `summary.json`.
+
+use std::io::Write;
+use std::path::Path;
+
+use cbf_filter::FilterStatus;
+
+use crate::{FailSafe, FlightReport, PipelineError};
+
+/// The CSV header of [`write_ticks_csv`].
+pub const TICKS_CSV_HEADER: &str = "t_s,x,y,z,est_x,est_y,est_z,teleop_x,teleop_y,teleop_z,\
+applied_x,applied_y,applied_z,h_m,correction_m,status,fail_safe,clearance_m,collided";
+
+fn status_name(status: Option<FilterStatus>) -> &'static str {
+    match status {
+        None => "none",
+        Some(FilterStatus::Unchanged) => "unchanged",
+        Some(FilterStatus::Corrected) => "corrected",
+        Some(FilterStatus::Infeasible { .. }) => "infeasible",
+    }
+}
+
+fn fail_safe_name(reason: Option<FailSafe>) -> &'static str {
+    match reason {
+        None => "-",
+        Some(FailSafe::Infeasible) => "infeasible",
+        Some(FailSafe::EstimatorUntrusted) => "estimator_untrusted",
+        Some(FailSafe::StateStale) => "state_stale",
+        Some(FailSafe::MapStale) => "map_stale",
+    }
+}
+
+fn output_error(path: &Path, e: &dyn std::fmt::Display) -> PipelineError {
+    PipelineError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    }
+}
+
+/// Writes one CSV line per filter tick (header [`TICKS_CSV_HEADER`]): time, true and
+/// estimated position, teleop and applied reference, `h − d`, correction, the filter's
+/// status, the fail-safe reason, the true clearance bound and whether the body collided.
+///
+/// # Errors
+/// [`PipelineError::Output`] if the file cannot be written.
+pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<(), PipelineError> {
+    let path = path.as_ref();
+    let file = std::fs::File::create(path).map_err(|e| output_error(path, &e))?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut write = || -> std::io::Result<()> {
+        writeln!(w, "{TICKS_CSV_HEADER}")?;
+        for t in &report.ticks {
+            let e = t
+                .estimated_w
+                .unwrap_or_else(|| nalgebra::Vector3::repeat(f64::NAN));
+            writeln!(
+                w,
+                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{},{},{:.4},{}",
+                t.t_s,
+                t.position_w.x,
+                t.position_w.y,
+                t.position_w.z,
+                e.x,
+                e.y,
+                e.z,
+                t.teleop_w.x,
+                t.teleop_w.y,
+                t.teleop_w.z,
+                t.applied_w.x,
+                t.applied_w.y,
+                t.applied_w.z,
+                t.h_m,
+                t.correction_m,
+                status_name(t.status),
+                fail_safe_name(t.fail_safe),
+                t.clearance_m,
+                u8::from(t.collided),
+            )?;
+        }
+        w.flush()
+    };
+    write().map_err(|e| output_error(path, &e))
+}
+
+/// Writes `value` as pretty JSON.
+///
+/// # Errors
+/// [`PipelineError::Output`] if the file cannot be written.
+pub fn write_json(value: &serde_json::Value, path: impl AsRef<Path>) -> Result<(), PipelineError> {
+    let path = path.as_ref();
+    let text = serde_json::to_string_pretty(value).map_err(|e| output_error(path, &e))?;
+    std::fs::write(path, text + "\n").map_err(|e| output_error(path, &e))
+}
+
+/// The summary of a flight as JSON: the paper's Table I metrics, the ground truth, the
+/// fail-safe counts, the estimation error and the real-time factor.
+#[must_use]
+pub fn summary_json(report: &FlightReport) -> serde_json::Value {
+    let s = &report.summary;
+    // JSON has no infinities: a flight without ticks reports null.
+    let finite = |v: f64| {
+        if v.is_finite() {
+            serde_json::json!(v)
+        } else {
+            serde_json::Value::Null
+        }
+    };
+    serde_json::json!({
+        "distance_m": s.distance_m,
+        "unsafe_teleop_ticks": s.unsafe_teleop_ticks,
+        "unsafe_applied_ticks": s.unsafe_applied_ticks,
+        "h_min_m": finite(s.h_min_m),
+        "mean_correction_m": s.mean_correction_m,
+        "fail_safe_ticks": s.fail_safe_ticks,
+        "fail_safe": {
+            "infeasible": s.fail_safe.infeasible,
+            "estimator_untrusted": s.fail_safe.estimator_untrusted,
+            "state_stale": s.fail_safe.state_stale,
+            "map_stale": s.fail_safe.map_stale,
+        },
+        "collision_steps": s.collision_steps,
+        "min_clearance_bound_m": finite(s.min_clearance_bound_m),
+        "position_error_rms_m": s.position_error_rms_m,
+        "position_error_max_m": s.position_error_max_m,
+        "filter_ticks": report.ticks.len(),
+        "sim_time_s": report.sim_time_s,
+        "wall_time_s": report.wall_time_s,
+        "real_time_factor": report.real_time_factor(),
+    })
+}
