@@ -161,7 +161,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         "scripted" => {
             let (op, t) = through_obstacles(world, &start, o.seed, &ScriptSettings::default());
             // The reference waits for the vehicle (it leads by 1 m): allow for half speed.
-            (Box::new(op), 2.0 * t + 5.0)
+            (Box::new(op), (2.0 * t + 5.0).min(60.0))
         }
         "random" => (Box::new(RandomOperator::new(o.seed, 3.0, 2.0)), 30.0),
         path => {

@@ -42,6 +42,11 @@ pub struct ScriptedOperator {
     speed_m_s: f64,
     lead_m: Option<f64>,
     progress_m: f64,
+    patience_s: Option<f64>,
+    /// Script time starts here (a new path starts its clock anew).
+    t_start_s: f64,
+    /// Progress and time of the last advance, for the patience.
+    advanced: (f64, f64),
 }
 
 impl ScriptedOperator {
@@ -63,6 +68,9 @@ impl ScriptedOperator {
             speed_m_s,
             lead_m: None,
             progress_m: 0.0,
+            patience_s: None,
+            t_start_s: 0.0,
+            advanced: (0.0, 0.0),
         }
     }
 
@@ -74,6 +82,36 @@ impl ScriptedOperator {
     pub fn with_lead(mut self, lead_m: f64) -> Self {
         self.lead_m = (lead_m.is_finite() && lead_m >= 0.0).then_some(lead_m);
         self
+    }
+
+    /// With a lead: when the vehicle has not advanced 0.1 m along the path for `patience_s`
+    /// (the filter keeps it out of an obstacle or unknown space), the operator gives up the
+    /// current leg and flies from where the vehicle is straight to the waypoint after the
+    /// leg's end, as a person steering around would. Non-finite or non-positive values are
+    /// ignored.
+    #[must_use]
+    pub fn with_patience(mut self, patience_s: f64) -> Self {
+        self.patience_s = (patience_s.is_finite() && patience_s > 0.0).then_some(patience_s);
+        self
+    }
+
+    /// The waypoints of the current path (changed by the patience).
+    #[must_use]
+    pub fn waypoints(&self) -> &[Vector3<f64>] {
+        &self.waypoints
+    }
+
+    /// The index of the leg that contains `along`.
+    fn leg_of(&self, along: f64) -> usize {
+        let mut start = 0.0;
+        for (k, leg) in self.waypoints.windows(2).enumerate() {
+            let length = (leg[1] - leg[0]).norm();
+            if along < start + length {
+                return k;
+            }
+            start += length;
+        }
+        self.waypoints.len().saturating_sub(2)
     }
 
     /// Total length of the script, m.
@@ -130,13 +168,32 @@ impl ScriptedOperator {
 
 impl Operator for ScriptedOperator {
     fn reference(&mut self, t_s: f64, position_w: &Vector3<f64>) -> Reference {
-        let along = (self.speed_m_s * t_s.max(0.0)).max(0.0);
+        let along = (self.speed_m_s * (t_s - self.t_start_s).max(0.0)).max(0.0);
         match self.lead_m {
             None => self.point_at(along),
             Some(lead) => {
                 let reach = self.progress_m + lead;
                 let nearest = self.nearest_along(position_w, self.progress_m, reach);
                 self.progress_m = self.progress_m.max(nearest).min(along);
+                if self.progress_m > self.advanced.0 + 0.1 {
+                    self.advanced = (self.progress_m, t_s);
+                }
+                let stalled = self.patience_s.is_some_and(|p| t_s - self.advanced.1 > p);
+                let end = self.length_m();
+                if stalled && self.progress_m + lead < end {
+                    // Give up this leg: from here straight to the waypoint after its end.
+                    let leg = self.leg_of(self.progress_m);
+                    let mut next: Vec<Vector3<f64>> = vec![*position_w];
+                    next.extend(self.waypoints.iter().skip(leg + 2));
+                    if next.len() < 2 {
+                        next.push(*position_w);
+                    }
+                    self.waypoints = next;
+                    self.progress_m = 0.0;
+                    self.t_start_s = t_s;
+                    self.advanced = (0.0, t_s);
+                    return self.reference(t_s, position_w);
+                }
                 self.point_at(along.min(self.progress_m + lead))
             }
         }
@@ -306,6 +363,35 @@ mod tests {
         let mut fresh =
             ScriptedOperator::new(vec![Vector3::zeros(), Vector3::x() * 10.0], 1.0).with_lead(5.0);
         assert!((fresh.reference(1.0, &Vector3::zeros()).position_w.x - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn patience_gives_up_a_blocked_leg_for_the_next_waypoint() {
+        let a = Vector3::zeros();
+        let b = Vector3::new(5.0, 0.0, 0.0);
+        let c = Vector3::new(5.0, 5.0, 0.0);
+        let d = Vector3::new(0.0, 5.0, 0.0);
+        let mut op = ScriptedOperator::new(vec![a, b, c, d], 1.0)
+            .with_lead(0.5)
+            .with_patience(2.0);
+        // Blocked at x = 1 (a wall): after 2 s without progress the operator turns to `c`.
+        let stuck = Vector3::new(1.0, 0.0, 0.0);
+        let mut t = 0.0;
+        while t < 3.5 {
+            let x = if t < 1.0 {
+                Vector3::new(t, 0.0, 0.0)
+            } else {
+                stuck
+            };
+            let _ = op.reference(t, &x);
+            t += 0.1;
+        }
+        assert_eq!(op.waypoints(), &[stuck, c, d]);
+        // The reference now leads from the vehicle towards c.
+        let r = op.reference(3.6, &stuck);
+        let towards_c = (c - stuck).normalize();
+        assert!((r.position_w - stuck).dot(&towards_c) > 0.0);
+        assert!((r.position_w - stuck).norm() <= 0.5 + 1e-9);
     }
 
     #[test]

@@ -22,6 +22,13 @@ pub struct ScriptSettings {
     /// The reference leads the vehicle's progress along the path by at most this, m (see
     /// [`ScriptedOperator::with_lead`]); `None`: it runs on at the script's speed.
     pub lead_m: Option<f64>,
+    /// After the two lines, this many more waypoints at random free places of the world
+    /// (at the start's height, at least 1 m from any surface, 3 to 8 m apart); the straight
+    /// lines between them cross obstacles as they may.
+    pub extra_waypoints: usize,
+    /// With a lead: a blocked leg is given up after this long (see
+    /// [`ScriptedOperator::with_patience`]), s.
+    pub patience_s: Option<f64>,
 }
 
 impl Default for ScriptSettings {
@@ -32,6 +39,8 @@ impl Default for ScriptSettings {
             obstacle_range_m: (1.8, 12.0),
             sideways_m: 4.0,
             lead_m: Some(1.0),
+            extra_waypoints: 4,
+            patience_s: Some(3.0),
         }
     }
 }
@@ -39,8 +48,9 @@ impl Default for ScriptSettings {
 /// The waypoints of the paper's scripted teleoperation in `world` from `start`: a line along
 /// the first of 16 headings (rotated by a `seed`-dependent angle, taken in a seeded order)
 /// whose ray meets an obstacle within `obstacle_range_m`, ending `past_obstacle_m` beyond it
-/// (through it), then a line of `sideways_m` at a right angle (into unmapped space). Falls back
-/// to a 6 m line along x when no heading meets an obstacle.
+/// (through it), then a line of `sideways_m` at a right angle (into unmapped space), then
+/// `extra_waypoints` random free points. Falls back to a 6 m line along x when no heading
+/// meets an obstacle.
 #[must_use]
 pub fn through_obstacles_waypoints(
     world: &World,
@@ -65,10 +75,58 @@ pub fn through_obstacles_waypoints(
             let end = start + direction * (hit.toi + settings.past_obstacle_m);
             let sideways = Vector3::new(-direction.y, direction.x, 0.0) * side;
             let last = end + sideways * settings.sideways_m;
-            return vec![start.coords, end.coords, last.coords];
+            let mut waypoints = vec![start.coords, end.coords, last.coords];
+            add_free_waypoints(
+                world,
+                start.z,
+                settings.extra_waypoints,
+                &mut rng,
+                &mut waypoints,
+            );
+            return waypoints;
         }
     }
-    vec![start.coords, start.coords + Vector3::x() * 6.0]
+    let mut waypoints = vec![start.coords, start.coords + Vector3::x() * 6.0];
+    add_free_waypoints(
+        world,
+        start.z,
+        settings.extra_waypoints,
+        &mut rng,
+        &mut waypoints,
+    );
+    waypoints
+}
+
+/// Appends up to `n` random points of the world's free space at height `z` (at least 1 m from
+/// any surface, 3 to 8 m from the previous point).
+fn add_free_waypoints(
+    world: &World,
+    z: f64,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+    waypoints: &mut Vec<Vector3<f64>>,
+) {
+    let Some((lo, hi)) = world.bounds() else {
+        return;
+    };
+    for _ in 0..n {
+        let Some(previous) = waypoints.last().copied() else {
+            return;
+        };
+        let found = (0..500).find_map(|_| {
+            let p = Point3::new(
+                rng.random_range(lo.x..=hi.x),
+                rng.random_range(lo.y..=hi.y),
+                z,
+            );
+            let gap = (p.coords - previous).norm();
+            ((3.0..=8.0).contains(&gap) && world.distance(&p) >= 1.0).then_some(p.coords)
+        });
+        match found {
+            Some(p) => waypoints.push(p),
+            None => return,
+        }
+    }
 }
 
 /// [`through_obstacles_waypoints`] as an operator, and the time it needs, s.
@@ -83,9 +141,10 @@ pub fn through_obstacles(
     let length: f64 = waypoints.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     let duration = length / settings.speed_m_s.max(1e-3);
     let operator = ScriptedOperator::new(waypoints, settings.speed_m_s);
-    let operator = match settings.lead_m {
-        Some(lead) => operator.with_lead(lead),
-        None => operator,
+    let operator = match (settings.lead_m, settings.patience_s) {
+        (Some(lead), Some(patience)) => operator.with_lead(lead).with_patience(patience),
+        (Some(lead), None) => operator.with_lead(lead),
+        _ => operator,
     };
     (operator, duration)
 }
@@ -109,7 +168,13 @@ mod tests {
                     seed,
                     &ScriptSettings::default(),
                 );
-                assert_eq!(w.len(), 3, "{name} seed {seed}: no obstacle found");
+                assert!(w.len() >= 3, "{name} seed {seed}: no obstacle found");
+                // The random waypoints are in free space, 3 to 8 m apart.
+                for pair in w[2..].windows(2) {
+                    let gap = (pair[1] - pair[0]).norm();
+                    assert!((3.0..=8.0).contains(&gap), "{name}: {gap}");
+                    assert!(world.distance(&Point3::from(pair[1])) >= 1.0);
+                }
                 // Some point on the first line is inside an obstacle (distance ~ 0).
                 let inside = (0..=200).any(|i| {
                     let p = w[0] + (w[1] - w[0]) * (f64::from(i) / 200.0);

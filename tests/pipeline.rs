@@ -1,0 +1,143 @@
+//! The whole pipeline, closed loop, in the depot: the paper's scripted operator flies straight
+//! through an obstacle and on into unmapped space; the depth camera builds the map, the TESDF
+//! follows, the filter certifies every reference. Ground truth decides what happened.
+
+// Test code: a panic is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
+
+use nalgebra::Vector3;
+use sim_sensors::{World, worlds};
+use teleop_safety::scenario::{ScriptSettings, through_obstacles};
+use teleop_safety::{
+    Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, Operator,
+    PerceptionSettings, ScriptedOperator, StateEstimator,
+};
+
+/// A 160 x 120 depth camera at 10 Hz keeps the debug-mode test fast.
+fn perception_settings() -> PerceptionSettings {
+    let base = PerceptionSettings::default();
+    PerceptionSettings {
+        camera: base.camera.scaled(0.25),
+        depth_rate_hz: 10.0,
+        ..base
+    }
+}
+
+fn settings(filtered: bool) -> FlightSettings {
+    FlightSettings {
+        filter: if filtered {
+            FlightSettings::default().filter
+        } else {
+            None
+        },
+        start_w: worlds::START_POINT.coords,
+        ..FlightSettings::default()
+    }
+}
+
+fn fly(
+    world: &World,
+    operator: &mut dyn Operator,
+    estimator: &mut dyn StateEstimator,
+    filtered: bool,
+    duration_s: f64,
+) -> FlightReport {
+    let start = worlds::START_POINT.coords;
+    let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
+    let mut flight = Flight::new(world, settings(filtered)).unwrap();
+    flight
+        .run_with(operator, &mut perception, estimator, duration_s)
+        .unwrap()
+}
+
+#[test]
+fn the_filter_keeps_the_depot_flight_collision_free_and_without_it_the_vehicle_crashes() {
+    let world = worlds::depot();
+    let script = ScriptSettings::default();
+    let (mut operator, _) = through_obstacles(&world, &worlds::START_POINT, 1, &script);
+    let with = fly(
+        &world,
+        &mut operator,
+        &mut GroundTruthState::new(),
+        true,
+        20.0,
+    );
+    let s = &with.summary;
+    println!("filtered: {s:?}");
+    assert_eq!(s.collision_steps, 0, "{s:?}");
+    assert!(s.min_clearance_bound_m >= 0.0, "{s:?}");
+    assert!(
+        s.unsafe_teleop_ticks > 0,
+        "the script must be unsafe: {s:?}"
+    );
+    assert!(s.distance_m > 2.0, "the vehicle must get somewhere: {s:?}");
+    // The certified references are safe by the map: h − d ≥ 0 at every certified tick.
+    assert!(s.h_min_m >= 0.0, "{s:?}");
+
+    let (mut operator, _) = through_obstacles(&world, &worlds::START_POINT, 1, &script);
+    let without = fly(
+        &world,
+        &mut operator,
+        &mut GroundTruthState::new(),
+        false,
+        20.0,
+    );
+    let s = &without.summary;
+    println!("raw: {s:?}");
+    assert!(s.collision_steps > 0, "{s:?}");
+    assert!(s.unsafe_teleop_ticks > 0, "{s:?}");
+    assert!(s.h_min_m < 0.0, "{s:?}");
+}
+
+#[test]
+fn in_known_free_space_the_reference_is_untouched() {
+    // Small moves inside the free start region: nothing to correct.
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let mut operator = ScriptedOperator::new(
+        vec![
+            start,
+            start + Vector3::new(0.3, 0.2, 0.1),
+            start + Vector3::new(-0.2, 0.3, 0.0),
+            start,
+        ],
+        0.3,
+    );
+    let report = fly(
+        &world,
+        &mut operator,
+        &mut GroundTruthState::new(),
+        true,
+        6.0,
+    );
+    for tick in &report.ticks {
+        assert_eq!(tick.applied_w, tick.teleop_w, "at {} s", tick.t_s);
+    }
+    assert_eq!(report.summary.fail_safe_ticks, 0);
+    assert_eq!(report.summary.collision_steps, 0);
+}
+
+#[test]
+fn without_a_state_estimate_the_vehicle_is_held() {
+    // An estimator that never has a state: every tick is a fail-safe, and the vehicle stays.
+    struct Blind;
+    impl StateEstimator for Blind {
+        fn estimate(&self, _t_s: f64) -> Option<teleop_safety::StateEstimate> {
+            None
+        }
+        fn health(&self) -> teleop_safety::EstimatorHealth {
+            teleop_safety::EstimatorHealth::Untrusted("blind".into())
+        }
+    }
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let mut operator = ScriptedOperator::new(vec![start, start + Vector3::x() * 3.0], 1.0);
+    let report = fly(&world, &mut operator, &mut Blind, true, 3.0);
+    assert_eq!(report.summary.fail_safe_ticks, report.ticks.len());
+    assert_eq!(
+        report.summary.fail_safe.estimator_untrusted,
+        report.ticks.len()
+    );
+    let end = report.ticks.last().unwrap().position_w;
+    assert!((end - start).norm() < 0.05, "moved to {end:?}");
+}
