@@ -1,263 +1,461 @@
-//! Exact separable squared Euclidean distance transform (Felzenszwalb & Huttenlocher, "Distance
-//! Transforms of Sampled Functions", 2012) over a box of voxels, truncated.
+//! Exact, truncated, separable squared Euclidean distance transform over a box of voxels.
 //!
-//! For every voxel of a box we compute the squared distance, in voxel units, from its centre to
-//! the nearest centre of a voxel of the *opposite* class (free vs. not free). Two transforms run
-//! side by side: `to_unsafe` (features: non-free voxels) and `to_free` (features: free voxels).
+//! For every voxel of a *target* sub-box we compute the squared distance, in voxel units, from
+//! its centre to the nearest centre of a voxel of the *opposite* class (free vs. not free). Two
+//! transforms run side by side: `a` (features: non-free voxels, read at free voxels) and `b`
+//! (features: free voxels, read at non-free voxels).
 //!
-//! Pass 1 runs along x (a two-sweep 1-D distance on the binary image), passes 2 and 3 along y
-//! and z are the lower envelope of parabolas. Only squared distances up to `cap2` matter (the
-//! truncation); larger values are set to infinity, which is exact because the later passes only
-//! add non-negative terms. Passes 2 and 3 are only run on the lines that reach the target
-//! sub-box, which is where the output is read.
+//! The squared distance is separable, `min over sites of dx^2 + dy^2 + dz^2 =
+//! min_dz [dz^2 + min_dy [dy^2 + min_dx dx^2]]`, so three 1-D passes (along x, y, z) give it
+//! exactly. Only values up to `cap2` matter (the truncation), so only offsets
+//! `|d| <= r = floor(sqrt(cap2))` can contribute: each pass is the windowed minimum
+//! `out[q] = min_{|d| <= r} in[q + d] + d^2`, in small saturating integers (`u8` when
+//! `cap2 < 255`, which covers `h_b / s` up to 15, else `i16`), where a saturated value simply
+//! means "beyond the truncation". This is the lower envelope of parabolas of Felzenszwalb &
+//! Huttenlocher ("Distance Transforms of Sampled Functions", 2012) restricted to the window,
+//! hence equal to it at every value that is not truncated, and it vectorises: passes 2 and 3
+//! combine whole rows along x.
+//!
+//! Rows that are uniform (all one value: deep free space, deep unknown space) are flagged, and
+//! the next pass skips a flagged row that is beyond the truncation and adds a constant for any
+//! other flagged row, so the cost concentrates near the boundary of the free set.
+//!
+//! Each pass only computes what the next one reads: pass 1 the x of the target on every line,
+//! pass 2 the x and y of the target on every z, pass 3 the target.
 
-/// A squared distance beyond the truncation (or no feature at all).
-pub(crate) const FAR: f32 = f32::INFINITY;
+use std::ops::Range;
 
-/// Scratch buffers, kept between regions so that updates do not allocate in steady state.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct EdtScratch {
-    /// Region classes, `true` = free; index `x + nx (y + ny z)`.
-    pub(crate) free: Vec<bool>,
-    /// Squared distance to the nearest non-free voxel centre.
-    pub(crate) to_unsafe: Vec<f32>,
-    /// Squared distance to the nearest free voxel centre.
-    pub(crate) to_free: Vec<f32>,
-    line_a: Vec<f32>,
-    line_b: Vec<f32>,
-    out_a: Vec<f32>,
-    out_b: Vec<f32>,
-    env_v: Vec<usize>,
-    env_z: Vec<f64>,
+/// An integer lane of the transform: a squared distance, saturating at `FAR`.
+pub(crate) trait Lane:
+    Copy + Ord + Default + Send + Sync + std::fmt::Debug + 'static
+{
+    /// "Beyond the truncation" (and the saturation value).
+    const FAR: Self;
+    /// Zero.
+    const ZERO: Self;
+    /// `a + b`, saturating.
+    fn sat_add(self, other: Self) -> Self;
+    /// From a small non-negative integer (at most `cap2`, which fits).
+    fn from_u32(v: u32) -> Self;
+    /// As an index (non-negative).
+    fn index(self) -> usize;
+}
+
+impl Lane for u8 {
+    const FAR: Self = u8::MAX;
+    const ZERO: Self = 0;
+    #[inline(always)]
+    fn sat_add(self, other: Self) -> Self {
+        self.saturating_add(other)
+    }
+    #[inline(always)]
+    fn from_u32(v: u32) -> Self {
+        v.min(u32::from(u8::MAX)) as u8
+    }
+    #[inline(always)]
+    fn index(self) -> usize {
+        usize::from(self)
+    }
+}
+
+impl Lane for i16 {
+    const FAR: Self = i16::MAX;
+    const ZERO: Self = 0;
+    #[inline(always)]
+    fn sat_add(self, other: Self) -> Self {
+        self.saturating_add(other)
+    }
+    #[inline(always)]
+    fn from_u32(v: u32) -> Self {
+        v.min(i16::MAX as u32) as i16
+    }
+    #[inline(always)]
+    fn index(self) -> usize {
+        self.max(0) as usize
+    }
 }
 
 /// Half-open index ranges of the target sub-box inside the region, per axis.
-pub(crate) type Ranges = [std::ops::Range<usize>; 3];
+pub(crate) type Ranges = [Range<usize>; 3];
 
-impl EdtScratch {
-    /// Resizes the class buffer for a region of `dims` voxels (contents unspecified).
-    pub(crate) fn prepare(&mut self, dims: [usize; 3]) {
-        let n = dims[0] * dims[1] * dims[2];
+/// Scratch buffers of one region, kept between regions so that updates do not allocate in
+/// steady state.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Edt<L: Lane> {
+    /// Region classes, 1 = free, 0 = not; index `x + nx (y + ny z)`.
+    pub(crate) free: Vec<u8>,
+    /// Pass-1 output (x of the target, every y and z), index `x' + w (y + ny z)`.
+    p1: [Vec<L>; 2],
+    /// Pass-2 output (x and y of the target, every z), index `x' + w (y' + ty z)`.
+    p2: [Vec<L>; 2],
+    /// Pass-3 output (the target), index `x' + w (y' + ty z')`.
+    p3: [Vec<L>; 2],
+    /// Per row of `p1` / `p2`: `Some(v)` when every entry of the row is `v`.
+    u1: [Vec<Option<L>>; 2],
+    u2: [Vec<Option<L>>; 2],
+    /// Feature rows of pass 1.
+    feat: [Vec<L>; 2],
+    /// `sq[d] = d^2` for `d` in `0 ..= r`.
+    sq: Vec<L>,
+    dims: [usize; 3],
+    target: [Range<usize>; 3],
+}
+
+impl<L: Lane> Edt<L> {
+    /// Prepares a region of `dims` voxels with the target sub-box `target`: the class buffer
+    /// is reset to "not free" (unobserved), the rest sized.
+    pub(crate) fn prepare(&mut self, dims: [usize; 3], target: &Ranges) {
+        let [nx, ny, nz] = dims;
+        let n = nx * ny * nz;
         self.free.clear();
-        self.free.resize(n, false);
-        self.to_unsafe.clear();
-        self.to_unsafe.resize(n, FAR);
-        self.to_free.clear();
-        self.to_free.resize(n, FAR);
-        let longest = dims[0].max(dims[1]).max(dims[2]);
-        for buf in [
-            &mut self.line_a,
-            &mut self.line_b,
-            &mut self.out_a,
-            &mut self.out_b,
-        ] {
-            buf.clear();
-            buf.resize(longest, FAR);
+        self.free.resize(n, 0);
+        let w = target[0].len();
+        let ty = target[1].len();
+        let tz = target[2].len();
+        for t in 0..2 {
+            self.p1[t].resize(w * ny * nz, L::FAR);
+            self.p2[t].resize(w * ty * nz, L::FAR);
+            self.p3[t].resize(w * ty * tz, L::FAR);
+            self.u1[t].resize(ny * nz, None);
+            self.u2[t].resize(ty * nz, None);
+            self.feat[t].resize(nx, L::FAR);
         }
-        self.env_v.clear();
-        self.env_v.resize(longest + 1, 0);
-        self.env_z.clear();
-        self.env_z.resize(longest + 1, 0.0);
+        self.dims = dims;
+        self.target = target.clone();
     }
 
-    /// Runs the three passes on the region of `dims` voxels whose classes are in `free`;
-    /// afterwards `to_unsafe` / `to_free` hold exact squared distances (voxel units) up to
-    /// `cap2`, and [`FAR`] beyond, at every voxel of `target`.
-    pub(crate) fn transform(&mut self, dims: [usize; 3], target: &Ranges, cap2: f32) {
-        let [nx, ny, nz] = dims;
-        let cap = cap2.sqrt();
-        // Pass 1, along x, on every line of the region.
+    /// Runs the three passes; afterwards [`Edt::d2`] gives, at every target voxel, the exact
+    /// squared distance (voxel units) to the nearest voxel of the other class when it is at
+    /// most `cap2`, and a value above `cap2` otherwise. The margin of the region around the
+    /// target must be at least `r = floor(sqrt(cap2))` voxels on every side.
+    pub(crate) fn transform(&mut self, cap2: u32) {
+        let r = (f64::from(cap2).sqrt().floor() as usize).max(1);
+        self.sq.clear();
+        self.sq.extend((0..=r).map(|d| L::from_u32((d * d) as u32)));
+        let cap = L::from_u32(cap2);
+        self.pass_x(r);
+        self.pass_y(r, cap);
+        self.pass_z(r);
+    }
+
+    /// The squared distance at target voxel `(x, y, z)` (target-relative) for a free
+    /// (`to_unsafe`) or non-free voxel, and that voxel's class.
+    #[cfg(test)]
+    fn d2(&self, x: usize, y: usize, z: usize) -> (bool, L) {
+        let (free, a, b) = self.target_row(y, z);
+        let f = free[x] != 0;
+        (f, if f { a[x] } else { b[x] })
+    }
+
+    /// Row `(y, z)` of the target (target-relative), over the x of the target: the classes,
+    /// the squared distances to the nearest non-free voxel and to the nearest free voxel.
+    #[inline]
+    pub(crate) fn target_row(&self, y: usize, z: usize) -> (&[u8], &[L], &[L]) {
+        let [nx, ny, _] = self.dims;
+        let w = self.target[0].len();
+        let ty = self.target[1].len();
+        let gy = self.target[1].start + y;
+        let gz = self.target[2].start + z;
+        let f = self.target[0].start + nx * (gy + ny * gz);
+        let i = w * (y + ty * z);
+        (
+            &self.free[f..f + w],
+            &self.p3[0][i..i + w],
+            &self.p3[1][i..i + w],
+        )
+    }
+
+    /// Pass 1, along x: distance to the nearest feature of the line, squared.
+    fn pass_x(&mut self, r: usize) {
+        let [nx, ny, nz] = self.dims;
+        let tx = self.target[0].clone();
+        let w = tx.len();
+        let span = tx.start - r..tx.end + r;
         for z in 0..nz {
             for y in 0..ny {
-                let base = nx * (y + ny * z);
-                pass_x(
-                    &self.free[base..base + nx],
-                    &mut self.to_unsafe[base..base + nx],
-                    &mut self.to_free[base..base + nx],
-                    cap,
-                );
-            }
-        }
-        // Pass 2, along y, for the x of the target and every z.
-        for z in 0..nz {
-            for x in target[0].clone() {
-                let base = x + nx * ny * z;
-                self.envelope_line(base, nx, ny, cap2);
-            }
-        }
-        // Pass 3, along z, for the x and y of the target.
-        for y in target[1].clone() {
-            for x in target[0].clone() {
-                let base = x + nx * y;
-                self.envelope_line(base, nx * ny, nz, cap2);
-            }
-        }
-    }
-
-    /// The lower-envelope pass on one strided line of both transforms.
-    fn envelope_line(&mut self, base: usize, stride: usize, len: usize, cap2: f32) {
-        let mut any_a = false;
-        let mut any_b = false;
-        for i in 0..len {
-            let a = self.to_unsafe[base + i * stride];
-            let b = self.to_free[base + i * stride];
-            any_a |= a < FAR;
-            any_b |= b < FAR;
-            self.line_a[i] = a;
-            self.line_b[i] = b;
-        }
-        if any_a {
-            lower_envelope(
-                &self.line_a[..len],
-                &mut self.out_a[..len],
-                &mut self.env_v,
-                &mut self.env_z,
-                cap2,
-            );
-            for i in 0..len {
-                self.to_unsafe[base + i * stride] = self.out_a[i];
-            }
-        }
-        if any_b {
-            lower_envelope(
-                &self.line_b[..len],
-                &mut self.out_b[..len],
-                &mut self.env_v,
-                &mut self.env_z,
-                cap2,
-            );
-            for i in 0..len {
-                self.to_free[base + i * stride] = self.out_b[i];
-            }
-        }
-    }
-}
-
-/// 1-D distance along x to the nearest non-free (`to_unsafe`) and free (`to_free`) voxel of the
-/// line, squared; [`FAR`] beyond `cap` voxels.
-fn pass_x(free: &[bool], to_unsafe: &mut [f32], to_free: &mut [f32], cap: f32) {
-    let n = free.len();
-    // A distance no real one reaches: larger than the line.
-    let none = n as f32 + cap + 1.0;
-    let (mut last_unsafe, mut last_free) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
-    for (i, &is_free) in free.iter().enumerate() {
-        let x = i as f32;
-        if is_free {
-            last_free = x;
-        } else {
-            last_unsafe = x;
-        }
-        to_unsafe[i] = (x - last_unsafe).min(none);
-        to_free[i] = (x - last_free).min(none);
-    }
-    let (mut next_unsafe, mut next_free) = (f32::INFINITY, f32::INFINITY);
-    for i in (0..n).rev() {
-        let x = i as f32;
-        if free[i] {
-            next_free = x;
-        } else {
-            next_unsafe = x;
-        }
-        let du = to_unsafe[i].min(next_unsafe - x);
-        let df = to_free[i].min(next_free - x);
-        to_unsafe[i] = if du <= cap { du * du } else { FAR };
-        to_free[i] = if df <= cap { df * df } else { FAR };
-    }
-}
-
-/// `out[q] = min_p (q - p)^2 + f[p]` over the finite `f[p]`, exactly (integer inputs), with
-/// results above `cap2` set to [`FAR`].
-///
-/// Intersections of parabolas are computed in `f64`: two distinct intersections differ by at
-/// least `1 / (4 n^2)`, far above the rounding error, so the envelope is exact at integers.
-fn lower_envelope(f: &[f32], out: &mut [f32], v: &mut [usize], z: &mut [f64], cap2: f32) {
-    let n = f.len();
-    let mut k: usize = 0;
-    let mut empty = true;
-    for q in 0..n {
-        let fq = f[q];
-        if fq == FAR {
-            continue;
-        }
-        if empty {
-            empty = false;
-            k = 0;
-            v[0] = q;
-            z[0] = f64::NEG_INFINITY;
-            z[1] = f64::INFINITY;
-            continue;
-        }
-        let qf = q as f64;
-        let gq = f64::from(fq) + qf * qf;
-        loop {
-            let p = v[k];
-            let pf = p as f64;
-            let s = (gq - (f64::from(f[p]) + pf * pf)) / (2.0 * (qf - pf));
-            if s <= z[k] {
-                if k == 0 {
-                    // The new parabola is below the whole envelope.
-                    v[0] = q;
-                    z[0] = f64::NEG_INFINITY;
-                    z[1] = f64::INFINITY;
-                    break;
+                let line = y + ny * z;
+                let row = &self.free[nx * line..nx * line + nx];
+                let out = w * line..w * line + w;
+                let first = row[span.start] != 0;
+                if !row[span.clone()].contains(&u8::from(!first)) {
+                    // Nothing of the other class within reach.
+                    let (a, b) = if first {
+                        (L::FAR, L::ZERO)
+                    } else {
+                        (L::ZERO, L::FAR)
+                    };
+                    self.p1[0][out.clone()].fill(a);
+                    self.p1[1][out].fill(b);
+                    self.u1[0][line] = Some(a);
+                    self.u1[1][line] = Some(b);
+                    continue;
                 }
-                k -= 1;
-            } else {
-                k += 1;
-                v[k] = q;
-                z[k] = s;
-                z[k + 1] = f64::INFINITY;
-                break;
+                let [fa, fb] = &mut self.feat;
+                for ((a, b), &f) in fa[span.clone()]
+                    .iter_mut()
+                    .zip(fb[span.clone()].iter_mut())
+                    .zip(&row[span.clone()])
+                {
+                    (*a, *b) = if f != 0 {
+                        (L::FAR, L::ZERO)
+                    } else {
+                        (L::ZERO, L::FAR)
+                    };
+                }
+                for t in 0..2 {
+                    let src = &self.feat[t][span.clone()];
+                    let dst = &mut self.p1[t][out.clone()];
+                    window_min(src, dst, &self.sq, r);
+                    self.u1[t][line] = uniform(dst);
+                }
             }
         }
     }
-    if empty {
-        out.fill(FAR);
-        return;
-    }
-    let mut j = 0;
-    for (q, o) in out.iter_mut().enumerate() {
-        let qf = q as f64;
-        while z[j + 1] < qf {
-            j += 1;
+
+    /// Pass 2, along y, for the x and y of the target.
+    fn pass_y(&mut self, r: usize, cap: L) {
+        let [_, ny, nz] = self.dims;
+        let w = self.target[0].len();
+        let ty_range = self.target[1].clone();
+        let ty = ty_range.len();
+        for t in 0..2 {
+            let (src, flags) = (&self.p1[t], &self.u1[t]);
+            let (dst_all, out_flags) = (&mut self.p2[t], &mut self.u2[t]);
+            for z in 0..nz {
+                for (yo, y) in ty_range.clone().enumerate() {
+                    let line = yo + ty * z;
+                    let dst = &mut dst_all[w * line..w * line + w];
+                    let at = |d: isize| (y as isize + d) as usize + ny * z;
+                    out_flags[line] = combine(src, flags, w, at, r, dst, &self.sq, Some(cap));
+                }
+            }
         }
-        let p = v[j];
-        let d = q.abs_diff(p) as f32;
-        let value = d * d + f[p];
-        *o = if value <= cap2 { value } else { FAR };
     }
+
+    /// Pass 3, along z, for the target.
+    fn pass_z(&mut self, r: usize) {
+        let [nx, ny, _] = self.dims;
+        let w = self.target[0].len();
+        let ty = self.target[1].len();
+        let tz_range = self.target[2].clone();
+        for t in 0..2 {
+            let (src, flags) = (&self.p2[t], &self.u2[t]);
+            let dst_all = &mut self.p3[t];
+            for (zo, z) in tz_range.clone().enumerate() {
+                for yo in 0..ty {
+                    // Transform 0 is read at free voxels only, 1 at the others.
+                    let f = self.target[0].start + nx * (self.target[1].start + yo + ny * z);
+                    let classes = &self.free[f..f + w];
+                    if !classes.contains(&u8::from(t == 0)) {
+                        continue;
+                    }
+                    let line = yo + ty * zo;
+                    let dst = &mut dst_all[w * line..w * line + w];
+                    let at = |d: isize| yo + ty * (z as isize + d) as usize;
+                    combine(src, flags, w, at, r, dst, &self.sq, None);
+                }
+            }
+        }
+    }
+}
+
+/// `dst[i] = min_{|d| <= r} src[i + r + d] + d^2` (`src` is `dst` plus `r` on each side).
+#[inline]
+fn window_min<L: Lane>(src: &[L], dst: &mut [L], sq: &[L], r: usize) {
+    let n = dst.len();
+    dst.copy_from_slice(&src[r..r + n]);
+    for d in 1..=r {
+        let k = sq[d];
+        let lo = &src[r - d..r - d + n];
+        let hi = &src[r + d..r + d + n];
+        for ((o, &a), &b) in dst.iter_mut().zip(lo).zip(hi) {
+            *o = (*o).min(a.sat_add(k)).min(b.sat_add(k));
+        }
+    }
+}
+
+/// `dst = min_{|d| <= r} row(d) + d^2`, where row `d` is line `line(d)` of `src` (rows of
+/// `w`), skipping rows flagged beyond the truncation and adding constants for the other
+/// flagged rows; then values above `cap` (if given) are set to `FAR`. Returns the uniform
+/// flag of `dst`.
+#[inline]
+#[allow(clippy::too_many_arguments)] // one inner loop, its operands spelled out
+fn combine<L: Lane>(
+    src: &[L],
+    flags: &[Option<L>],
+    w: usize,
+    line: impl Fn(isize) -> usize,
+    r: usize,
+    dst: &mut [L],
+    sq: &[L],
+    cap: Option<L>,
+) -> Option<L> {
+    let row = |l: usize| &src[w * l..w * l + w];
+    // The smallest constant from the flagged rows; `started` once `dst` holds a row.
+    let mut constant = L::FAR;
+    let mut started = false;
+    let l0 = line(0);
+    match flags[l0] {
+        Some(v) => constant = v,
+        None => {
+            dst.copy_from_slice(row(l0));
+            started = true;
+        }
+    }
+    for (d, &k) in sq.iter().enumerate().take(r + 1).skip(1) {
+        let (lm, lp) = (line(-(d as isize)), line(d as isize));
+        match (flags[lm], flags[lp]) {
+            (Some(u), Some(v)) => constant = constant.min(u.min(v).sat_add(k)),
+            (Some(u), None) | (None, Some(u)) => {
+                constant = constant.min(u.sat_add(k));
+                let other = row(if flags[lm].is_none() { lm } else { lp });
+                if started {
+                    for (o, &a) in dst.iter_mut().zip(other) {
+                        *o = (*o).min(a.sat_add(k));
+                    }
+                } else {
+                    for (o, &a) in dst.iter_mut().zip(other) {
+                        *o = a.sat_add(k);
+                    }
+                    started = true;
+                }
+            }
+            (None, None) => {
+                let (a, b) = (row(lm), row(lp));
+                if started {
+                    for ((o, &a), &b) in dst.iter_mut().zip(a).zip(b) {
+                        *o = (*o).min(a.min(b).sat_add(k));
+                    }
+                } else {
+                    for ((o, &a), &b) in dst.iter_mut().zip(a).zip(b) {
+                        *o = a.min(b).sat_add(k);
+                    }
+                    started = true;
+                }
+            }
+        }
+    }
+    let constant = match cap {
+        Some(c) if constant > c => L::FAR,
+        _ => constant,
+    };
+    if !started {
+        dst.fill(constant);
+        return Some(constant);
+    }
+    match cap {
+        Some(c) => {
+            for o in dst.iter_mut() {
+                let v = (*o).min(constant);
+                *o = if v > c { L::FAR } else { v };
+            }
+        }
+        None => {
+            for o in dst.iter_mut() {
+                *o = (*o).min(constant);
+            }
+        }
+    }
+    uniform(dst)
+}
+
+/// `Some(v)` when every entry is `v`.
+#[inline]
+fn uniform<L: Lane>(row: &[L]) -> Option<L> {
+    let first = *row.first()?;
+    let (lo, hi) = row
+        .iter()
+        .fold((first, first), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    (lo == hi).then_some(first)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn envelope_matches_brute_force_on_a_line() {
-        let f = [FAR, 4.0, FAR, FAR, 0.0, 9.0, FAR, 1.0, FAR, FAR, FAR];
-        let mut out = [0.0f32; 11];
-        let mut v = [0usize; 12];
-        let mut z = [0.0f64; 12];
-        lower_envelope(&f, &mut out, &mut v, &mut z, 1e9);
-        for (q, got) in out.iter().enumerate() {
-            let brute = (0..f.len())
-                .filter(|&p| f[p] < FAR)
-                .map(|p| ((q as f32) - (p as f32)).powi(2) + f[p])
-                .fold(FAR, f32::min);
-            assert_eq!(got.to_bits(), brute.to_bits(), "q = {q}");
+    /// Brute force over a small region: nearest opposite-class voxel, squared.
+    fn brute(free: &[u8], dims: [usize; 3], p: [usize; 3]) -> u32 {
+        let [nx, ny, nz] = dims;
+        let me = free[p[0] + nx * (p[1] + ny * p[2])];
+        let mut best = u32::MAX;
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    if free[x + nx * (y + ny * z)] != me {
+                        let d2 = [x.abs_diff(p[0]), y.abs_diff(p[1]), z.abs_diff(p[2])]
+                            .iter()
+                            .map(|d| (d * d) as u32)
+                            .sum();
+                        best = best.min(d2);
+                    }
+                }
+            }
         }
-        lower_envelope(&[FAR; 11], &mut out, &mut v, &mut z, 1e9);
-        assert!(out.iter().all(|&o| o == FAR));
+        best
+    }
+
+    fn check<L: Lane>(cap2: u32, margin: usize, seed: u64) {
+        let dims = [margin * 2 + 7, margin * 2 + 5, margin * 2 + 6];
+        let target: Ranges = [0, 1, 2].map(|k| margin..dims[k] - margin);
+        let mut edt = Edt::<L>::default();
+        edt.prepare(dims, &target);
+        // A deterministic pattern: a few boxes of free space and scattered voxels.
+        let mut state = seed;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let [nx, ny, nz] = dims;
+        for _ in 0..4 {
+            let lo = [next() % nx, next() % ny, next() % nz];
+            let size = [next() % 9, next() % 9, next() % 9];
+            for z in lo[2]..(lo[2] + size[2]).min(nz) {
+                for y in lo[1]..(lo[1] + size[1]).min(ny) {
+                    for x in lo[0]..(lo[0] + size[0]).min(nx) {
+                        edt.free[x + nx * (y + ny * z)] = 1;
+                    }
+                }
+            }
+        }
+        for _ in 0..20 {
+            let i = next() % edt.free.len();
+            edt.free[i] ^= 1;
+        }
+        let free = edt.free.clone();
+        edt.transform(cap2);
+        for z in 0..target[2].len() {
+            for y in 0..target[1].len() {
+                for x in 0..target[0].len() {
+                    let p = [x + margin, y + margin, z + margin];
+                    let want = brute(&free, dims, p);
+                    let (is_free, got) = edt.d2(x, y, z);
+                    assert_eq!(is_free, free[p[0] + nx * (p[1] + ny * p[2])] != 0);
+                    if want <= cap2 {
+                        assert_eq!(got.index() as u32, want, "{p:?} seed {seed}");
+                    } else {
+                        assert!((got.index() as u32) > cap2, "{p:?} seed {seed}: {got:?}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
-    fn pass_x_caps_far_distances() {
-        let free = [true, true, true, true, false, true];
-        let mut a = [0.0; 6];
-        let mut b = [0.0; 6];
-        pass_x(&free, &mut a, &mut b, 2.5);
-        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&a), bits(&[FAR, FAR, 4.0, 1.0, 0.0, 1.0]));
-        assert_eq!(bits(&b), bits(&[0.0, 0.0, 0.0, 0.0, 1.0, 0.0]));
+    fn matches_brute_force_in_both_lane_widths() {
+        for seed in 0..6 {
+            check::<u8>(12, 4, seed);
+            check::<i16>(12, 4, seed);
+            check::<u8>(30, 6, seed);
+            check::<i16>(300, 18, seed);
+        }
+    }
+
+    #[test]
+    fn uniform_detects_constant_rows() {
+        assert_eq!(uniform(&[3u8, 3, 3]), Some(3));
+        assert_eq!(uniform(&[3u8, 4, 3]), None);
+        assert_eq!(uniform::<u8>(&[]), None);
     }
 }

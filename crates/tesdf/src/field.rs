@@ -1,8 +1,9 @@
 //! The field: settings, storage per block, full and incremental update.
 
 use occmap_octree::{BLOCK_EDGE, BLOCK_VOXELS, BlockIndex, Occupancy, OccupancySource, VoxelIndex};
+use rayon::prelude::*;
 
-use crate::edt::{EdtScratch, FAR, Ranges};
+use crate::edt::{Edt, Lane, Ranges};
 use crate::error::TesdfError;
 use crate::hash::{Key, KeyMap, KeySet};
 
@@ -24,11 +25,17 @@ pub struct TesdfSettings {
     /// The truncation bound `h_b` of eq. (2), metres: `|h| <= h_b`. Default 0.5 m (the paper).
     /// Must be finite and at least one voxel.
     pub truncation_m: f64,
+    /// Recompute independent chunks on the rayon pool. The result is the same either way
+    /// (exact); default `true`.
+    pub parallel: bool,
 }
 
 impl Default for TesdfSettings {
     fn default() -> Self {
-        Self { truncation_m: 0.5 }
+        Self {
+            truncation_m: 0.5,
+            parallel: true,
+        }
     }
 }
 
@@ -49,10 +56,12 @@ impl TesdfSettings {
 pub struct UpdateStats {
     /// Blocks the source reported as changed since the last update.
     pub reported_blocks: usize,
-    /// Of those, the blocks whose voxel classes actually changed (log-odds changes that keep
-    /// every class leave the field as it is).
+    /// Of those, the blocks where a voxel changed between free and not free (log-odds
+    /// changes that keep every class, and changes between occupied and unknown, leave the
+    /// field as it is).
     pub class_changed_blocks: usize,
-    /// Blocks whose field was recomputed (the changed ones and all within `h_b` of them).
+    /// Blocks whose field was recomputed: those with a sample within `h_b + s/2` (the
+    /// dependency radius, rounded up) of a voxel that changed class.
     pub recomputed_blocks: usize,
     /// Distance-transform regions (chunks of up to `8^3` blocks plus the margin) processed.
     pub regions: usize,
@@ -87,12 +96,13 @@ pub struct Tesdf {
     settings: TesdfSettings,
     /// Voxel size of the source the field was built from; `None` before the first update.
     voxel_size_m: Option<f64>,
-    /// Classes of every observed block, mirrored from the source at each update.
-    classes: KeyMap<Box<[Occupancy; BLOCK_VOXELS]>>,
+    /// Free-ness of every observed block's voxels, mirrored from the source at each update.
+    classes: KeyMap<Box<FreeMask>>,
     /// Samples of every block whose `9^3` samples are not all `-h_b`.
     pub(crate) blocks: KeyMap<Box<[f32; APRON_SAMPLES]>>,
     last_revision: Option<u64>,
-    scratch: EdtScratch,
+    scratch: Scratch,
+    output: RegionOutput,
     /// `1 / s`, or 0 before the first update.
     pub(crate) inv_voxel: f64,
     /// `-h_b` as stored.
@@ -109,7 +119,8 @@ impl Tesdf {
             classes: KeyMap::default(),
             blocks: KeyMap::default(),
             last_revision: None,
-            scratch: EdtScratch::default(),
+            scratch: Scratch::default(),
+            output: RegionOutput::default(),
             inv_voxel: 0.0,
             outside: -(settings.truncation_m as f32),
         })
@@ -203,48 +214,53 @@ impl Tesdf {
         reported.sort_unstable();
         reported.dedup();
 
-        // Mirror the classes; keep the blocks whose classes changed.
-        let mut class_changed = Vec::new();
+        // Mirror the classes (free or not); keep the blocks where one changed, with the box
+        // of the voxels that changed.
+        let mut class_changed: Vec<(BlockIndex, [usize; 3], [usize; 3])> = Vec::new();
         let mut states = [Occupancy::Unknown; BLOCK_VOXELS];
+        let mut mask: FreeMask = [0; BLOCK_VOXELS];
+        const UNOBSERVED: FreeMask = [0; BLOCK_VOXELS];
         for &b in &reported {
             let observed = source.block_occupancy(b, &mut states);
             let key = Key(b);
             if observed {
-                match self.classes.get_mut(&key) {
-                    Some(old) if **old == states => {}
-                    Some(old) => {
-                        **old = states;
-                        class_changed.push(b);
-                    }
-                    None => {
-                        self.classes.insert(key, Box::new(states));
-                        class_changed.push(b);
+                for (m, s) in mask.iter_mut().zip(&states) {
+                    *m = u8::from(*s == Occupancy::Free);
+                }
+                let old = self.classes.get(&key).map_or(&UNOBSERVED, |m| &**m);
+                if let Some((lo, hi)) = changed_box(old, &mask) {
+                    class_changed.push((b, lo, hi));
+                }
+                if mask == UNOBSERVED {
+                    // Nothing free: the same as unobserved for the field.
+                    self.classes.remove(&key);
+                } else {
+                    match self.classes.get_mut(&key) {
+                        Some(old) => **old = mask,
+                        None => {
+                            self.classes.insert(key, Box::new(mask));
+                        }
                     }
                 }
-            } else if self.classes.remove(&key).is_some() {
-                class_changed.push(b);
+            } else if let Some(old) = self.classes.remove(&key)
+                && let Some((lo, hi)) = changed_box(&old, &UNOBSERVED)
+            {
+                class_changed.push((b, lo, hi));
             }
         }
 
         let geometry = Geometry::new(s, hb);
-        // Blocks whose samples may depend on a changed voxel.
-        let offsets = geometry.dependency_offsets();
+        // Blocks with a sample within the dependency radius of a changed voxel.
         let mut affected = KeySet::default();
-        for b in &class_changed {
-            for d in &offsets {
-                affected.insert(Key([b[0] + d[0], b[1] + d[1], b[2] + d[2]]));
-            }
+        for (b, lo, hi) in &class_changed {
+            geometry.affected_blocks(*b, *lo, *hi, |t| {
+                affected.insert(Key(t));
+            });
         }
         // Group by chunk, deterministically.
         let mut targets: Vec<BlockIndex> = affected.into_iter().map(|k| k.0).collect();
         targets.sort_unstable_by_key(|b| (chunk_of(*b), *b));
-        let mut stats = UpdateStats {
-            reported_blocks: reported.len(),
-            class_changed_blocks: class_changed.len(),
-            recomputed_blocks: targets.len(),
-            full,
-            ..UpdateStats::default()
-        };
+        let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
         let mut start = 0;
         while start < targets.len() {
             let chunk = chunk_of(targets[start]);
@@ -252,106 +268,202 @@ impl Tesdf {
             while end < targets.len() && chunk_of(targets[end]) == chunk {
                 end += 1;
             }
-            stats.region_voxels += self.recompute(&targets[start..end], &geometry);
-            stats.regions += 1;
+            groups.push(start..end);
             start = end;
+        }
+        let mut stats = UpdateStats {
+            reported_blocks: reported.len(),
+            class_changed_blocks: class_changed.len(),
+            recomputed_blocks: targets.len(),
+            regions: groups.len(),
+            full,
+            ..UpdateStats::default()
+        };
+        if self.settings.parallel && groups.len() > 1 {
+            let classes = &self.classes;
+            let results: Vec<RegionOutput> = groups
+                .par_iter()
+                .map_init(Scratch::default, |scratch, range| {
+                    let mut out = RegionOutput::default();
+                    out.voxels =
+                        scratch.compute(classes, &targets[range.clone()], &geometry, &mut out);
+                    out
+                })
+                .collect();
+            for (range, out) in groups.iter().zip(&results) {
+                stats.region_voxels += out.voxels;
+                self.store(&targets[range.clone()], out);
+            }
+        } else {
+            let mut out = std::mem::take(&mut self.output);
+            for range in &groups {
+                let voxels = self.scratch.compute(
+                    &self.classes,
+                    &targets[range.clone()],
+                    &geometry,
+                    &mut out,
+                );
+                stats.region_voxels += voxels;
+                self.store(&targets[range.clone()], &out);
+            }
+            self.output = out;
         }
         self.last_revision = Some(revision);
         Ok(stats)
     }
 
-    /// Recomputes the samples of `targets` (blocks of one chunk) with one distance transform
-    /// over their bounding box plus the margin; returns the region's voxel count.
-    fn recompute(&mut self, targets: &[BlockIndex], g: &Geometry) -> usize {
-        let edge = BLOCK_EDGE as i32;
-        let mut lo = targets[0];
-        let mut hi = targets[0];
-        for b in targets {
-            for k in 0..3 {
-                lo[k] = lo[k].min(b[k]);
-                hi[k] = hi[k].max(b[k]);
+    /// Stores the samples of `targets` computed into `out` (drops the all `-h_b` blocks).
+    fn store(&mut self, targets: &[BlockIndex], out: &RegionOutput) {
+        for (i, b) in targets.iter().enumerate() {
+            let key = Key(*b);
+            if out.outside[i] {
+                self.blocks.remove(&key);
+                continue;
             }
-        }
-        // Target voxels: 8 lo ..= 8 hi + 8 per axis (the apron included); region adds margin.
-        let origin: VoxelIndex = [
-            edge * lo[0] - g.margin,
-            edge * lo[1] - g.margin,
-            edge * lo[2] - g.margin,
-        ];
-        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k] + 1) * edge + 1 + 2 * g.margin) as usize);
-        let target: Ranges = [0, 1, 2].map(|k| {
-            let first = g.margin as usize;
-            first..first + ((hi[k] - lo[k] + 1) * edge + 1) as usize
-        });
-        self.scratch.prepare(dims);
-        self.fill_classes(origin, dims);
-        self.scratch.transform(dims, &target, g.cap2);
-
-        let [nx, ny, _] = dims;
-        for b in targets {
             let mut samples = [0.0f32; APRON_SAMPLES];
-            let mut all_outside = true;
-            for z in 0..APRON_EDGE {
-                for y in 0..APRON_EDGE {
-                    for x in 0..APRON_EDGE {
-                        let rx = (edge * b[0] - origin[0]) as usize + x;
-                        let ry = (edge * b[1] - origin[1]) as usize + y;
-                        let rz = (edge * b[2] - origin[2]) as usize + z;
-                        let i = rx + nx * (ry + ny * rz);
-                        let free = self.scratch.free[i];
-                        let d2 = if free {
-                            self.scratch.to_unsafe[i]
-                        } else {
-                            self.scratch.to_free[i]
-                        };
-                        let h = signed_value(free, d2, g.voxel_size_m, g.truncation_m);
-                        // Exact: truncated samples are `-h_b` as stored, bit for bit.
-                        all_outside &= h.to_bits() == self.outside.to_bits();
-                        samples[x + APRON_EDGE * (y + APRON_EDGE * z)] = h;
-                    }
-                }
-            }
-            if all_outside {
-                self.blocks.remove(&Key(*b));
-            } else {
-                match self.blocks.get_mut(&Key(*b)) {
-                    Some(stored) => **stored = samples,
-                    None => {
-                        self.blocks.insert(Key(*b), Box::new(samples));
-                    }
+            samples.copy_from_slice(&out.samples[i * APRON_SAMPLES..(i + 1) * APRON_SAMPLES]);
+            match self.blocks.get_mut(&key) {
+                Some(stored) => **stored = samples,
+                None => {
+                    self.blocks.insert(key, Box::new(samples));
                 }
             }
         }
-        dims[0] * dims[1] * dims[2]
     }
+}
 
-    /// Copies the classes of the region from the mirrored blocks (unobserved = unsafe).
-    fn fill_classes(&mut self, origin: VoxelIndex, dims: [usize; 3]) {
-        let edge = BLOCK_EDGE as i32;
-        let end: [i32; 3] = [0, 1, 2].map(|k| origin[k] + dims[k] as i32);
-        let b_lo = origin.map(|o| o.div_euclid(edge));
-        let b_hi: [i32; 3] = end.map(|e| (e - 1).div_euclid(edge));
-        let [nx, ny, _] = dims;
-        for bz in b_lo[2]..=b_hi[2] {
-            for by in b_lo[1]..=b_hi[1] {
-                for bx in b_lo[0]..=b_hi[0] {
-                    let Some(states) = self.classes.get(&Key([bx, by, bz])) else {
-                        continue;
+/// The samples of one region's target blocks, `APRON_SAMPLES` per block in target order.
+#[derive(Clone, Debug, Default)]
+struct RegionOutput {
+    samples: Vec<f32>,
+    /// Per target block: all its samples are `-h_b`.
+    outside: Vec<bool>,
+    /// Voxels of the region, margins included.
+    voxels: usize,
+}
+
+/// Transform buffers of both lane widths.
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    narrow: Edt<u8>,
+    wide: Edt<i16>,
+}
+
+impl Scratch {
+    /// Computes the samples of `targets` (blocks of one chunk) with one distance transform
+    /// over their bounding box plus the margin; returns the region's voxel count.
+    fn compute(
+        &mut self,
+        classes: &KeyMap<Box<FreeMask>>,
+        targets: &[BlockIndex],
+        g: &Geometry,
+        out: &mut RegionOutput,
+    ) -> usize {
+        if g.cap2 < u32::from(u8::MAX) {
+            compute_region(&mut self.narrow, classes, targets, g, out)
+        } else {
+            compute_region(&mut self.wide, classes, targets, g, out)
+        }
+    }
+}
+
+/// Free-ness of a block's voxels (index `x + 8 y + 64 z`): the one thing the field depends on.
+type FreeMask = [u8; BLOCK_VOXELS];
+
+/// See [`Scratch::compute`].
+fn compute_region<L: Lane>(
+    edt: &mut Edt<L>,
+    classes: &KeyMap<Box<FreeMask>>,
+    targets: &[BlockIndex],
+    g: &Geometry,
+    out: &mut RegionOutput,
+) -> usize {
+    let edge = BLOCK_EDGE as i32;
+    let mut lo = targets[0];
+    let mut hi = targets[0];
+    for b in targets {
+        for k in 0..3 {
+            lo[k] = lo[k].min(b[k]);
+            hi[k] = hi[k].max(b[k]);
+        }
+    }
+    // Target voxels: 8 lo ..= 8 hi + 8 per axis (the apron included); region adds margin.
+    let origin: VoxelIndex = [0, 1, 2].map(|k| edge * lo[k] - g.margin);
+    let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k] + 1) * edge + 1 + 2 * g.margin) as usize);
+    let target: Ranges = [0, 1, 2].map(|k| {
+        let first = g.margin as usize;
+        first..first + ((hi[k] - lo[k] + 1) * edge + 1) as usize
+    });
+    edt.prepare(dims, &target);
+    fill_classes(&mut edt.free, classes, origin, dims);
+    edt.transform(g.cap2);
+
+    out.samples.clear();
+    out.samples.resize(targets.len() * APRON_SAMPLES, 0.0);
+    out.outside.clear();
+    let outside = g.lut_unsafe[g.lut_unsafe.len() - 1];
+    for (t, b) in targets.iter().enumerate() {
+        let samples = &mut out.samples[t * APRON_SAMPLES..(t + 1) * APRON_SAMPLES];
+        let base = [0, 1, 2].map(|k| (edge * (b[k] - lo[k])) as usize);
+        let mut all_outside = true;
+        let last = g.lut_free.len() - 1;
+        for z in 0..APRON_EDGE {
+            for y in 0..APRON_EDGE {
+                let (free, a, b) = edt.target_row(base[1] + y, base[2] + z);
+                let row = base[0]..base[0] + APRON_EDGE;
+                let dst = &mut samples[APRON_EDGE * (y + APRON_EDGE * z)..][..APRON_EDGE];
+                for (((h, &f), &a), &b) in dst
+                    .iter_mut()
+                    .zip(&free[row.clone()])
+                    .zip(&a[row.clone()])
+                    .zip(&b[row])
+                {
+                    *h = if f != 0 {
+                        g.lut_free[a.index().min(last)]
+                    } else {
+                        g.lut_unsafe[b.index().min(last)]
                     };
-                    let base = [bx * edge, by * edge, bz * edge];
-                    let lo = [0, 1, 2].map(|k| base[k].max(origin[k]));
-                    let hi = [0, 1, 2].map(|k| (base[k] + edge).min(end[k]));
-                    for vz in lo[2]..hi[2] {
-                        for vy in lo[1]..hi[1] {
-                            let row =
-                                nx * ((vy - origin[1]) as usize + ny * (vz - origin[2]) as usize);
-                            let src = BLOCK_EDGE
+                    // Exact: truncated samples are `-h_b` as stored, bit for bit.
+                    all_outside &= h.to_bits() == outside.to_bits();
+                }
+            }
+        }
+        out.outside.push(all_outside);
+    }
+    dims[0] * dims[1] * dims[2]
+}
+
+/// Copies the classes of the region from the mirrored blocks (unobserved = unsafe, as the
+/// buffer was reset).
+fn fill_classes(
+    free: &mut [u8],
+    classes: &KeyMap<Box<FreeMask>>,
+    origin: VoxelIndex,
+    dims: [usize; 3],
+) {
+    let edge = BLOCK_EDGE as i32;
+    let end: [i32; 3] = [0, 1, 2].map(|k| origin[k] + dims[k] as i32);
+    let b_lo = origin.map(|o| o.div_euclid(edge));
+    let b_hi: [i32; 3] = end.map(|e| (e - 1).div_euclid(edge));
+    let [nx, ny, _] = dims;
+    for bz in b_lo[2]..=b_hi[2] {
+        for by in b_lo[1]..=b_hi[1] {
+            for bx in b_lo[0]..=b_hi[0] {
+                let Some(mask) = classes.get(&Key([bx, by, bz])) else {
+                    continue;
+                };
+                let base = [bx * edge, by * edge, bz * edge];
+                let lo = [0, 1, 2].map(|k| base[k].max(origin[k]));
+                let hi = [0, 1, 2].map(|k| (base[k] + edge).min(end[k]));
+                let len = (hi[0] - lo[0]) as usize;
+                for vz in lo[2]..hi[2] {
+                    for vy in lo[1]..hi[1] {
+                        let dst = (lo[0] - origin[0]) as usize
+                            + nx * ((vy - origin[1]) as usize + ny * (vz - origin[2]) as usize);
+                        let src = (lo[0] - base[0]) as usize
+                            + BLOCK_EDGE
                                 * ((vy - base[1]) as usize + BLOCK_EDGE * (vz - base[2]) as usize);
-                            for vx in lo[0]..hi[0] {
-                                self.scratch.free[row + (vx - origin[0]) as usize] =
-                                    states[src + (vx - base[0]) as usize] == Occupancy::Free;
-                            }
-                        }
+                        free[dst..dst + len].copy_from_slice(&mask[src..src + len]);
                     }
                 }
             }
@@ -365,10 +477,10 @@ fn chunk_of(b: BlockIndex) -> [i32; 3] {
 }
 
 /// The sample for a voxel of class `free` whose nearest opposite-class centre is at squared
-/// distance `d2` voxels ([`FAR`]: none within the truncation). The one formula of the
+/// distance `d2` voxels (infinite: none within the truncation). The one formula of the
 /// convention, shared with the brute-force oracle of the tests.
 pub fn signed_value(free: bool, d2: f32, voxel_size_m: f64, truncation_m: f64) -> f32 {
-    let magnitude = if d2 == FAR {
+    let magnitude = if d2.is_infinite() {
         truncation_m
     } else {
         ((f64::from(d2).sqrt() - 0.5) * voxel_size_m).min(truncation_m)
@@ -379,55 +491,104 @@ pub fn signed_value(free: bool, d2: f32, voxel_size_m: f64, truncation_m: f64) -
 
 /// Sizes derived from the voxel size and the truncation.
 struct Geometry {
-    voxel_size_m: f64,
-    truncation_m: f64,
     /// Squared distances (voxel units) above this are truncated anyway: an integer at least
     /// `(h_b / s + 1/2)^2`.
-    cap2: f32,
+    cap2: u32,
     /// Margin, voxels: every voxel whose class can change a sample lies within it.
     margin: i32,
+    /// [`signed_value`] of a free / non-free voxel at squared distance `0 ..= cap2`, then the
+    /// truncated value (index `cap2 + 1`).
+    lut_free: Vec<f32>,
+    lut_unsafe: Vec<f32>,
 }
 
 impl Geometry {
     fn new(voxel_size_m: f64, truncation_m: f64) -> Self {
         let reach = truncation_m / voxel_size_m + 0.5;
         let cap2 = (reach * reach).ceil() + 1.0;
+        let cap2_int = cap2 as u32;
+        let lut = |free: bool| -> Vec<f32> {
+            (0..=cap2_int)
+                .map(|d2| signed_value(free, d2 as f32, voxel_size_m, truncation_m))
+                .chain(std::iter::once(signed_value(
+                    free,
+                    f32::INFINITY,
+                    voxel_size_m,
+                    truncation_m,
+                )))
+                .collect()
+        };
         Self {
-            voxel_size_m,
-            truncation_m,
-            cap2: cap2 as f32,
+            cap2: cap2_int,
             margin: cap2.sqrt().ceil() as i32,
+            lut_free: lut(true),
+            lut_unsafe: lut(false),
         }
     }
 
-    /// Block offsets `t - c` such that a sample of block `t` (voxels `8 t ..= 8 t + 8`) lies
-    /// within the dependency radius of a voxel of block `c` (voxels `8 c ..= 8 c + 7`).
-    fn dependency_offsets(&self) -> Vec<[i32; 3]> {
+    /// Calls `f` with every block `t` having a sample (voxels `8 t ..= 8 t + 8` per axis)
+    /// within the dependency radius (`sqrt(cap2)`) of a voxel of the box `lo ..= hi` (voxels
+    /// within block `c`). A sample depends on a voxel's class only within that radius: farther
+    /// classes only enter squared distances above `cap2`, which are truncated.
+    fn affected_blocks(
+        &self,
+        c: BlockIndex,
+        lo: [usize; 3],
+        hi: [usize; 3],
+        mut f: impl FnMut(BlockIndex),
+    ) {
         let edge = BLOCK_EDGE as i32;
-        let r = (self.margin + edge) / edge + 1;
-        let gap = |d: i32| -> i64 {
-            let g = if d > 0 {
-                edge * d - (edge - 1)
-            } else if d < 0 {
-                edge * (-d) - edge
-            } else {
-                0
-            };
-            i64::from(g.max(0))
+        let vlo: [i32; 3] = [0, 1, 2].map(|k| edge * c[k] + lo[k] as i32);
+        let vhi: [i32; 3] = [0, 1, 2].map(|k| edge * c[k] + hi[k] as i32);
+        // Per axis: gap between the sample interval [8t, 8t + 8] and [vlo, vhi].
+        let gap = |t: i32, k: usize| -> i64 {
+            let (a, b) = (edge * t, edge * t + edge);
+            i64::from((vlo[k] - b).max(a - vhi[k]).max(0))
         };
-        let mut out = Vec::new();
-        for dz in -r..=r {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let g2 = gap(dx).pow(2) + gap(dy).pow(2) + gap(dz).pow(2);
-                    if g2 as f64 <= f64::from(self.cap2) {
-                        out.push([dx, dy, dz]);
+        let range = |k: usize| {
+            (vlo[k] - self.margin - edge).div_euclid(edge)..=(vhi[k] + self.margin).div_euclid(edge)
+        };
+        let cap2 = i64::from(self.cap2);
+        for tz in range(2) {
+            let gz = gap(tz, 2).pow(2);
+            if gz > cap2 {
+                continue;
+            }
+            for ty in range(1) {
+                let gy = gz + gap(ty, 1).pow(2);
+                if gy > cap2 {
+                    continue;
+                }
+                for tx in range(0) {
+                    if gy + gap(tx, 0).pow(2) <= cap2 {
+                        f([tx, ty, tz]);
                     }
                 }
             }
         }
-        out
     }
+}
+
+/// The box (block-local voxel indices, inclusive) of the voxels whose class differs, if any.
+fn changed_box(old: &FreeMask, new: &FreeMask) -> Option<([usize; 3], [usize; 3])> {
+    let mut lo = [BLOCK_EDGE; 3];
+    let mut hi = [0; 3];
+    let mut any = false;
+    for (i, (a, b)) in old.iter().zip(new).enumerate() {
+        if a != b {
+            let v = [
+                i % BLOCK_EDGE,
+                (i / BLOCK_EDGE) % BLOCK_EDGE,
+                i / (BLOCK_EDGE * BLOCK_EDGE),
+            ];
+            for k in 0..3 {
+                lo[k] = lo[k].min(v[k]);
+                hi[k] = hi[k].max(v[k]);
+            }
+            any = true;
+        }
+    }
+    any.then_some((lo, hi))
 }
 
 #[cfg(test)]
@@ -439,7 +600,11 @@ mod truncation_tests {
     fn a_truncation_of_too_many_voxels_is_an_error_not_an_allocation() {
         let mut map = BlockMapSource::new(0.05);
         map.set_voxel([0, 0, 0], Occupancy::Free);
-        let mut field = Tesdf::new(TesdfSettings { truncation_m: 1e3 }).unwrap();
+        let mut field = Tesdf::new(TesdfSettings {
+            truncation_m: 1e3,
+            ..TesdfSettings::default()
+        })
+        .unwrap();
         assert!(matches!(
             field.update(&map),
             Err(TesdfError::TruncationTooWide { .. })

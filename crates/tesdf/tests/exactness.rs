@@ -39,7 +39,11 @@ fn random_map(seed: u64, s: f64, lo: i32, hi: i32) -> BlockMapSource {
 }
 
 fn field_of(map: &BlockMapSource, truncation_m: f64) -> Tesdf {
-    let mut field = Tesdf::new(TesdfSettings { truncation_m }).unwrap();
+    let mut field = Tesdf::new(TesdfSettings {
+        truncation_m,
+        ..TesdfSettings::default()
+    })
+    .unwrap();
     field.update(map).unwrap();
     field
 }

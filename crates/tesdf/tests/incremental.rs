@@ -45,6 +45,12 @@ fn incremental_equals_full_along_a_simulated_flight() {
     let mut map = BlockMapSource::new(0.1);
     let field_settings = TesdfSettings::default();
     let mut field = Tesdf::new(field_settings).unwrap();
+    // The same on one thread (the default recomputes chunks on the rayon pool).
+    let mut serial = Tesdf::new(TesdfSettings {
+        parallel: false,
+        ..field_settings
+    })
+    .unwrap();
     let mut total_changed = 0;
     for k in 0..10 {
         let t = f64::from(k) * 0.35;
@@ -59,13 +65,19 @@ fn incremental_equals_full_along_a_simulated_flight() {
         let reference = full(&map, field_settings);
         assert_same(&field, &reference, &format!("frame {k}"));
         assert_same(&reference, &field, &format!("frame {k}"));
+        serial.update(&map).unwrap();
+        assert_same(&serial, &field, &format!("frame {k}, one thread"));
+        assert_same(&field, &serial, &format!("frame {k}, one thread"));
     }
     assert!(total_changed > 50, "{total_changed}");
 }
 
 #[test]
 fn erasing_and_unobserving_blocks_updates_the_field() {
-    let settings = TesdfSettings { truncation_m: 0.3 };
+    let settings = TesdfSettings {
+        truncation_m: 0.3,
+        ..TesdfSettings::default()
+    };
     let mut map = BlockMapSource::new(0.1);
     classify_box(&mut map, [-10; 3], [20; 3], |_| Occupancy::Free);
     let mut field = full(&map, settings);
@@ -98,20 +110,47 @@ fn erasing_and_unobserving_blocks_updates_the_field() {
 
 #[test]
 fn only_blocks_near_a_change_are_recomputed() {
-    let settings = TesdfSettings { truncation_m: 0.5 };
+    let settings = TesdfSettings {
+        truncation_m: 0.5,
+        ..TesdfSettings::default()
+    };
     let mut map = BlockMapSource::new(0.05);
     classify_box(&mut map, [-40; 3], [40; 3], |_| Occupancy::Free);
     let mut field = full(&map, settings);
     map.set_voxel([3, 3, 3], Occupancy::Occupied);
     let stats = field.update(&map).unwrap();
-    // One changed block; its dependants lie within h_b + s/2 = 10.5 voxels: a block of 8 plus
-    // 11 each way spans at most 5 blocks per axis, fewer at the corners.
+    // One changed voxel; its dependants are the blocks with a sample (block t holds samples
+    // 8 t ..= 8 t + 8 per axis) within h_b + s/2 = 10.5 voxels of it, the squared radius
+    // rounded up to 111 and one more for safety: 112. Counted by brute force over samples.
+    let dependants = |v: [i32; 3]| {
+        let mut n = 0;
+        for t in (-3..=3).flat_map(|x| (-3..=3).flat_map(move |y| (-3..=3).map(move |z| [x, y, z])))
+        {
+            let near = (0..=8).any(|i| {
+                (0..=8).any(|j| {
+                    (0..=8).any(|k| {
+                        let d = [
+                            8 * t[0] + i - v[0],
+                            8 * t[1] + j - v[1],
+                            8 * t[2] + k - v[2],
+                        ];
+                        d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= 112
+                    })
+                })
+            });
+            n += usize::from(near);
+        }
+        n
+    };
     assert_eq!(stats.class_changed_blocks, 1);
-    assert!(
-        stats.recomputed_blocks > 27 && stats.recomputed_blocks < 125,
-        "{stats:?}"
-    );
+    assert_eq!(stats.recomputed_blocks, dependants([3, 3, 3]), "{stats:?}");
+    assert_eq!(stats.recomputed_blocks, 27);
     assert_same(&field, &full(&map, settings), "one voxel");
+    // At a block's corner the radius reaches further on that side.
+    map.set_voxel([7, 7, 7], Occupancy::Occupied);
+    let stats = field.update(&map).unwrap();
+    assert_eq!(stats.recomputed_blocks, dependants([7, 7, 7]), "{stats:?}");
+    assert_same(&field, &full(&map, settings), "corner voxel");
 }
 
 #[test]

@@ -169,11 +169,18 @@ fn batches_equal_single_queries_and_find_the_minimum() {
 fn settings_are_validated() {
     for bad in [0.0, -0.5, f64::NAN, f64::INFINITY] {
         assert!(matches!(
-            Tesdf::new(TesdfSettings { truncation_m: bad }),
+            Tesdf::new(TesdfSettings {
+                truncation_m: bad,
+                ..TesdfSettings::default()
+            }),
             Err(TesdfError::InvalidTruncation(_))
         ));
     }
-    let mut field = Tesdf::new(TesdfSettings { truncation_m: 0.04 }).unwrap();
+    let mut field = Tesdf::new(TesdfSettings {
+        truncation_m: 0.04,
+        ..TesdfSettings::default()
+    })
+    .unwrap();
     let map = BlockMapSource::new(0.05);
     assert!(matches!(
         field.update(&map),

@@ -1,0 +1,155 @@
+//! Times the field's updates on the map of `benches/tesdf_query.rs` (the depot, 12 frames of a
+//! slow flight of a 640 x 480 depth camera at 0.05 m): per frame the incremental update, one
+//! thread and on the rayon pool, and a full computation; then the same flight integrated by
+//! `occmap-octree`'s log-odds map (the map the pipeline really uses).
+//!
+//! ```text
+//! cargo run --release -p tesdf --example update_profile [-- <frames>]
+//! ```
+#![allow(clippy::print_stdout, clippy::print_stderr)] // a command-line tool prints
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use occmap_octree::{BlockMapSource, MapSettings, OccupancyMap};
+use sim_sensors::{DepthCamera, DepthSettings, look_at, worlds};
+use tesdf::{Tesdf, TesdfSettings};
+
+fn poses(frames: usize) -> Vec<Isometry3<f64>> {
+    (0..frames)
+        .map(|k| {
+            let t = k as f64 * 0.15;
+            let eye = Point3::new(t, 0.4 * (0.5 * t).sin(), 1.2);
+            let yaw = 0.35 * (0.7 * t).sin();
+            look_at(&eye, &(eye + Vector3::new(yaw.cos(), yaw.sin(), -0.1)))
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Per-frame incremental update times (ms) over the maps, with `settings`, repeated `reps`
+/// times per frame from the previous frame's field (the median of the repeats).
+fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
+    maps: &[M],
+    settings: TesdfSettings,
+    reps: usize,
+) -> Vec<f64> {
+    let mut field = Tesdf::new(settings).unwrap_or_else(|e| panic!("{e}"));
+    let _ = field.update(&maps[0]);
+    let mut out = Vec::new();
+    for m in &maps[1..] {
+        let mut times = Vec::new();
+        let mut next = field.clone();
+        for _ in 0..reps {
+            let mut f = field.clone();
+            let t = Instant::now();
+            let stats = f.update(m).unwrap_or_else(|e| panic!("{e}"));
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            std::hint::black_box(stats);
+            next = f;
+        }
+        field = next;
+        out.push(median(times));
+    }
+    out
+}
+
+fn main() {
+    let frames: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(12);
+    let world = worlds::depot();
+    let mut cam = DepthCamera::new(
+        sensor_types::PinholeCamera::d455_like(),
+        DepthSettings::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut map = BlockMapSource::new(0.05);
+    let mut log_odds = OccupancyMap::new(MapSettings {
+        parallel: false,
+        ..MapSettings::default()
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut maps = Vec::new();
+    let mut log_maps = Vec::new();
+    for t_w_c in poses(frames) {
+        let depth = cam.render(&world, &t_w_c);
+        support::integrate_depth(&mut map, &depth, cam.camera(), &t_w_c, 2);
+        maps.push(map.clone());
+        log_odds
+            .integrate(&depth, cam.camera(), &t_w_c)
+            .unwrap_or_else(|e| panic!("{e}"));
+        log_maps.push(log_odds.clone());
+    }
+    let one = TesdfSettings {
+        parallel: false,
+        ..TesdfSettings::default()
+    };
+    let par = TesdfSettings::default();
+    for (name, run) in [
+        ("bench map (last frame wins)", 0),
+        ("occmap-octree log-odds map", 1),
+    ] {
+        println!("== {name}");
+        let mut f = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
+        let t = Instant::now();
+        let stats = if run == 0 {
+            f.update(maps.last().unwrap_or_else(|| panic!("no frames")))
+        } else {
+            f.update(log_maps.last().unwrap_or_else(|| panic!("no frames")))
+        }
+        .unwrap_or_else(|e| panic!("{e}"));
+        println!(
+            "full (1 thread): {:.1} ms, {stats:?}",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        // Per-frame stats.
+        let mut g = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
+        for k in 0..frames {
+            let s = if run == 0 {
+                g.update(&maps[k])
+            } else {
+                g.update(&log_maps[k])
+            }
+            .unwrap_or_else(|e| panic!("{e}"));
+            println!(
+                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {}",
+                s.reported_blocks,
+                s.class_changed_blocks,
+                s.recomputed_blocks,
+                s.regions,
+                s.region_voxels
+            );
+        }
+        let (t1, tp) = if run == 0 {
+            (incremental_ms(&maps, one, 3), incremental_ms(&maps, par, 3))
+        } else {
+            (
+                incremental_ms(&log_maps, one, 3),
+                incremental_ms(&log_maps, par, 3),
+            )
+        };
+        println!(
+            "incremental per frame, 1 thread: median {:.2} ms {:?}",
+            median(t1.clone()),
+            t1.iter()
+                .map(|t| (t * 10.0).round() / 10.0)
+                .collect::<Vec<_>>()
+        );
+        println!(
+            "incremental per frame, rayon:    median {:.2} ms {:?}",
+            median(tp.clone()),
+            tp.iter()
+                .map(|t| (t * 10.0).round() / 10.0)
+                .collect::<Vec<_>>()
+        );
+    }
+}
