@@ -520,7 +520,8 @@ impl Geometry {
         };
         Self {
             cap2: cap2_int,
-            margin: cap2.sqrt().ceil() as i32,
+            // The passes read `floor(sqrt(cap2))` voxels either way along each axis.
+            margin: (cap2.sqrt().floor() as i32).max(1),
             lut_free: lut(true),
             lut_unsafe: lut(false),
         }
