@@ -13,21 +13,9 @@ mod support;
 
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Point3, Vector3};
-use occmap_octree::{BlockMapSource, MapSettings, OccupancyMap};
-use sim_sensors::{DepthCamera, DepthSettings, look_at, worlds};
+use occmap_octree::{MapSettings, OccupancyMap};
+use sim_sensors::{DepthCamera, DepthSettings, worlds};
 use tesdf::{Tesdf, TesdfSettings};
-
-fn poses(frames: usize) -> Vec<Isometry3<f64>> {
-    (0..frames)
-        .map(|k| {
-            let t = k as f64 * 0.15;
-            let eye = Point3::new(t, 0.4 * (0.5 * t).sin(), 1.2);
-            let yaw = 0.35 * (0.7 * t).sin();
-            look_at(&eye, &(eye + Vector3::new(yaw.cos(), yaw.sin(), -0.1)))
-        })
-        .collect()
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -72,18 +60,15 @@ fn main() {
         DepthSettings::default(),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let mut map = BlockMapSource::new(0.05);
+    let maps = support::workload::maps(frames);
     let mut log_odds = OccupancyMap::new(MapSettings {
         parallel: false,
         ..MapSettings::default()
     })
     .unwrap_or_else(|e| panic!("{e}"));
-    let mut maps = Vec::new();
     let mut log_maps = Vec::new();
-    for t_w_c in poses(frames) {
+    for t_w_c in support::workload::poses(frames) {
         let depth = cam.render(&world, &t_w_c);
-        support::integrate_depth(&mut map, &depth, cam.camera(), &t_w_c, 2);
-        maps.push(map.clone());
         log_odds
             .integrate(&depth, cam.camera(), &t_w_c)
             .unwrap_or_else(|e| panic!("{e}"));

@@ -52,24 +52,33 @@ type BlockRef<'a> = Option<&'a [f32; APRON_SAMPLES]>;
 #[derive(Clone, Debug)]
 pub struct Cursor<'a> {
     field: &'a Tesdf,
+    /// The cached block's index; [`NO_KEY`] (no block index can be) before the first query.
     key: [i32; 3],
     block: BlockRef<'a>,
-    valid: bool,
 }
+
+/// A key no query produces (queried cells are within `2^30` voxels, keys within `2^27`).
+const NO_KEY: [i32; 3] = [i32::MIN; 3];
 
 impl<'a> Cursor<'a> {
     /// A cursor with an empty cache.
     pub fn new(field: &'a Tesdf) -> Self {
         Self {
             field,
-            key: [0; 3],
+            key: NO_KEY,
             block: None,
-            valid: false,
         }
     }
 
-    /// `h` and `grad h` at `p` (world frame, metres); never panics.
+    /// Looks up the block `key`.
     #[inline]
+    fn load(&mut self, key: [i32; 3]) {
+        self.key = key;
+        self.block = self.field.blocks.get(&Key(key)).map(|b| &**b);
+    }
+
+    /// `h` and `grad h` at `p` (world frame, metres); never panics.
+    #[inline(always)]
     pub fn sample(&mut self, p: &Point3<f64>) -> Sample {
         let field = self.field;
         let inv = field.inv_voxel;
@@ -80,18 +89,25 @@ impl<'a> Cursor<'a> {
         if !(u[0].abs() < LIMIT && u[1].abs() < LIMIT && u[2].abs() < LIMIT) {
             return Sample::unknown(field, SampleStatus::NotFinite);
         }
-        let fl = [u[0].floor(), u[1].floor(), u[2].floor()];
-        let cell = [fl[0] as i32, fl[1] as i32, fl[2] as i32];
+        // Floor without a libm call (SSE2 has no rounding instruction): truncate, then step
+        // down for negative fractions; exact for |u| < 2^30.
+        let floor = |v: f64| -> i32 {
+            let t = v as i32;
+            t - i32::from(f64::from(t) > v)
+        };
+        let cell = [floor(u[0]), floor(u[1]), floor(u[2])];
         let key = [cell[0] >> 3, cell[1] >> 3, cell[2] >> 3];
-        if !self.valid || key != self.key {
-            self.key = key;
-            self.block = field.blocks.get(&Key(key)).map(|b| &**b);
-            self.valid = true;
+        if key != self.key {
+            self.load(key);
         }
         let Some(samples) = self.block else {
             return Sample::unknown(field, SampleStatus::Unmapped);
         };
-        let t = [u[0] - fl[0], u[1] - fl[1], u[2] - fl[2]];
+        let t = [
+            u[0] - f64::from(cell[0]),
+            u[1] - f64::from(cell[1]),
+            u[2] - f64::from(cell[2]),
+        ];
         let local = [
             (cell[0] & 7) as usize,
             (cell[1] & 7) as usize,
@@ -113,15 +129,21 @@ impl<'a> Cursor<'a> {
 fn trilinear(s: &[f32; APRON_SAMPLES], i: usize, t: [f64; 3]) -> (f64, [f64; 3]) {
     const DY: usize = APRON_EDGE;
     const DZ: usize = APRON_EDGE * APRON_EDGE;
-    let at = |j: usize| f64::from(s.get(j).copied().unwrap_or(0.0));
-    let c000 = at(i);
-    let c100 = at(i + 1);
-    let c010 = at(i + DY);
-    let c110 = at(i + 1 + DY);
-    let c001 = at(i + DZ);
-    let c101 = at(i + 1 + DZ);
-    let c011 = at(i + DY + DZ);
-    let c111 = at(i + 1 + DY + DZ);
+    const SPAN: usize = 1 + DY + DZ + 1;
+    // The cell's corners lie in `i ..= i + 1 + DY + DZ`, always inside the block for a lower
+    // corner of the block's own 8^3 voxels (one bounds check, for all eight).
+    let c: &[f32; SPAN] = match s.get(i..i + SPAN).and_then(|c| c.try_into().ok()) {
+        Some(c) => c,
+        None => return (0.0, [0.0; 3]),
+    };
+    let c000 = f64::from(c[0]);
+    let c100 = f64::from(c[1]);
+    let c010 = f64::from(c[DY]);
+    let c110 = f64::from(c[1 + DY]);
+    let c001 = f64::from(c[DZ]);
+    let c101 = f64::from(c[1 + DZ]);
+    let c011 = f64::from(c[DY + DZ]);
+    let c111 = f64::from(c[1 + DY + DZ]);
     let [tx, ty, tz] = t;
     // Along x.
     let c00 = c000 + tx * (c100 - c000);

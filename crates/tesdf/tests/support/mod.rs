@@ -2,6 +2,8 @@
 //! frames, and the brute-force oracle.
 #![allow(dead_code, unreachable_pub, clippy::unwrap_used, clippy::expect_used)] // test support: each user takes a part
 
+pub mod workload;
+
 use nalgebra::{Isometry3, Point2, Point3};
 use occmap_octree::{BlockMapSource, Occupancy, OccupancySource, VoxelIndex};
 use sensor_types::{DepthImage, PinholeCamera};
