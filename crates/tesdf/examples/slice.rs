@@ -1,139 +1,151 @@
-//! Draws the occupancy slice and the TESDF slice side by side (paper, Fig. 3) and prints
-//! `h` and `grad h` at given points.
+//! Draws the occupancy slice and the TESDF slice side by side (paper, Fig. 3) of a saved map,
+//! and prints `h` and `grad h` at given points.
 //!
 //! ```text
-//! cargo run --release -p tesdf --example slice -- [<map file>] [--world depot|forest|bridge]
-//!     [--z <height m>] [--out slice.png] [--point x,y,z]... [--csv points.csv]
+//! cargo run --release -p tesdf --example slice -- <map file> [--z <height m>] [--out slice.png]
+//!     [--point x,y,z]... [--csv points.csv] [--truncation <h_b m>]
+//! cargo run --release -p tesdf --example slice -- --world depot|forest|bridge [--save <map file>] [...]
 //! ```
 //!
-//! Without a map file the map is built from a few simulated depth frames in a sim-sensors world
-//! (default: the depot). Map files belong to `occmap-octree`, whose format is not settled yet:
-//! [`load_map`] is the one place to point at its loader.
+//! The map file is one written by `occmap_octree::OccupancyMap::save_file`. With `--world`
+//! instead, the map is integrated from a few simulated depth frames in a sim-sensors world
+//! (and `--save` writes it, so that it can be read back). The
+//! table of samples goes to standard output (CSV), the rest to standard error. Bad input (a
+//! missing or corrupt file, a malformed point, an empty map) is reported, with exit code 1.
 #![allow(clippy::print_stdout, clippy::print_stderr)] // a command-line tool prints
 
-#[path = "../tests/support/mod.rs"]
-mod support;
-
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use nalgebra::{Point3, Vector3};
-use occmap_octree::BlockMapSource;
+use occmap_octree::{MapSettings, OccupancyMap, OccupancySource};
 use sim_sensors::{DepthCamera, DepthSettings, World, look_at, worlds};
 use tesdf::{SliceSpec, Tesdf, TesdfSettings, write_slice_png};
 
-/// Loads a saved map. `occmap-octree` has no file format yet; when it has, call its loader
-/// here (any `OccupancySource` works with the rest of this example).
-fn load_map(path: &Path) -> Result<BlockMapSource, String> {
-    Err(format!(
-        "{}: reading map files needs occmap-octree's loader, not available yet; run without a map file to build one from a simulated world",
-        path.display()
-    ))
-}
-
 /// A map from simulated depth frames: the camera at the start point turning around once.
-fn simulated_map(world: &World) -> Result<BlockMapSource, String> {
+/// A log-odds map (`occmap-octree`'s integrator) from simulated depth frames: the camera at
+/// the start point turning around once.
+fn simulated_map(world: &World) -> Result<OccupancyMap, String> {
     let mut cam = DepthCamera::new(
         sensor_types::PinholeCamera::d455_like(),
         DepthSettings::noise_free(),
     )
     .map_err(|e| e.to_string())?;
-    let mut map = BlockMapSource::new(0.05);
+    let mut map = OccupancyMap::new(MapSettings::default()).map_err(|e| e.to_string())?;
     let eye = Point3::new(0.0, 0.0, 1.0);
     for k in 0..8 {
         let yaw = f64::from(k) * std::f64::consts::TAU / 8.0;
         let t_w_c = look_at(&eye, &(eye + Vector3::new(yaw.cos(), yaw.sin(), -0.15)));
         let depth = cam.render(world, &t_w_c);
-        support::integrate_depth(&mut map, &depth, cam.camera(), &t_w_c, 2);
+        map.integrate(&depth, cam.camera(), &t_w_c)
+            .map_err(|e| e.to_string())?;
     }
     Ok(map)
 }
 
-fn parse_point(text: &str) -> Result<Point3<f64>, String> {
-    let v: Vec<f64> = text
-        .split(',')
-        .map(|s| {
-            s.trim()
-                .parse::<f64>()
-                .map_err(|e| format!("{text:?}: {e}"))
-        })
-        .collect::<Result<_, _>>()?;
-    match v[..] {
-        [x, y, z] => Ok(Point3::new(x, y, z)),
-        _ => Err(format!("{text:?}: expected x,y,z")),
-    }
-}
+const USAGE: &str = "usage: slice <map file> | --world depot|forest|bridge  [--z m] [--out png] [--point x,y,z]... [--csv file] [--truncation m] [--save map file (with --world)]";
 
 struct Args {
     map: Option<PathBuf>,
-    world: String,
+    world: Option<String>,
     z_m: f64,
     out: PathBuf,
+    truncation_m: f64,
     points: Vec<Point3<f64>>,
+    save: Option<PathBuf>,
+}
+
+fn number(option: &str, text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|e| format!("{option} {text:?}: {e}"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{option} {text:?}: not a finite number"))
+    }
 }
 
 fn parse_args() -> Result<Args, String> {
     let mut args = Args {
         map: None,
-        world: "depot".into(),
+        world: None,
         z_m: 1.0,
         out: "slice.png".into(),
+        truncation_m: TesdfSettings::default().truncation_m,
         points: Vec::new(),
+        save: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
-        let mut value = || it.next().ok_or(format!("{a} needs a value"));
+        let mut value = || it.next().ok_or(format!("{a} needs a value\n{USAGE}"));
         match a.as_str() {
-            "--z" => args.z_m = value()?.parse().map_err(|e| format!("--z: {e}"))?,
+            "--z" => args.z_m = number("--z", &value()?)?,
+            "--truncation" => args.truncation_m = number("--truncation", &value()?)?,
             "--out" => args.out = value()?.into(),
-            "--world" => args.world = value()?,
-            "--point" => args.points.push(parse_point(&value()?)?),
-            "--csv" => {
-                let path = value()?;
-                let text = std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?;
-                for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
-                    args.points.push(parse_point(line)?);
-                }
-            }
-            "-h" | "--help" => return Err("usage: slice [<map file>] [--world depot|forest|bridge] [--z m] [--out png] [--point x,y,z]... [--csv file]".into()),
+            "--save" => args.save = Some(value()?.into()),
+            "--world" => args.world = Some(value()?),
+            "--point" => args
+                .points
+                .push(tesdf::parse_point(&value()?, "--point").map_err(|e| e.to_string())?),
+            "--csv" => args
+                .points
+                .extend(tesdf::read_points_csv(value()?).map_err(|e| e.to_string())?),
+            "-h" | "--help" => return Err(USAGE.into()),
             _ if !a.starts_with("--") && args.map.is_none() => args.map = Some(a.into()),
-            _ => return Err(format!("unknown argument {a}")),
+            _ => return Err(format!("unknown argument {a}\n{USAGE}")),
         }
+    }
+    if args.map.is_some() == args.world.is_some() {
+        return Err(format!(
+            "give a map file or --world, not both nor neither\n{USAGE}"
+        ));
     }
     Ok(args)
 }
 
-fn run() -> Result<(), String> {
-    let args = parse_args()?;
-    let map = match &args.map {
-        Some(path) => load_map(path)?,
-        None => {
-            let world = match args.world.as_str() {
-                "depot" => worlds::depot(),
-                "forest" => worlds::forest(),
-                "bridge" => worlds::bridge(),
-                other => return Err(format!("unknown world {other}")),
-            };
-            simulated_map(&world)?
-        }
-    };
-    let mut field = Tesdf::new(TesdfSettings::default()).map_err(|e| e.to_string())?;
-    let stats = field.update(&map).map_err(|e| e.to_string())?;
-    eprintln!("field: {stats:?}");
-    let spec = SliceSpec::around_observed(&map, args.z_m).ok_or("the map is empty")?;
-    write_slice_png(&field, &map, &spec, &args.out).map_err(|e| e.to_string())?;
+/// Field, slice picture and sample table of any map.
+fn report(map: &impl OccupancySource, args: &Args) -> Result<(), String> {
+    let mut field = Tesdf::new(TesdfSettings {
+        truncation_m: args.truncation_m,
+        ..TesdfSettings::default()
+    })
+    .map_err(|e| e.to_string())?;
+    let stats = field.update(map).map_err(|e| e.to_string())?;
+    eprintln!(
+        "field: {} observed blocks changed, {} field blocks stored",
+        stats.reported_blocks,
+        field.stored_blocks()
+    );
+    let spec = SliceSpec::around_observed(map, args.z_m).ok_or("the map is empty")?;
+    write_slice_png(&field, map, &spec, &args.out).map_err(|e| e.to_string())?;
     eprintln!("wrote {}", args.out.display());
     if !args.points.is_empty() {
-        println!("x,y,z,h_m,grad_x,grad_y,grad_z,status");
-    }
-    for p in &args.points {
-        let s = field.sample(p);
-        println!(
-            "{},{},{},{:.4},{:.4},{:.4},{:.4},{:?}",
-            p.x, p.y, p.z, s.h_m, s.gradient.x, s.gradient.y, s.gradient.z, s.status
-        );
+        print!("{}", tesdf::sample_table(&field, &args.points));
     }
     Ok(())
+}
+
+fn run() -> Result<(), String> {
+    let args = parse_args()?;
+    if let Some(path) = &args.map {
+        let map = tesdf::load_map_file(path).map_err(|e| e.to_string())?;
+        return report(&map, &args);
+    }
+    let world = match args.world.as_deref() {
+        Some("depot") => worlds::depot(),
+        Some("forest") => worlds::forest(),
+        Some("bridge") => worlds::bridge(),
+        other => return Err(format!("unknown world {other:?}")),
+    };
+    let map = simulated_map(&world)?;
+    if let Some(path) = &args.save {
+        map.save_file(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        eprintln!("saved the map to {}", path.display());
+    }
+    report(&map, &args)
 }
 
 fn main() -> ExitCode {

@@ -102,7 +102,7 @@ impl RgbImage {
         let path = path.as_ref();
         let io = |message: String| TesdfError::Io {
             path: path.to_path_buf(),
-            message,
+            message: format!("writing: {message}"),
         };
         let file = std::fs::File::create(path).map_err(|e| io(e.to_string()))?;
         let (w, h) = (
