@@ -13,11 +13,12 @@ use teleop_safety::{
     PerceptionSettings, ScriptedOperator, StateEstimator,
 };
 
-/// A 160 x 120 depth camera at 10 Hz keeps the debug-mode test fast.
+/// A 320 x 240 depth camera at 10 Hz keeps the debug-mode test fast (at 160 x 120 the map has
+/// too many holes for the vehicle to get anywhere).
 fn perception_settings() -> PerceptionSettings {
     let base = PerceptionSettings::default();
     PerceptionSettings {
-        camera: base.camera.scaled(0.25),
+        camera: base.camera.scaled(0.5),
         depth_rate_hz: 10.0,
         ..base
     }
@@ -91,7 +92,8 @@ fn the_filter_keeps_the_depot_flight_collision_free_and_without_it_the_vehicle_c
 
 #[test]
 fn in_known_free_space_the_reference_is_untouched() {
-    // Small moves inside the free start region: nothing to correct.
+    // Slow small moves inside the free start region (within the 0.2 m step bound of the
+    // vehicle): nothing to correct.
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
     let mut operator = ScriptedOperator::new(
@@ -101,14 +103,14 @@ fn in_known_free_space_the_reference_is_untouched() {
             start + Vector3::new(-0.2, 0.3, 0.0),
             start,
         ],
-        0.3,
+        0.1,
     );
     let report = fly(
         &world,
         &mut operator,
         &mut GroundTruthState::new(),
         true,
-        6.0,
+        12.0,
     );
     for tick in &report.ticks {
         assert_eq!(tick.applied_w, tick.teleop_w, "at {} s", tick.t_s);
