@@ -230,8 +230,18 @@ fn print_summary(name: &str, trial: &Trial) {
     let s = &trial.report.summary;
     println!("{name}");
     println!("  distance flown d          {:8.2} m", s.distance_m);
-    println!("  unsafe teleop ticks N_c   {:8}", s.unsafe_teleop_ticks);
-    println!("  unsafe applied ticks N_c  {:8}", s.unsafe_applied_ticks);
+    println!(
+        "  unsafe teleop refs N_c    {:8}",
+        s.unsafe_teleop_references
+    );
+    println!(
+        "  unsafe applied refs N_c   {:8}",
+        s.unsafe_applied_references
+    );
+    println!(
+        "  CBF violations teleop / applied {} / {}",
+        s.unsafe_teleop_ticks, s.unsafe_applied_ticks
+    );
     println!("  h_min (mapped TESDF)      {:8.3} m", s.h_min_m);
     println!("  mean |du|                 {:8.3} m", s.mean_correction_m);
     println!("  fail-safe ticks           {:8}", s.fail_safe_ticks);
@@ -276,18 +286,20 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (world, seed, r) in &rows {
         let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
         md.push_str(&format!(
-            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} | {} / {} | {:.3} | {:.2} |\n",
+            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} / {} | {} | {} / {} | {:.3} | {:.2} |\n",
             fil.distance_m,
-            raw.unsafe_teleop_ticks,
+            raw.unsafe_teleop_references,
             raw.h_min_m,
-            fil.unsafe_applied_ticks,
+            fil.unsafe_applied_references,
             fil.h_min_m,
             fil.mean_correction_m,
+            raw.unsafe_teleop_ticks,
+            fil.unsafe_applied_ticks,
             fil.fail_safe_ticks,
             raw.collision_steps,
             fil.collision_steps,

@@ -159,6 +159,16 @@ impl Certifier {
         })
     }
 
+    /// `min h − d` over the envelope placed at `position` (at the attitude of the last
+    /// `certify`): whether a vehicle at that reference would be in the safe set.
+    pub(crate) fn envelope_h(&self, position: &Vector3<f64>, barrier: &dyn Barrier<3>) -> f64 {
+        self.offsets
+            .iter()
+            .map(|o| barrier.value_and_gradient(&(position + o)).0)
+            .fold(f64::INFINITY, f64::min)
+            - self.margin_m
+    }
+
     /// Records the state at a certification tick and the reference then applied; pairs it
     /// with the state `lag` records later as an identification sample.
     pub(crate) fn record(

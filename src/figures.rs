@@ -462,6 +462,8 @@ mod tests {
             teleop_w: Vector3::new(x + 0.5, 0.0, 1.0),
             applied_w: Vector3::new(x + 0.1, 0.0, 1.0),
             h_m,
+            teleop_h_m: h_m,
+            applied_h_m: h_m,
             correction_m: 0.4,
             status: None,
             fail_safe: None,

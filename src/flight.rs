@@ -151,6 +151,11 @@ pub struct TickRecord {
     pub applied_w: Vector3<f64>,
     /// The barrier at the vehicle's envelope, `min h − d`, m (NaN without an estimate).
     pub h_m: f64,
+    /// `min h − d` of the envelope placed at the operator's reference, m: negative when the
+    /// reference itself is unsafe (NaN without an estimate).
+    pub teleop_h_m: f64,
+    /// The same at the applied reference, m.
+    pub applied_h_m: f64,
     /// `‖applied − teleop‖`, m.
     pub correction_m: f64,
     /// The filter's verdict on the operator's reference (`None` when it could not run).
@@ -169,11 +174,18 @@ pub struct TickRecord {
 pub struct FlightSummary {
     /// Distance travelled by the vehicle, m (`d`), summed over the dynamics steps.
     pub distance_m: f64,
-    /// Filter ticks whose operator reference violated the CBF condition (`N_c` of the teleop
-    /// input; a reference only clipped by the step bound does not count).
+    /// Filter ticks whose operator reference lies outside the safe set of the filter's
+    /// barrier (`min h − d < 0` over the envelope at the reference): the paper's `N_c` of the
+    /// teleop input, "time steps with unsafe actions" (a vehicle at that reference collides
+    /// with the map's occupied or unknown space).
+    pub unsafe_teleop_references: usize,
+    /// The same for the applied reference: the paper's `N_c` of the filtered input.
+    pub unsafe_applied_references: usize,
+    /// Filter ticks whose operator reference violated the (stricter) CBF condition, robust
+    /// margin included (a reference only clipped by the step bound does not count).
     pub unsafe_teleop_ticks: usize,
-    /// Filter ticks whose *applied* reference violated it (`N_c` of the filtered input: the
-    /// ticks the filter could not certify, the teleop count without the filter).
+    /// Filter ticks whose *applied* reference violated it (the ticks the filter could not
+    /// certify, the teleop count without the filter).
     pub unsafe_applied_ticks: usize,
     /// Smallest `h − d` of the filter's barrier at the filter ticks, m (`h_min`; the
     /// mapped TESDF when mapping, not the truth: see `min_clearance_bound_m` for that).
@@ -419,6 +431,8 @@ impl<'w> Flight<'w> {
         let mut records = Vec::with_capacity(ticks / self.ticks_per_filter + 1);
         let mut summary = FlightSummary {
             distance_m: 0.0,
+            unsafe_teleop_references: 0,
+            unsafe_applied_references: 0,
             unsafe_teleop_ticks: 0,
             unsafe_applied_ticks: 0,
             h_min_m: f64::INFINITY,
@@ -559,6 +573,8 @@ impl<'w> Flight<'w> {
             teleop_w: reference.position_w,
             applied_w: reference.position_w,
             h_m: f64::NAN,
+            teleop_h_m: f64::NAN,
+            applied_h_m: f64::NAN,
             correction_m: 0.0,
             status: None,
             fail_safe: None,
@@ -623,6 +639,10 @@ impl<'w> Flight<'w> {
             summary.unsafe_applied_ticks += 1;
         }
         self.certifier.record(&state, &applied)?;
+        record.teleop_h_m = self.certifier.envelope_h(&reference.position_w, perception);
+        record.applied_h_m = self.certifier.envelope_h(&applied, perception);
+        summary.unsafe_teleop_references += usize::from(record.teleop_h_m < 0.0);
+        summary.unsafe_applied_references += usize::from(record.applied_h_m < 0.0);
         summary.h_min_m = summary.h_min_m.min(verdict.h_m);
         record.h_m = verdict.h_m;
         record.status = Some(verdict.status);

@@ -9,7 +9,8 @@ use crate::{FailSafe, FlightReport, PipelineError};
 
 /// The CSV header of [`write_ticks_csv`].
 pub const TICKS_CSV_HEADER: &str = "t_s,x,y,z,est_x,est_y,est_z,teleop_x,teleop_y,teleop_z,\
-applied_x,applied_y,applied_z,h_m,correction_m,status,fail_safe,clearance_m,collided";
+applied_x,applied_y,applied_z,h_m,teleop_h_m,applied_h_m,correction_m,status,fail_safe,clearance_m,\
+collided";
 
 fn status_name(status: Option<FilterStatus>) -> &'static str {
     match status {
@@ -55,7 +56,7 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
                 .unwrap_or_else(|| nalgebra::Vector3::repeat(f64::NAN));
             writeln!(
                 w,
-                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{},{},{:.4},{}",
+                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.4},{}",
                 t.t_s,
                 t.position_w.x,
                 t.position_w.y,
@@ -70,6 +71,8 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
                 t.applied_w.y,
                 t.applied_w.z,
                 t.h_m,
+                t.teleop_h_m,
+                t.applied_h_m,
                 t.correction_m,
                 status_name(t.status),
                 fail_safe_name(t.fail_safe),
@@ -107,6 +110,8 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
     };
     serde_json::json!({
         "distance_m": s.distance_m,
+        "unsafe_teleop_references": s.unsafe_teleop_references,
+        "unsafe_applied_references": s.unsafe_applied_references,
         "unsafe_teleop_ticks": s.unsafe_teleop_ticks,
         "unsafe_applied_ticks": s.unsafe_applied_ticks,
         "h_min_m": finite(s.h_min_m),

@@ -72,8 +72,10 @@ fn the_filter_keeps_the_depot_flight_collision_free_and_without_it_the_vehicle_c
         "the script must be unsafe: {s:?}"
     );
     assert!(s.distance_m > 2.0, "the vehicle must get somewhere: {s:?}");
-    // The certified references are safe by the map: h − d ≥ 0 at every certified tick.
+    // The vehicle stays in the map's safe set, and so does every reference it is sent.
     assert!(s.h_min_m >= 0.0, "{s:?}");
+    assert_eq!(s.unsafe_applied_references, 0, "{s:?}");
+    assert!(s.unsafe_teleop_references > 0, "{s:?}");
 
     let (mut operator, _) = through_obstacles(&world, &worlds::START_POINT, 1, &script);
     let without = fly(
@@ -87,6 +89,7 @@ fn the_filter_keeps_the_depot_flight_collision_free_and_without_it_the_vehicle_c
     println!("raw: {s:?}");
     assert!(s.collision_steps > 0, "{s:?}");
     assert!(s.unsafe_teleop_ticks > 0, "{s:?}");
+    assert!(s.unsafe_applied_references > 0, "{s:?}");
     assert!(s.h_min_m < 0.0, "{s:?}");
 }
 
