@@ -44,4 +44,7 @@ pub enum PipelineError {
         /// Why.
         reason: String,
     },
+    /// No state estimate, no previous reference and no hold position: nothing is safe to send.
+    #[error("no state estimate and nothing to hold (see SafetyPipeline::with_hold)")]
+    NothingToHold,
 }

@@ -12,9 +12,9 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use sensor_types::Timestamp;
 use sim_sensors::{BodyBox, ImuSettings, ImuSimulator, StereoCamera, TrueState, World};
 
-use crate::certifier::{Certifier, FilterModel};
-use crate::estimation::{EstimatorHealth, GroundTruthState, StateEstimate, StateEstimator};
-use crate::{Operator, Perception, PipelineError, VehicleExtent};
+use crate::certifier::FilterModel;
+use crate::estimation::{GroundTruthState, StateEstimate, StateEstimator};
+use crate::{Operator, Perception, PipelineError, PipelineSettings, SafetyPipeline, VehicleExtent};
 
 /// Where the filter's noise bound `ε` comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -239,7 +239,7 @@ pub struct Flight<'w> {
     world: &'w World,
     settings: FlightSettings,
     vehicle: ClosedLoop,
-    certifier: Certifier,
+    pipeline: SafetyPipeline,
     body: BodyBox,
     body_radius_m: f64,
     steps_per_tick: usize,
@@ -346,21 +346,22 @@ impl<'w> Flight<'w> {
         )?;
         let half_extents_m = settings.vehicle.body_box_m / 2.0;
         let body_radius_m = half_extents_m.norm();
-        let (points, d) = settings.extent.points(&half_extents_m);
-        let filter_settings = FilterSettings {
-            margin_m: d,
-            ..settings.filter.unwrap_or_default()
-        };
+        let pipeline = SafetyPipeline::new(PipelineSettings {
+            filter: settings.filter,
+            filter_model: settings.filter_model,
+            identification_lag_ticks: lag.round() as usize,
+            max_reference_step_m: settings.max_reference_step_m,
+            margin: settings.margin,
+            extent: settings.extent,
+            body_box_m: settings.vehicle.body_box_m,
+            max_state_age_s: settings.max_state_age_s,
+            max_map_age_s: settings.max_map_age_s,
+        })?
+        .with_hold(settings.start_w);
         Ok(Self {
             world,
             vehicle,
-            certifier: Certifier::new(
-                settings.filter_model,
-                filter_settings,
-                settings.margin,
-                lag.round() as usize,
-                points,
-            )?,
+            pipeline,
             body: BodyBox { half_extents_m },
             body_radius_m,
             steps_per_tick: ratio.round() as usize,
@@ -453,7 +454,6 @@ impl<'w> Flight<'w> {
         let start_step = (self.vehicle.time_s() / dt_s).round() as u64;
         let mut step = start_step;
         let mut command = PositionReference::new(self.vehicle.state().position_w, 0.0);
-        let mut last_applied = self.vehicle.state().position_w;
         let mut imu_velocity = self.vehicle.state().velocity_w;
         let t0 = step as f64 * dt_s;
         let ticks_per_second = self.settings.control_rate_hz.round().max(1.0) as usize;
@@ -477,10 +477,9 @@ impl<'w> Flight<'w> {
                     t_s,
                     &truth,
                     estimate.as_ref(),
-                    estimator.health(),
+                    &*estimator,
                     &reference,
                     &*perception,
-                    last_applied,
                     &mut summary,
                 )?;
                 if let Some(e) = &record.estimated_w {
@@ -489,7 +488,6 @@ impl<'w> Flight<'w> {
                     estimated_ticks += 1;
                     summary.position_error_max_m = summary.position_error_max_m.max(err);
                 }
-                last_applied = applied;
                 command = PositionReference::new(applied, reference.yaw_rad);
                 records.push(record);
             }
@@ -552,104 +550,62 @@ impl<'w> Flight<'w> {
         })
     }
 
-    /// One certification: the fail-safe checks, the filter, the metrics.
+    /// One certification by the on-board pipeline, and its metrics.
     #[allow(clippy::too_many_arguments)]
     fn filter_tick(
         &mut self,
         t_s: f64,
         truth: &QuadrotorState,
         estimate: Option<&StateEstimate>,
-        health: EstimatorHealth,
+        estimator: &dyn StateEstimator,
         reference: &crate::Reference,
         perception: &dyn Perception,
-        last_applied: Vector3<f64>,
         summary: &mut FlightSummary,
     ) -> Result<(TickRecord, Vector3<f64>), PipelineError> {
         let filtering = self.settings.filter.is_some();
-        let mut record = TickRecord {
+        let decision = self.pipeline.certify(
+            t_s,
+            &reference.position_w,
+            estimate,
+            &estimator.health(),
+            perception,
+        )?;
+        if let Some(reason) = decision.fail_safe {
+            summary.fail_safe.count(reason);
+            summary.fail_safe_ticks += 1;
+        }
+        if decision.teleop_violates_cbf {
+            summary.unsafe_teleop_ticks += 1;
+        }
+        let applied_violates = if filtering {
+            !decision.certified
+        } else {
+            decision.teleop_violates_cbf
+        };
+        summary.unsafe_applied_ticks += usize::from(applied_violates);
+        summary.unsafe_teleop_references += usize::from(decision.teleop_h_m < 0.0);
+        summary.unsafe_applied_references += usize::from(decision.applied_h_m < 0.0);
+        if decision.h_m.is_finite() {
+            summary.h_min_m = summary.h_min_m.min(decision.h_m);
+        }
+        let correction_m = (decision.applied_w - reference.position_w).norm();
+        summary.mean_correction_m += correction_m;
+        let record = TickRecord {
             t_s,
             position_w: truth.position_w,
             estimated_w: estimate.map(|e| e.position_w),
             teleop_w: reference.position_w,
-            applied_w: reference.position_w,
-            h_m: f64::NAN,
-            teleop_h_m: f64::NAN,
-            applied_h_m: f64::NAN,
-            correction_m: 0.0,
-            status: None,
-            fail_safe: None,
+            applied_w: decision.applied_w,
+            h_m: decision.h_m,
+            teleop_h_m: decision.teleop_h_m,
+            applied_h_m: decision.applied_h_m,
+            correction_m,
+            status: decision.status,
+            fail_safe: decision.fail_safe,
             clearance_m: f64::INFINITY,
             collided: false,
         };
-        let Some(estimate) = estimate else {
-            // Nothing to certify with: hold the last reference (the start, before the first).
-            let applied = if filtering {
-                last_applied
-            } else {
-                reference.position_w
-            };
-            if filtering {
-                summary.fail_safe.count(FailSafe::EstimatorUntrusted);
-                summary.fail_safe_ticks += 1;
-                summary.unsafe_applied_ticks += 1;
-                record.fail_safe = Some(FailSafe::EstimatorUntrusted);
-            }
-            record.applied_w = applied;
-            record.correction_m = (applied - reference.position_w).norm();
-            summary.mean_correction_m += record.correction_m;
-            return Ok((record, applied));
-        };
-        let state = estimate.as_vehicle_state();
-        let verdict = self.certifier.certify(
-            &state,
-            &reference.position_w,
-            perception,
-            self.settings.max_reference_step_m,
-        )?;
-        let map_age = perception.last_update_s().map(|t| t_s - t);
-        let reason = if health != EstimatorHealth::Trusted {
-            Some(FailSafe::EstimatorUntrusted)
-        } else if t_s - estimate.based_on_s > self.settings.max_state_age_s {
-            Some(FailSafe::StateStale)
-        } else if map_age.is_some_and(|a| a > self.settings.max_map_age_s) {
-            Some(FailSafe::MapStale)
-        } else if matches!(verdict.status, FilterStatus::Infeasible { .. }) {
-            Some(FailSafe::Infeasible)
-        } else {
-            None
-        };
-        let applied = match (filtering, reason) {
-            (false, _) => reference.position_w,
-            // Fail-safe: hold where the vehicle (believes it) is.
-            (true, Some(r)) => {
-                summary.fail_safe.count(r);
-                summary.fail_safe_ticks += 1;
-                record.fail_safe = Some(r);
-                estimate.position_w
-            }
-            (true, None) => verdict.input,
-        };
-        if verdict.teleop_unsafe {
-            summary.unsafe_teleop_ticks += 1;
-            if !filtering {
-                summary.unsafe_applied_ticks += 1;
-            }
-        }
-        if filtering && !verdict.status.is_certified() {
-            summary.unsafe_applied_ticks += 1;
-        }
-        self.certifier.record(&state, &applied)?;
-        record.teleop_h_m = self.certifier.envelope_h(&reference.position_w, perception);
-        record.applied_h_m = self.certifier.envelope_h(&applied, perception);
-        summary.unsafe_teleop_references += usize::from(record.teleop_h_m < 0.0);
-        summary.unsafe_applied_references += usize::from(record.applied_h_m < 0.0);
-        summary.h_min_m = summary.h_min_m.min(verdict.h_m);
-        record.h_m = verdict.h_m;
-        record.status = Some(verdict.status);
-        record.applied_w = applied;
-        record.correction_m = (applied - reference.position_w).norm();
-        summary.mean_correction_m += record.correction_m;
-        Ok((record, applied))
+        Ok((record, decision.applied_w))
     }
 
     /// The vehicle's state now.

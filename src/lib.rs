@@ -38,6 +38,7 @@ mod flight;
 mod operator;
 mod oracle;
 mod perception;
+mod pipeline;
 pub mod record;
 pub mod scenario;
 
@@ -53,5 +54,6 @@ pub use flight::{
 pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, ScriptedOperator};
 pub use oracle::GroundTruthBarrier;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
+pub use pipeline::{Decision, PipelineSettings, SafetyPipeline};
 
 pub use cbf_filter;

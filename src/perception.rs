@@ -4,7 +4,7 @@
 use cbf_filter::Barrier;
 use nalgebra::{Isometry3, Point3, Vector3};
 use occmap_octree::{MapSettings, OccupancyMap};
-use sensor_types::PinholeCamera;
+use sensor_types::{DepthImage, PinholeCamera};
 use sim_sensors::{DepthCamera, DepthSettings, World};
 use tesdf::{Tesdf, TesdfSettings};
 
@@ -93,8 +93,9 @@ impl Default for PerceptionSettings {
 /// and the filter's barrier is the TESDF (free space positive; occupied and unknown space
 /// negative).
 pub struct MappedPerception<'w> {
-    world: &'w World,
-    camera: DepthCamera,
+    /// The simulated camera and the world it sees (`None` on a robot: depth comes in through
+    /// [`MappedPerception::integrate_depth`]).
+    sim: Option<(&'w World, DepthCamera)>,
     t_b_c: Isometry3<f64>,
     map: OccupancyMap,
     field: Tesdf,
@@ -114,6 +115,21 @@ impl<'w> MappedPerception<'w> {
         start_w: &Vector3<f64>,
         settings: PerceptionSettings,
     ) -> Result<Self, PipelineError> {
+        let camera = DepthCamera::new(settings.camera, settings.depth)?;
+        let mut perception = Self::without_camera(start_w, settings)?;
+        perception.sim = Some((world, camera));
+        Ok(perception)
+    }
+
+    /// The map and the field without a simulated camera, for a robot's own depth images
+    /// ([`integrate_depth`](Self::integrate_depth)); [`Perception::sense`] then does nothing.
+    ///
+    /// # Errors
+    /// As [`new`](Self::new).
+    pub fn without_camera(
+        start_w: &Vector3<f64>,
+        settings: PerceptionSettings,
+    ) -> Result<Self, PipelineError> {
         if !(settings.depth_rate_hz.is_finite() && settings.depth_rate_hz > 0.0) {
             return Err(PipelineError::InvalidSetting {
                 name: "depth_rate_hz",
@@ -121,7 +137,6 @@ impl<'w> MappedPerception<'w> {
                 requirement: "finite and > 0",
             });
         }
-        let camera = DepthCamera::new(settings.camera, settings.depth)?;
         let mut map = OccupancyMap::new(settings.map)?;
         let radius = settings.start_free_radius_m.max(0.0);
         let s = settings.map.resolution_m;
@@ -147,8 +162,7 @@ impl<'w> MappedPerception<'w> {
         field.update(&map)?;
         let t_b_c = sim_sensors::forward_camera_t_b_c(settings.camera_offset_m);
         Ok(Self {
-            world,
-            camera,
+            sim: None,
             t_b_c,
             map,
             field,
@@ -172,6 +186,25 @@ impl<'w> MappedPerception<'w> {
     /// Depth frames integrated so far.
     pub fn frames(&self) -> usize {
         self.frames
+    }
+
+    /// Integrates a depth image taken at `t_s` by an undistorted pinhole `camera` at pose
+    /// `t_w_c` (camera to world, from the state estimate) and updates the field.
+    ///
+    /// # Errors
+    /// The map's and the field's errors (image size, distortion, non-finite pose).
+    pub fn integrate_depth(
+        &mut self,
+        t_s: f64,
+        depth: &DepthImage,
+        camera: &PinholeCamera,
+        t_w_c: &Isometry3<f64>,
+    ) -> Result<(), PipelineError> {
+        self.map.integrate(depth, camera, t_w_c)?;
+        self.field.update(&self.map)?;
+        self.frames += 1;
+        self.last_frame_s = Some(t_s);
+        Ok(())
     }
 }
 
@@ -204,12 +237,12 @@ impl Perception for MappedPerception<'_> {
             // A frame without a pose cannot be placed in the map.
             return Ok(());
         };
-        let depth = self.camera.render(self.world, &(true_t_w_b * self.t_b_c));
+        let Some((world, camera)) = self.sim.as_mut() else {
+            return Ok(());
+        };
+        let depth = camera.render(world, &(true_t_w_b * self.t_b_c));
+        let intrinsics = *camera.camera();
         let t_w_c = estimated * self.t_b_c;
-        self.map.integrate(&depth, self.camera.camera(), &t_w_c)?;
-        self.field.update(&self.map)?;
-        self.frames += 1;
-        self.last_frame_s = Some(t_s);
-        Ok(())
+        self.integrate_depth(t_s, &depth, &intrinsics, &t_w_c)
     }
 }
