@@ -100,6 +100,9 @@ pub struct UpdateOutcome {
 struct Frame {
     state: NavState,
     observations: Vec<(u64, StereoFactor)>,
+    /// Every landmark id the frame was given (for the covisibility test; observations of
+    /// marginalised landmarks leave `observations` but stay here).
+    seen: BTreeSet<u64>,
     keyframe: bool,
 }
 
@@ -121,9 +124,6 @@ struct LandmarkBlock {
     /// (frame index, d/d pose (6x3) block `J_pose^T W J_l`).
     h_xl: Vec<(usize, SMatrix<f64, 6, 3>)>,
 }
-
-/// A landmark being marginalised: `(H_ll, b_l, H_pose_l)`.
-type MargLandmark = (Matrix3<f64>, Vector3<f64>, SMatrix<f64, 6, 3>);
 
 struct Linear {
     h: Mat<f64>,
@@ -313,6 +313,7 @@ impl Estimator {
         self.frames.push(Frame {
             state,
             observations: Vec::new(),
+            seen: BTreeSet::new(),
             keyframe: true,
         });
         self.priors.push(self.initial_prior(&state));
@@ -486,6 +487,7 @@ impl Estimator {
             self.frames.push(Frame {
                 state: predicted,
                 observations: Vec::new(),
+                seen: BTreeSet::new(),
                 keyframe: false,
             });
             self.imu_factors.push(factor);
@@ -526,6 +528,7 @@ impl Estimator {
             ));
         }
         self.frames[new_index].observations = obs;
+        self.frames[new_index].seen = seen;
         self.refresh_preintegrations()?;
 
         // Optimise.
@@ -582,16 +585,11 @@ impl Estimator {
             .t_w_b
             .rotation
             .angle_to(&last_kf.state.t_w_b.rotation);
-        let kf_ids: BTreeSet<u64> = last_kf.observations.iter().map(|(id, _)| *id).collect();
-        let shared = newest
-            .observations
-            .iter()
-            .filter(|(id, _)| kf_ids.contains(id))
-            .count();
-        let ratio = if newest.observations.is_empty() {
+        let shared = newest.seen.intersection(&last_kf.seen).count();
+        let ratio = if newest.seen.is_empty() {
             0.0
         } else {
-            shared as f64 / newest.observations.len() as f64
+            shared as f64 / newest.seen.len() as f64
         };
         dt >= st.keyframe_max_interval_s
             || dp >= st.keyframe_min_translation_m
@@ -913,19 +911,15 @@ impl Estimator {
         self.landmarks.retain(|id, _| observed.contains(id));
     }
 
-    /// Marginalises the oldest frame and the landmarks only it observes into a prior on the
-    /// remaining frames (Schur complement on the information form); its observations of
-    /// landmarks that other frames also see are dropped.
+    /// Marginalises the oldest frame and every landmark it observes (with all their
+    /// observations by the other frames) into a prior on the remaining frames: the Schur
+    /// complement on the information form.
     fn marginalize_oldest(&mut self) {
         if self.frames.len() < 2 {
             return;
         }
         let states: Vec<NavState> = self.frames.iter().map(|f| f.state).collect();
         let n = 15 * states.len();
-        let mut others: BTreeSet<u64> = BTreeSet::new();
-        for f in &self.frames[1..] {
-            others.extend(f.observations.iter().map(|(id, _)| *id));
-        }
         // The system of the factors touching frame 0.
         let mut h = Mat::<f64>::zeros(n, n);
         let mut b = vec![0.0; n];
@@ -973,45 +967,68 @@ impl Estimator {
                 }
             }
         }
-        // Landmarks seen only by frame 0: Schur them onto frame 0's pose.
+        // Every landmark frame 0 observes is marginalised with it, together with all its
+        // observations in the window (the exact Schur complement: no information is dropped
+        // and none is counted twice). A later observation of the same id starts a new
+        // landmark.
+        let marg: BTreeSet<u64> = self.frames[0]
+            .observations
+            .iter()
+            .map(|(id, _)| *id)
+            .filter(|id| self.landmarks.contains_key(id))
+            .collect();
         let w0 = 1.0 / self.settings.pixel_sigma_px.powi(2);
-        let mut by_lm: BTreeMap<u64, MargLandmark> = BTreeMap::new();
-        for (id, f) in &self.frames[0].observations {
-            if others.contains(id) {
-                continue;
+        let mut by_lm: BTreeMap<u64, LandmarkBlock> = BTreeMap::new();
+        for (k, fr) in self.frames.iter().enumerate() {
+            for (id, f) in &fr.observations {
+                if !marg.contains(id) {
+                    continue;
+                }
+                let Some(pt) = self.landmarks.get(id) else {
+                    continue;
+                };
+                let Some((r, _, w)) = self.reprojection(&states[k], pt, f) else {
+                    continue;
+                };
+                let w = w * w0;
+                let jp = r.jacobian_pose;
+                let jl = r.jacobian_landmark;
+                add_block(&mut h, 15 * k, 15 * k, &(jp.transpose() * jp * w));
+                let gp = jp.transpose() * r.residual * w;
+                for q in 0..6 {
+                    b[15 * k + q] -= gp[q];
+                }
+                let blk = by_lm.entry(*id).or_insert_with(|| LandmarkBlock {
+                    id: *id,
+                    h_ll: Matrix3::zeros(),
+                    b_l: Vector3::zeros(),
+                    h_xl: Vec::new(),
+                });
+                blk.h_ll += jl.transpose() * jl * w;
+                blk.b_l -= jl.transpose() * r.residual * w;
+                blk.h_xl.push((k, jp.transpose() * jl * w));
             }
-            let Some(pt) = self.landmarks.get(id) else {
-                continue;
-            };
-            let Some((r, _, w)) = self.reprojection(&states[0], pt, f) else {
-                continue;
-            };
-            let w = w * w0;
-            let jp = r.jacobian_pose;
-            let jl = r.jacobian_landmark;
-            add_block(&mut h, 0, 0, &(jp.transpose() * jp * w));
-            let gp = jp.transpose() * r.residual * w;
-            for q in 0..6 {
-                b[q] -= gp[q];
-            }
-            let e =
-                by_lm
-                    .entry(*id)
-                    .or_insert((Matrix3::zeros(), Vector3::zeros(), SMatrix::zeros()));
-            e.0 += jl.transpose() * jl * w;
-            e.1 -= jl.transpose() * r.residual * w;
-            e.2 += jp.transpose() * jl * w;
         }
-        for (hll, bl, hxl) in by_lm.values() {
-            let Some(inv) = (hll + Matrix3::identity() * 1e-9).try_inverse() else {
+        for l in by_lm.values() {
+            let Some(inv) = (l.h_ll + Matrix3::identity() * 1e-9).try_inverse() else {
                 continue;
             };
-            let m = hxl * inv;
-            add_block(&mut h, 0, 0, &(-(m * hxl.transpose())));
-            let g = m * bl;
-            for q in 0..6 {
-                b[q] -= g[q];
+            for (ka, ba) in &l.h_xl {
+                let m = ba * inv;
+                let g = m * l.b_l;
+                for q in 0..6 {
+                    b[15 * ka + q] -= g[q];
+                }
+                for (kc, bc) in &l.h_xl {
+                    add_block(&mut h, 15 * ka, 15 * kc, &(-(m * bc.transpose())));
+                }
             }
+        }
+        for fr in &mut self.frames {
+            fr.observations.retain(|(id, _)| !marg.contains(id));
+        }
+        for id in &marg {
+            self.landmarks.remove(id);
         }
         // Schur out frame 0.
         let nr = n - 15;

@@ -7,6 +7,8 @@ pub mod factors;
 pub mod lie;
 pub mod preintegration;
 mod settings;
+#[cfg(feature = "sim")]
+pub mod sim;
 mod state;
 
 pub use error::VioError;

@@ -1,0 +1,51 @@
+//! Flies the estimator through the built-in worlds (depot, forest, bridge) with simulated IMU
+//! and landmark observations, and prints accuracy, consistency and timing.
+//!
+//! `cargo run -p vio-core --release --example world_flights -- [seconds] [standstill|moving]`
+
+#![allow(clippy::print_stdout)] // a command-line tool prints
+
+use vio_core::sim::{FlightSettings, StartMode, WorldFlight, run_flight};
+
+fn main() -> Result<(), vio_core::VioError> {
+    let args: Vec<String> = std::env::args().collect();
+    let duration_s = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(60.0);
+    let start = match args.get(2).map(String::as_str) {
+        Some("moving") => StartMode::Moving,
+        _ => FlightSettings::default().start,
+    };
+    for flight in WorldFlight::all() {
+        let settings = FlightSettings {
+            duration_s,
+            start,
+            ..FlightSettings::default()
+        };
+        let r = run_flight(&flight, &settings)?;
+        println!(
+            "{:7} {:5.0} s {:6.1} m: ATE {:.4} m ({:.3} %), RPE(1 s) {:.4} m / {:.4} rad, 60 Hz RMSE {:.4} m (max {:.4}), vel {:.4} m/s, propagation {:.4} m, NEES pos {:.2} rot {:.2}, trusted {}/{} failures {}, init {:.2} s, bias err {:.5} rad/s {:.4} m/s2, {:.0} features, update mean {:.1} ms max {:.1} ms",
+            r.world,
+            duration_s,
+            r.distance_m,
+            r.ate_m,
+            100.0 * r.ate_m / r.distance_m.max(1e-9),
+            r.rpe_1s_m,
+            r.rpe_1s_rad,
+            r.controller_rmse_m,
+            r.controller_max_m,
+            r.controller_velocity_rmse_m_s,
+            r.propagation_rmse_m,
+            r.nees_position,
+            r.nees_rotation,
+            r.trusted_frames,
+            r.frames_after_init,
+            r.failures,
+            r.init_time_s,
+            r.gyro_bias_error_rad_s,
+            r.accel_bias_error_m_s2,
+            r.mean_features,
+            r.mean_update_s * 1e3,
+            r.max_update_s * 1e3,
+        );
+    }
+    Ok(())
+}
