@@ -21,8 +21,13 @@ fn main() -> Result<(), vio_core::VioError> {
             ..FlightSettings::default()
         };
         let r = run_flight(&flight, &settings)?;
+        if std::env::var_os("NEES_SERIES").is_some() {
+            for (t, p, q) in r.nees_series.iter().step_by(20) {
+                println!("  {t:6.2} s  NEES pos {p:8.2} rot {q:8.2}");
+            }
+        }
         println!(
-            "{:7} {:5.0} s {:6.1} m: ATE {:.4} m ({:.3} %), RPE(1 s) {:.4} m / {:.4} rad, 60 Hz RMSE {:.4} m (max {:.4}), vel {:.4} m/s, propagation {:.4} m, NEES pos {:.2} rot {:.2}, trusted {}/{} failures {}, init {:.2} s, bias err {:.5} rad/s {:.4} m/s2, {:.0} features, update mean {:.1} ms max {:.1} ms",
+            "{:7} {:5.0} s {:6.1} m: ATE {:.4} m ({:.3} %), RPE(1 s) {:.4} m / {:.4} rad, 60 Hz RMSE {:.4} m (max {:.4}), vel {:.4} m/s, propagation {:.4} m, NEES pos {:.2} rot {:.2}, trusted {}/{} failures {}, init {:.2} s (tilt {:.4} rad, vel {:.3} m/s), bias err {:.5} rad/s {:.4} m/s2, {:.0} features, update mean {:.1} ms max {:.1} ms",
             r.world,
             duration_s,
             r.distance_m,
@@ -40,6 +45,8 @@ fn main() -> Result<(), vio_core::VioError> {
             r.frames_after_init,
             r.failures,
             r.init_time_s,
+            r.init_tilt_error_rad,
+            r.init_velocity_error_m_s,
             r.gyro_bias_error_rad_s,
             r.accel_bias_error_m_s2,
             r.mean_features,

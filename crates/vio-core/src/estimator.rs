@@ -12,6 +12,7 @@ use sensor_types::{ImuSample, Timestamp};
 use crate::error::VioError;
 use crate::factors::triangulate_stereo;
 use crate::factors::{ImuFactor, Matrix15, StereoFactor};
+use crate::init::{self, PendingFrame};
 use crate::preintegration::Preintegration;
 use crate::settings::EstimatorSettings;
 use crate::state::NavState;
@@ -147,6 +148,8 @@ pub struct Estimator {
     priors: Vec<Prior>,
     status: EstimatorStatus,
     newest_covariance: Option<Matrix15>,
+    /// Frames buffered for the initialisation while moving.
+    pending: Vec<PendingFrame>,
 }
 
 fn add_block<const R: usize, const C: usize>(
@@ -175,6 +178,7 @@ impl Estimator {
             priors: Vec::new(),
             status: EstimatorStatus::Initializing,
             newest_covariance: None,
+            pending: Vec::new(),
         })
     }
 
@@ -259,6 +263,7 @@ impl Estimator {
         self.landmarks.clear();
         self.priors.clear();
         self.newest_covariance = None;
+        self.pending.clear();
         self.status = EstimatorStatus::Initializing;
     }
 
@@ -267,8 +272,10 @@ impl Estimator {
             Some(f) => f.state.timestamp,
             None => match self.imu.last() {
                 Some(l) => {
-                    l.timestamp
-                        - Timestamp::from_secs_f64(self.settings.standstill_duration_s * 2.0 + 0.1)
+                    let st = &self.settings;
+                    let keep_s =
+                        (st.standstill_duration_s * 2.0).max(st.moving_init_duration_s + 0.5) + 0.1;
+                    l.timestamp - Timestamp::from_secs_f64(keep_s)
                 }
                 None => return,
             },
@@ -307,6 +314,10 @@ impl Estimator {
     /// Starts from a known state (e.g. after a standstill detected elsewhere, or ground truth
     /// in tests), clearing the window. The next stereo frame becomes the first keyframe.
     pub fn initialize(&mut self, state: NavState) {
+        self.initialize_with_velocity_sigma(state, self.settings.init_velocity_sigma_m_s);
+    }
+
+    fn initialize_with_velocity_sigma(&mut self, state: NavState, velocity_sigma_m_s: f64) {
         let imu = std::mem::take(&mut self.imu);
         self.reset();
         self.imu = imu;
@@ -316,11 +327,12 @@ impl Estimator {
             seen: BTreeSet::new(),
             keyframe: true,
         });
-        self.priors.push(self.initial_prior(&state));
+        self.priors
+            .push(self.initial_prior(&state, velocity_sigma_m_s));
         self.status = EstimatorStatus::Tracking;
     }
 
-    fn initial_prior(&self, s: &NavState) -> Prior {
+    fn initial_prior(&self, s: &NavState, velocity_sigma_m_s: f64) -> Prior {
         let st = &self.settings;
         let mut h = Mat::<f64>::zeros(15, 15);
         // Roll/pitch loosely, yaw and position tightly (the gauge), velocity and biases loosely.
@@ -332,7 +344,7 @@ impl Estimator {
         add_block(&mut h, 0, 0, &h_rot);
         let diag = |sigma: f64| Matrix3::identity() / sigma.powi(2);
         add_block(&mut h, 3, 3, &diag(1e-4));
-        add_block(&mut h, 6, 6, &diag(st.init_velocity_sigma_m_s));
+        add_block(&mut h, 6, 6, &diag(velocity_sigma_m_s));
         add_block(&mut h, 9, 9, &diag(st.init_gyro_bias_sigma_rad_s));
         add_block(&mut h, 12, 12, &diag(st.init_accel_bias_sigma_m_s2));
         Prior {
@@ -345,19 +357,17 @@ impl Estimator {
 
     /// Tries to initialise from the IMU history before `t`: at standstill, gravity gives roll
     /// and pitch and the mean gyro gives the gyroscope bias; yaw and position are zero.
-    fn try_standstill_init(&mut self, t: Timestamp) -> bool {
+    fn standstill_state(&self, t: Timestamp) -> Option<NavState> {
         let from = t - Timestamp::from_secs_f64(self.settings.standstill_duration_s);
         let window: Vec<&ImuSample> = self
             .imu
             .iter()
             .filter(|s| s.timestamp >= from && s.timestamp <= t)
             .collect();
-        let Some(first) = window.first() else {
-            return false;
-        };
+        let first = window.first()?;
         let span = t.secs_since(first.timestamp);
         if span < 0.9 * self.settings.standstill_duration_s || window.len() < 10 {
-            return false;
+            return None;
         }
         let n = window.len() as f64;
         let mean_a = window.iter().map(|s| s.accel_m_s2).sum::<Vector3<f64>>() / n;
@@ -375,11 +385,9 @@ impl Estimator {
         if sa > self.settings.standstill_max_accel_std_m_s2
             || sg > self.settings.standstill_max_gyro_std_rad_s
         {
-            return false;
+            return None;
         }
-        let Some(r) = UnitQuaternion::rotation_between(&mean_a, &Vector3::z()) else {
-            return false;
-        };
+        let r = UnitQuaternion::rotation_between(&mean_a, &Vector3::z())?;
         let state = NavState {
             timestamp: t,
             t_w_b: nalgebra::Isometry3::from_parts(nalgebra::Translation3::identity(), r),
@@ -387,9 +395,38 @@ impl Estimator {
             gyro_bias: mean_g,
             accel_bias: Vector3::zeros(),
         };
-        log::info!("initialised from standstill at {t} ns (accel std {sa:.3}, gyro std {sg:.4})");
-        self.initialize(state);
-        true
+        log::debug!("IMU at standstill at {t} ns (accel std {sa:.3}, gyro std {sg:.4})");
+        Some(state)
+    }
+
+    /// Whether the buffered frames confirm the standstill: the median image motion of the
+    /// landmarks tracked from the oldest buffered frame of the standstill window to the
+    /// newest is below `standstill_max_pixel_motion_px`. (A constant velocity looks like
+    /// rest to the IMU.) `None` when the frames cannot tell: no landmark tracked across them.
+    fn visually_still(&self) -> Option<bool> {
+        let newest = self.pending.last()?;
+        let from = newest.timestamp - Timestamp::from_secs_f64(self.settings.standstill_duration_s);
+        let oldest = self
+            .pending
+            .iter()
+            .find(|f| f.timestamp >= from && f.timestamp < newest.timestamp)?;
+        let old: BTreeMap<u64, Point2<f64>> = oldest
+            .observations
+            .iter()
+            .map(|o| (o.landmark_id, o.left_px))
+            .collect();
+        let mut motion: Vec<f64> = newest
+            .observations
+            .iter()
+            .filter_map(|o| old.get(&o.landmark_id).map(|p| (o.left_px - p).norm()))
+            .filter(|d| d.is_finite())
+            .collect();
+        if motion.is_empty() {
+            return None;
+        }
+        motion.sort_by(f64::total_cmp);
+        let median = motion[motion.len() / 2];
+        Some(median <= self.settings.standstill_max_pixel_motion_px)
     }
 
     fn preintegrate(&self, from: &NavState, to: Timestamp) -> Result<ImuFactor, VioError> {
@@ -426,10 +463,35 @@ impl Estimator {
             marginalised: false,
             update_time_s: 0.0,
         };
-        if self.frames.is_empty() && !self.try_standstill_init(timestamp) {
-            self.status = EstimatorStatus::Initializing;
-            outcome.status = self.status;
-            return Ok(outcome);
+        if self.frames.is_empty() {
+            if let Some(last) = self.pending.last()
+                && timestamp <= last.timestamp
+            {
+                return Err(VioError::FrameOutOfOrder {
+                    newest: last.timestamp,
+                    frame: timestamp,
+                });
+            }
+            self.pending.push(PendingFrame {
+                timestamp,
+                observations: observations.to_vec(),
+            });
+            let still = match self.standstill_state(timestamp) {
+                // Without observations in this frame, the IMU alone decides.
+                Some(s) if observations.is_empty() => Some(s),
+                Some(s) => match self.visually_still() {
+                    Some(true) => Some(s),
+                    _ => None,
+                },
+                None => None,
+            };
+            match still {
+                Some(s) => {
+                    log::info!("initialised from standstill at {timestamp} ns");
+                    self.initialize(s);
+                }
+                None => return self.try_moving_init(started, outcome),
+            }
         }
         let newest = self
             .frames
@@ -556,6 +618,44 @@ impl Estimator {
         outcome.update_time_s = started.elapsed().as_secs_f64();
         self.prune_imu();
         Ok(outcome)
+    }
+
+    /// Tries the initialisation while moving once the buffered
+    /// frames span `moving_init_duration_s`; on success the buffered frames are replayed
+    /// through the estimator (one longer update), otherwise the window slides.
+    fn try_moving_init(
+        &mut self,
+        started: Instant,
+        mut outcome: UpdateOutcome,
+    ) -> Result<UpdateOutcome, VioError> {
+        self.status = EstimatorStatus::Initializing;
+        outcome.status = self.status;
+        let span = |p: &[PendingFrame]| match (p.first(), p.last()) {
+            (Some(a), Some(b)) => b.timestamp.secs_since(a.timestamp),
+            _ => 0.0,
+        };
+        let st = &self.settings;
+        let duration = st.moving_init_duration_s;
+        let keep = duration.max(st.standstill_duration_s);
+        while self.pending.len() > 2 && span(&self.pending[1..]) >= keep {
+            self.pending.remove(0);
+        }
+        let n = self.pending.len();
+        let Some(start) = (0..n).rev().find(|&k| span(&self.pending[k..]) >= duration) else {
+            return Ok(outcome);
+        };
+        let Some(state) = init::initialise_moving(st, &self.imu, &self.pending[start..]) else {
+            return Ok(outcome);
+        };
+        let pending = self.pending.split_off(start);
+        self.pending.clear();
+        self.initialize_with_velocity_sigma(state, self.settings.moving_init_velocity_sigma_m_s);
+        let mut last = outcome;
+        for f in pending {
+            last = self.push_stereo(f.timestamp, &f.observations)?;
+        }
+        last.update_time_s = started.elapsed().as_secs_f64();
+        Ok(last)
     }
 
     fn refresh_preintegrations(&mut self) -> Result<(), VioError> {

@@ -4,6 +4,7 @@ mod error;
 mod estimator;
 pub mod eval;
 pub mod factors;
+mod init;
 pub mod lie;
 pub mod preintegration;
 mod settings;

@@ -63,6 +63,14 @@ pub struct EstimatorSettings {
     pub standstill_max_accel_std_m_s2: f64,
     /// Largest gyroscope standard deviation accepted as standstill, rad/s.
     pub standstill_max_gyro_std_rad_s: f64,
+    /// Largest median image motion of the tracked landmarks over the standstill window
+    /// accepted as standstill, px (the IMU cannot tell a constant velocity from rest).
+    pub standstill_max_pixel_motion_px: f64,
+    /// Span of the stereo frames used to initialise while moving (when no standstill is
+    /// found), s.
+    pub moving_init_duration_s: f64,
+    /// Prior standard deviation of the velocity found by the initialisation while moving, m/s.
+    pub moving_init_velocity_sigma_m_s: f64,
     /// Prior standard deviation of roll and pitch at initialisation, rad.
     pub init_tilt_sigma_rad: f64,
     /// Prior standard deviation of the initial velocity, m/s.
@@ -106,6 +114,9 @@ impl Default for EstimatorSettings {
             standstill_duration_s: 0.5,
             standstill_max_accel_std_m_s2: 0.3,
             standstill_max_gyro_std_rad_s: 0.05,
+            standstill_max_pixel_motion_px: 2.0,
+            moving_init_duration_s: 1.0,
+            moving_init_velocity_sigma_m_s: 0.1,
             init_tilt_sigma_rad: 0.02,
             init_velocity_sigma_m_s: 0.02,
             init_gyro_bias_sigma_rad_s: 0.005,
@@ -154,6 +165,15 @@ impl EstimatorSettings {
             (
                 "standstill_max_gyro_std_rad_s",
                 self.standstill_max_gyro_std_rad_s,
+            ),
+            ("moving_init_duration_s", self.moving_init_duration_s),
+            (
+                "standstill_max_pixel_motion_px",
+                self.standstill_max_pixel_motion_px,
+            ),
+            (
+                "moving_init_velocity_sigma_m_s",
+                self.moving_init_velocity_sigma_m_s,
             ),
             ("init_tilt_sigma_rad", self.init_tilt_sigma_rad),
             ("init_velocity_sigma_m_s", self.init_velocity_sigma_m_s),

@@ -690,6 +690,13 @@ pub struct FlightReport {
     pub nees_position: f64,
     /// Mean NEES of the newest frame's rotation (dimension 3).
     pub nees_rotation: f64,
+    /// Per trusted frame: `(time s, position NEES, rotation NEES)`.
+    pub nees_series: Vec<(f64, f64, f64)>,
+    /// At the first trusted frame: angle between the estimated and the true gravity
+    /// direction in the body frame, rad.
+    pub init_tilt_error_rad: f64,
+    /// At the first trusted frame: velocity error (in the body frame), m/s.
+    pub init_velocity_error_m_s: f64,
     /// Frames whose estimate was trusted / all frames after initialisation.
     pub trusted_frames: usize,
     /// See `trusted_frames`.
@@ -827,6 +834,14 @@ fn run_on(
             timestamp: t,
             t_w_b: truth.t_w_b,
         });
+        if gauge_w.is_none() {
+            let z_est = x.t_w_b.rotation.inverse() * Vector3::z();
+            let z_true = truth.t_w_b.rotation.inverse() * Vector3::z();
+            report.init_tilt_error_rad = z_est.angle(&z_true);
+            report.init_velocity_error_m_s = (x.t_w_b.rotation.inverse() * x.velocity_w
+                - truth.t_w_b.rotation.inverse() * truth.velocity_m_s)
+                .norm();
+        }
         let g = *gauge_w.get_or_insert_with(|| gauge(&x, &truth.t_w_b));
         if let Some(cov) = est.newest_covariance() {
             // Truth in the estimator's world; error = truth ⊟ estimate.
@@ -836,8 +851,11 @@ fn run_on(
             let p_cov = cov.fixed_view::<3, 3>(3, 3).into_owned();
             let r_cov = cov.fixed_view::<3, 3>(0, 0).into_owned();
             if let (Some(pi), Some(ri)) = (p_cov.try_inverse(), r_cov.try_inverse()) {
-                nees.0 += (e_p.transpose() * pi * e_p)[(0, 0)];
-                nees.1 += (e_r.transpose() * ri * e_r)[(0, 0)];
+                let np = (e_p.transpose() * pi * e_p)[(0, 0)];
+                let nr = (e_r.transpose() * ri * e_r)[(0, 0)];
+                report.nees_series.push((t.as_secs_f64(), np, nr));
+                nees.0 += np;
+                nees.1 += nr;
                 nees.2 += 1;
             }
         }
