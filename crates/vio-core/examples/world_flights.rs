@@ -1,7 +1,7 @@
 //! Flies the estimator through the built-in worlds (depot, forest, bridge) with simulated IMU
 //! and landmark observations, and prints accuracy, consistency and timing.
 //!
-//! `cargo run -p vio-core --release --example world_flights -- [seconds] [standstill|moving]`
+//! `cargo run -p vio-core --release --example world_flights -- [seconds] [standstill|moving] [seed]`
 
 #![allow(clippy::print_stdout)] // a command-line tool prints
 
@@ -14,10 +14,12 @@ fn main() -> Result<(), vio_core::VioError> {
         Some("moving") => StartMode::Moving,
         _ => FlightSettings::default().start,
     };
+    let seed = args.get(3).and_then(|a| a.parse().ok()).unwrap_or(1);
     for flight in WorldFlight::all() {
         let settings = FlightSettings {
             duration_s,
             start,
+            seed,
             ..FlightSettings::default()
         };
         let r = run_flight(&flight, &settings)?;

@@ -4,28 +4,31 @@
 //! 1. stereo visual odometry in the first body frame `b0`: landmarks are triangulated
 //!    metrically where first seen, and each frame's pose is found by robust Gauss-Newton on
 //!    the stereo reprojection residuals of the landmarks seen before;
-//! 2. the gyroscope bias from the visual rotations against the preintegrated ones
-//!    (`Log(ΔR_0k^T R_0k) ≈ J_bg δb_g`, linear least squares);
-//! 3. gravity and the initial velocity in `b0` from the visual positions against the
+//! 2. gravity and the initial velocity in `b0` from the visual positions against the
 //!    preintegrated ones, `p_k = v_0 t_k + g t_k²/2 + Δp_0k` (linear least squares, 6
 //!    unknowns; the metric stereo scale makes it well posed without a scale unknown), then
 //!    gravity scaled to its known magnitude and the velocity solved again.
 //!
 //! The result is the state of the first frame in a world whose z axis is against gravity
-//! (yaw and position zero), with the velocity and gyroscope bias; the accelerometer bias
-//! stays zero (over one second it is indistinguishable from a tilt) and is left to the
-//! estimator.
+//! (yaw and position zero), with the velocity; the biases stay zero (over one second the
+//! accelerometer bias is indistinguishable from a tilt, and the visual rotations do not pin
+//! the gyroscope bias down better than its prior) and are left to the estimator, which also
+//! refines gravity and velocity when the buffered frames are replayed through it.
+//!
+//! Accuracy of this first guess (tests below): the stereo VO with 0.5 px noise comes out about
+//! 10 % short in translation (landmarks whose noisy depth came out too near dominate the
+//! translation), which makes 0.01-0.02 rad of gravity direction and 0.1-0.3 m/s of velocity;
+//! hence the prior `moving_init_velocity_sigma_m_s` of 0.3 m/s. After the replay the window
+//! has them to 0.007-0.017 rad and 0.01-0.04 m/s (`tests/world_flights.rs`).
 
 use std::collections::BTreeMap;
 
-use nalgebra::{
-    Isometry3, Matrix3, Point3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Point3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{ImuSample, Timestamp};
 
 use crate::estimator::StereoObservation;
 use crate::factors::{StereoFactor, triangulate_stereo};
-use crate::lie::{so3_exp, so3_log};
+use crate::lie::so3_exp;
 use crate::preintegration::Preintegration;
 use crate::settings::EstimatorSettings;
 use crate::state::NavState;
@@ -147,8 +150,10 @@ pub(crate) fn initialise_moving(
     if poses.len() < 3 {
         return None;
     }
-    // 2. Gyroscope bias.
-    let pre0 = |bg: Vector3<f64>, t: Timestamp| {
+    // 2. Gravity and velocity in b0. The gyroscope bias is left at zero: over one second
+    // the visual rotations (errors of a few mrad) do not determine it better than its prior.
+    let bg = Vector3::zeros();
+    let pre0 = |t: Timestamp| {
         Preintegration::between(
             imu,
             t0,
@@ -160,26 +165,12 @@ pub(crate) fn initialise_moving(
         )
         .ok()
     };
-    let mut jtj = Matrix3::zeros();
-    let mut jte = Vector3::zeros();
-    for (fr, pose) in frames.iter().zip(&poses).skip(1) {
-        let pre = pre0(Vector3::zeros(), fr.timestamp)?;
-        let [j_r, ..] = pre.bias_jacobians();
-        let e = so3_log(&(pre.delta_rotation().inverse() * pose.rotation.to_rotation_matrix()));
-        jtj += j_r.transpose() * j_r;
-        jte += j_r.transpose() * e;
-    }
-    let bg = (jtj + Matrix3::identity() * 1e-9).try_inverse()? * jte;
-    if !bg.iter().all(|x| x.is_finite()) || bg.norm() > st.max_gyro_bias_rad_s {
-        return None;
-    }
-    // 3. Gravity and velocity in b0.
     let rows: Vec<(f64, Vector3<f64>)> = frames
         .iter()
         .zip(&poses)
         .skip(1)
         .map(|(fr, pose)| {
-            let pre = pre0(bg, fr.timestamp)?;
+            let pre = pre0(fr.timestamp)?;
             Some((pre.dt_s(), pose.translation.vector - pre.delta_position()))
         })
         .collect::<Option<_>>()?;
@@ -234,4 +225,98 @@ pub(crate) fn initialise_moving(
         v_b0.norm()
     );
     state.is_finite().then_some(state)
+}
+
+#[cfg(all(test, feature = "sim"))]
+#[allow(clippy::unwrap_used)] // test set-up: a failure is a test failure
+mod tests {
+    use super::*;
+    use crate::sim::{
+        ImuSettings, SimulatedTracker, TrackerSettings, Trajectory, WorldFlight, simulate_imu,
+        surface_points,
+    };
+
+    /// The raw initialiser on the first second of a flight that is in motion from its start,
+    /// against the simulator's truth at the first frame: (tilt error rad, velocity error m/s).
+    fn initialise(flight: &WorldFlight, imu: ImuSettings, tracker: TrackerSettings) -> (f64, f64) {
+        let st = EstimatorSettings {
+            pixel_sigma_px: tracker.pixel_sigma_px.max(0.5),
+            ..EstimatorSettings::default()
+        };
+        let run = simulate_imu(&flight.trajectory, imu, 1.5).unwrap();
+        let mut tracker =
+            SimulatedTracker::new(surface_points(&flight.world, 4.0, 11), tracker, 12);
+        let frames: Vec<PendingFrame> = (0..=20)
+            .map(|k| {
+                let t = 0.05 * f64::from(k);
+                let truth = flight.trajectory.state_at(t);
+                PendingFrame {
+                    timestamp: Timestamp::from_secs_f64(t),
+                    observations: tracker.observe(&flight.world, &st.rig, &truth.t_w_b, &st.t_b_c),
+                }
+            })
+            .collect();
+        let s = initialise_moving(&st, &run.samples, &frames).unwrap();
+        assert!(s.t_w_b.translation.vector.norm() == 0.0 && s.accel_bias.norm() == 0.0);
+        let truth = flight.trajectory.state_at(0.0);
+        assert!(truth.velocity_m_s.norm() > 0.5, "in motion");
+        let z_est = s.t_w_b.rotation.inverse() * Vector3::z();
+        let z_true = truth.t_w_b.rotation.inverse() * Vector3::z();
+        let v_est = s.t_w_b.rotation.inverse() * s.velocity_w;
+        let v_true = truth.t_w_b.rotation.inverse() * truth.velocity_m_s;
+        (z_est.angle(&z_true), (v_est - v_true).norm())
+    }
+
+    #[test]
+    fn exact_features_give_exact_gravity_and_velocity() {
+        // Only the IMU noise remains (EuRoC-grade, 1 s).
+        let exact = TrackerSettings {
+            pixel_sigma_px: 0.0,
+            outlier_fraction: 0.0,
+            ..TrackerSettings::default()
+        };
+        for flight in WorldFlight::all() {
+            let (tilt, dv) = initialise(&flight, ImuSettings::default(), exact);
+            assert!(tilt < 0.002, "{}: tilt {tilt}", flight.name);
+            assert!(dv < 0.01, "{}: velocity {dv}", flight.name);
+        }
+    }
+
+    #[test]
+    fn noisy_features_give_a_first_guess_within_its_prior() {
+        let st = EstimatorSettings::default();
+        for flight in WorldFlight::all() {
+            let imu = ImuSettings {
+                initial_gyro_bias_rad_s: nalgebra::Vector3::new(0.004, -0.003, 0.002),
+                initial_accel_bias_m_s2: nalgebra::Vector3::new(0.08, -0.06, 0.05),
+                seed: 5,
+                ..ImuSettings::default()
+            };
+            let (tilt, dv) = initialise(&flight, imu, TrackerSettings::default());
+            assert!(
+                tilt < 1.5 * st.init_tilt_sigma_rad,
+                "{}: tilt {tilt}",
+                flight.name
+            );
+            assert!(
+                dv < 1.5 * st.moving_init_velocity_sigma_m_s,
+                "{}: velocity {dv}",
+                flight.name
+            );
+        }
+    }
+
+    #[test]
+    fn too_few_landmarks_give_no_initialisation() {
+        let st = EstimatorSettings::default();
+        let flight = WorldFlight::forest();
+        let run = simulate_imu(&flight.trajectory, ImuSettings::default(), 1.5).unwrap();
+        let frames: Vec<PendingFrame> = (0..=20)
+            .map(|k| PendingFrame {
+                timestamp: Timestamp::from_secs_f64(0.05 * f64::from(k)),
+                observations: Vec::new(),
+            })
+            .collect();
+        assert!(initialise_moving(&st, &run.samples, &frames).is_none());
+    }
 }

@@ -116,7 +116,7 @@ impl Default for EstimatorSettings {
             standstill_max_gyro_std_rad_s: 0.05,
             standstill_max_pixel_motion_px: 2.0,
             moving_init_duration_s: 1.0,
-            moving_init_velocity_sigma_m_s: 0.1,
+            moving_init_velocity_sigma_m_s: 0.3,
             init_tilt_sigma_rad: 0.02,
             init_velocity_sigma_m_s: 0.02,
             init_gyro_bias_sigma_rad_s: 0.005,

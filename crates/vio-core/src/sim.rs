@@ -686,7 +686,7 @@ pub struct FlightReport {
     /// RPE over 1 s: rotation, rad.
     pub rpe_1s_rad: f64,
     /// Mean NEES of the newest frame's position (dimension 3) over the trusted frames, with
-    /// the gauge (yaw and position) fixed at the first trusted frame.
+    /// the gauge (yaw and position) of the estimator's initial state.
     pub nees_position: f64,
     /// Mean NEES of the newest frame's rotation (dimension 3).
     pub nees_rotation: f64,
@@ -842,7 +842,12 @@ fn run_on(
                 - truth.t_w_b.rotation.inverse() * truth.velocity_m_s)
                 .norm();
         }
-        let g = *gauge_w.get_or_insert_with(|| gauge(&x, &truth.t_w_b));
+        // The estimator's gauge is its initial state (yaw and position held by the initial
+        // prior): the oldest state of the window at the first trusted frame.
+        let g = *gauge_w.get_or_insert_with(|| {
+            let w0 = est.window_states().first().copied().unwrap_or(x);
+            gauge(&w0, &traj.state_at(w0.timestamp.as_secs_f64()).t_w_b)
+        });
         if let Some(cov) = est.newest_covariance() {
             // Truth in the estimator's world; error = truth ⊟ estimate.
             let t_est_w = g.inverse() * truth.t_w_b;

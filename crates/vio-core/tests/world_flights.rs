@@ -3,6 +3,7 @@
 //! simulator's truth. Also checks of the generator itself against independent truths (the
 //! world's distance field, the depth renderer).
 
+#![cfg(feature = "sim")]
 // Tests may unwrap: a failure is a test failure.
 #![allow(
     clippy::unwrap_used,
@@ -248,18 +249,26 @@ fn initialisation_while_moving_in_every_world() {
             f.name,
             r.init_velocity_error_m_s
         );
-        assert_eq!(r.failures, 0, "{r:?}");
-        assert!(r.ate_m < 0.005 * r.distance_m, "{}: {}", f.name, r.ate_m);
+        check(&r, 0.003, 8.0, 0.03);
     }
 }
 
 #[test]
-#[ignore = "60 s in each world: about a minute in release (cargo test --release -- --ignored)"]
+#[ignore = "60 s in each world, twice: about two minutes in release (cargo test --release -- --ignored)"]
 fn full_flights_in_every_world() {
     let duration_s = 60.0;
-    for f in WorldFlight::all() {
-        let r = run_flight(&f, &FlightSettings::default()).unwrap();
-        print(&r, duration_s);
-        check(&r, 0.001, 6.0, 0.05);
+    for start in [FlightSettings::default().start, StartMode::Moving] {
+        for f in WorldFlight::all() {
+            let r = run_flight(
+                &f,
+                &FlightSettings {
+                    start,
+                    ..FlightSettings::default()
+                },
+            )
+            .unwrap();
+            print(&r, duration_s);
+            check(&r, 0.001, 6.0, 0.05);
+        }
     }
 }
