@@ -272,3 +272,86 @@ fn full_flights_in_every_world() {
         }
     }
 }
+
+/// Flies `duration_s` of the bridge flight through an estimator with `max_keyframes`,
+/// every frame a keyframe; the newest covariance at the end.
+fn covariance_after(max_keyframes: usize, duration_s: f64) -> vio_core::factors::Matrix15 {
+    use sensor_types::Timestamp;
+    use vio_core::Estimator;
+    use vio_core::sim::{ImuSettings, simulate_imu};
+    let f = WorldFlight::bridge();
+    let settings = EstimatorSettings {
+        pixel_sigma_px: 0.5,
+        max_keyframes,
+        keyframe_max_interval_s: 0.01,
+        max_iterations: 10,
+        ..EstimatorSettings::default()
+    };
+    let run = simulate_imu(&f.trajectory, ImuSettings::default(), duration_s + 0.1).unwrap();
+    let mut tracker = SimulatedTracker::new(
+        surface_points(&f.world, 2.0, 7),
+        TrackerSettings {
+            outlier_fraction: 0.0,
+            max_features: 40,
+            ..TrackerSettings::default()
+        },
+        8,
+    );
+    let mut est = Estimator::new(settings).unwrap();
+    let mut next = 0;
+    let frames = (duration_s * 10.0) as i64;
+    for k in 0..=frames {
+        let t = Timestamp::from_nanos(k * 100_000_000);
+        while next < run.samples.len() && run.samples[next].timestamp <= t {
+            est.push_imu(run.samples[next]).unwrap();
+            next += 1;
+        }
+        let truth = f.trajectory.state_at(t.as_secs_f64());
+        if k == 0 {
+            // A known start (the truth), so that both runs share the same prior.
+            est.initialize(vio_core::NavState {
+                timestamp: t,
+                t_w_b: truth.t_w_b,
+                velocity_w: truth.velocity_m_s,
+                gyro_bias: nalgebra::Vector3::zeros(),
+                accel_bias: nalgebra::Vector3::zeros(),
+            });
+        }
+        let obs = tracker.observe(&f.world, &settings.rig, &truth.t_w_b, &settings.t_b_c);
+        let out = est.push_stereo(t, &obs).unwrap();
+        assert!(out.status.is_trusted(), "{out:?}");
+    }
+    est.newest_covariance().unwrap()
+}
+
+#[test]
+fn marginalisation_is_never_over_confident() {
+    // Independent truth: the same 3 s with every frame kept in the window (31 keyframes, no
+    // marginalisation at all). An exact marginalisation keeps the information on the newest
+    // state up to relinearisation; the landmarks re-started after their first observer left
+    // lose some (the window does not know a re-started track is the same point), the more the
+    // shorter the window. So the window's variances are at least the batch's, and approach
+    // them as the window grows.
+    let batch = covariance_after(40, 3.0);
+    let var =
+        |c: &vio_core::factors::Matrix15, k: usize| (k..k + 3).map(|i| c[(i, i)]).sum::<f64>();
+    let mut previous = [f64::INFINITY; 3];
+    for w in [5, 10, 20] {
+        let c = covariance_after(w, 3.0);
+        for (q, (name, k)) in [("rotation", 0), ("position", 3), ("velocity", 6)]
+            .into_iter()
+            .enumerate()
+        {
+            let ratio = var(&c, k) / var(&batch, k);
+            println!("{w} keyframes, {name}: window / batch variance {ratio:.3}");
+            assert!(ratio > 0.95, "{w}, {name}: over-confident ({ratio})");
+            assert!(
+                ratio < previous[q] * 1.05,
+                "{w}, {name}: {ratio} after {}",
+                previous[q]
+            );
+            assert!(w < 20 || ratio < 1.6, "{w}, {name}: {ratio}");
+            previous[q] = ratio;
+        }
+    }
+}
