@@ -144,6 +144,8 @@ pub struct Estimator {
     imu: Vec<ImuSample>,
     frames: Vec<Frame>,
     imu_factors: Vec<ImuFactor>,
+    /// `imu_factors[k].information()`, refreshed with the factors (a 15x15 inverse each).
+    imu_info: Vec<Matrix15>,
     landmarks: BTreeMap<u64, Point3<f64>>,
     priors: Vec<Prior>,
     status: EstimatorStatus,
@@ -174,6 +176,7 @@ impl Estimator {
             imu: Vec::new(),
             frames: Vec::new(),
             imu_factors: Vec::new(),
+            imu_info: Vec::new(),
             landmarks: BTreeMap::new(),
             priors: Vec::new(),
             status: EstimatorStatus::Initializing,
@@ -260,6 +263,7 @@ impl Estimator {
         self.imu.clear();
         self.frames.clear();
         self.imu_factors.clear();
+        self.imu_info.clear();
         self.landmarks.clear();
         self.priors.clear();
         self.newest_covariance = None;
@@ -511,6 +515,7 @@ impl Estimator {
         if self.frames.len() > 1 && self.frames.last().is_some_and(|f| !f.keyframe) {
             self.frames.pop();
             self.imu_factors.pop();
+            self.imu_info.truncate(self.imu_factors.len());
         }
         let mut new_index = self.frames.len();
         if first_frame {
@@ -552,6 +557,8 @@ impl Estimator {
                 seen: BTreeSet::new(),
                 keyframe: false,
             });
+            self.imu_info.truncate(self.imu_factors.len());
+            self.imu_info.push(factor.information());
             self.imu_factors.push(factor);
         }
         // Observations: known landmarks are referenced, new ones triangulated.
@@ -666,6 +673,11 @@ impl Estimator {
                 self.imu_factors[k] = self.preintegrate(&s, self.frames[k + 1].state.timestamp)?;
             }
         }
+        self.imu_info = self
+            .imu_factors
+            .iter()
+            .map(ImuFactor::information)
+            .collect();
         Ok(())
     }
 
@@ -697,6 +709,14 @@ impl Estimator {
             || ratio < st.keyframe_covisibility_ratio
     }
 
+    /// The cached information of IMU factor `k` (computed when the cache is stale).
+    fn imu_information(&self, k: usize, f: &ImuFactor) -> Matrix15 {
+        match self.imu_info.get(k) {
+            Some(i) if self.imu_info.len() == self.imu_factors.len() => *i,
+            _ => f.information(),
+        }
+    }
+
     fn frame_index(&self, stamp: Timestamp) -> Option<usize> {
         self.frames.iter().position(|f| f.state.timestamp == stamp)
     }
@@ -724,7 +744,7 @@ impl Estimator {
         let mut c = 0.0;
         for (k, f) in self.imu_factors.iter().enumerate() {
             let r = f.evaluate(&states[k], &states[k + 1]).residual;
-            c += (r.transpose() * f.information() * r)[(0, 0)];
+            c += (r.transpose() * self.imu_information(k, f) * r)[(0, 0)];
         }
         for p in &self.priors {
             if let Some(d) = self.prior_delta(p, states) {
@@ -780,7 +800,7 @@ impl Estimator {
         let mut b = vec![0.0; n];
         for (k, f) in self.imu_factors.iter().enumerate() {
             let r = f.evaluate(&states[k], &states[k + 1]);
-            let info = f.information();
+            let info = self.imu_information(k, f);
             let jti = r.jacobian_i.transpose() * info;
             let jtj = r.jacobian_j.transpose() * info;
             add_block(&mut h, 15 * k, 15 * k, &(jti * r.jacobian_i));
@@ -875,17 +895,19 @@ impl Estimator {
                 hll[(i, i)] += lambda * hll[(i, i)].max(1e-9) + 1e-9;
             }
             let inv = hll.try_inverse()?;
-            for (ka, ba) in &l.h_xl {
+            // Only the lower triangle: the Cholesky below reads nothing else. `h_xl` is in
+            // frame order, so `kc >= ka` for the later entries.
+            for (ia, (ka, ba)) in l.h_xl.iter().enumerate() {
                 let bai = ba * inv;
                 let g = bai * l.b_l;
                 for q in 0..6 {
                     rhs[(15 * ka + q, 0)] -= g[q];
                 }
-                for (kc, bc) in &l.h_xl {
+                for (kc, bc) in &l.h_xl[ia..] {
                     let m = bai * bc.transpose();
                     for i in 0..6 {
                         for j in 0..6 {
-                            s[(15 * ka + i, 15 * kc + j)] -= m[(i, j)];
+                            s[(15 * kc + j, 15 * ka + i)] -= m[(i, j)];
                         }
                     }
                 }
@@ -1026,7 +1048,7 @@ impl Estimator {
         {
             let f = &self.imu_factors[0];
             let r = f.evaluate(&states[0], &states[1]);
-            let info = f.information();
+            let info = self.imu_information(0, f);
             let jti = r.jacobian_i.transpose() * info;
             let jtj = r.jacobian_j.transpose() * info;
             add_block(&mut h, 0, 0, &(jti * r.jacobian_i));
@@ -1194,6 +1216,9 @@ impl Estimator {
         if !self.imu_factors.is_empty() {
             self.imu_factors.remove(0);
         }
+        if !self.imu_info.is_empty() {
+            self.imu_info.remove(0);
+        }
     }
 
     fn compute_newest_covariance(&self) -> Option<Matrix15> {
@@ -1206,12 +1231,14 @@ impl Estimator {
             let Some(inv) = (l.h_ll + Matrix3::identity() * 1e-9).try_inverse() else {
                 continue;
             };
-            for (ka, ba) in &l.h_xl {
-                for (kc, bc) in &l.h_xl {
-                    let m = ba * inv * bc.transpose();
+            // Lower triangle only, as in `solve`.
+            for (ia, (ka, ba)) in l.h_xl.iter().enumerate() {
+                let bai = ba * inv;
+                for (kc, bc) in &l.h_xl[ia..] {
+                    let m = bai * bc.transpose();
                     for i in 0..6 {
                         for j in 0..6 {
-                            s[(15 * ka + i, 15 * kc + j)] -= m[(i, j)];
+                            s[(15 * kc + j, 15 * ka + i)] -= m[(i, j)];
                         }
                     }
                 }
