@@ -12,6 +12,7 @@ use sensor_types::{ImuSample, Timestamp};
 use crate::error::VioError;
 use crate::factors::triangulate_stereo;
 use crate::factors::{ImuFactor, Matrix15, StereoFactor};
+use crate::init::{self, PendingFrame};
 use crate::preintegration::Preintegration;
 use crate::settings::EstimatorSettings;
 use crate::state::NavState;
@@ -100,6 +101,9 @@ pub struct UpdateOutcome {
 struct Frame {
     state: NavState,
     observations: Vec<(u64, StereoFactor)>,
+    /// Every landmark id the frame was given (for the covisibility test; observations of
+    /// marginalised landmarks leave `observations` but stay here).
+    seen: BTreeSet<u64>,
     keyframe: bool,
 }
 
@@ -122,9 +126,6 @@ struct LandmarkBlock {
     h_xl: Vec<(usize, SMatrix<f64, 6, 3>)>,
 }
 
-/// A landmark being marginalised: `(H_ll, b_l, H_pose_l)`.
-type MargLandmark = (Matrix3<f64>, Vector3<f64>, SMatrix<f64, 6, 3>);
-
 struct Linear {
     h: Mat<f64>,
     b: Vec<f64>,
@@ -143,10 +144,14 @@ pub struct Estimator {
     imu: Vec<ImuSample>,
     frames: Vec<Frame>,
     imu_factors: Vec<ImuFactor>,
+    /// `imu_factors[k].information()`, refreshed with the factors (a 15x15 inverse each).
+    imu_info: Vec<Matrix15>,
     landmarks: BTreeMap<u64, Point3<f64>>,
     priors: Vec<Prior>,
     status: EstimatorStatus,
     newest_covariance: Option<Matrix15>,
+    /// Frames buffered for the initialisation while moving.
+    pending: Vec<PendingFrame>,
 }
 
 fn add_block<const R: usize, const C: usize>(
@@ -171,10 +176,12 @@ impl Estimator {
             imu: Vec::new(),
             frames: Vec::new(),
             imu_factors: Vec::new(),
+            imu_info: Vec::new(),
             landmarks: BTreeMap::new(),
             priors: Vec::new(),
             status: EstimatorStatus::Initializing,
             newest_covariance: None,
+            pending: Vec::new(),
         })
     }
 
@@ -256,9 +263,11 @@ impl Estimator {
         self.imu.clear();
         self.frames.clear();
         self.imu_factors.clear();
+        self.imu_info.clear();
         self.landmarks.clear();
         self.priors.clear();
         self.newest_covariance = None;
+        self.pending.clear();
         self.status = EstimatorStatus::Initializing;
     }
 
@@ -267,8 +276,10 @@ impl Estimator {
             Some(f) => f.state.timestamp,
             None => match self.imu.last() {
                 Some(l) => {
-                    l.timestamp
-                        - Timestamp::from_secs_f64(self.settings.standstill_duration_s * 2.0 + 0.1)
+                    let st = &self.settings;
+                    let keep_s =
+                        (st.standstill_duration_s * 2.0).max(st.moving_init_duration_s + 0.5) + 0.1;
+                    l.timestamp - Timestamp::from_secs_f64(keep_s)
                 }
                 None => return,
             },
@@ -307,19 +318,25 @@ impl Estimator {
     /// Starts from a known state (e.g. after a standstill detected elsewhere, or ground truth
     /// in tests), clearing the window. The next stereo frame becomes the first keyframe.
     pub fn initialize(&mut self, state: NavState) {
+        self.initialize_with_velocity_sigma(state, self.settings.init_velocity_sigma_m_s);
+    }
+
+    fn initialize_with_velocity_sigma(&mut self, state: NavState, velocity_sigma_m_s: f64) {
         let imu = std::mem::take(&mut self.imu);
         self.reset();
         self.imu = imu;
         self.frames.push(Frame {
             state,
             observations: Vec::new(),
+            seen: BTreeSet::new(),
             keyframe: true,
         });
-        self.priors.push(self.initial_prior(&state));
+        self.priors
+            .push(self.initial_prior(&state, velocity_sigma_m_s));
         self.status = EstimatorStatus::Tracking;
     }
 
-    fn initial_prior(&self, s: &NavState) -> Prior {
+    fn initial_prior(&self, s: &NavState, velocity_sigma_m_s: f64) -> Prior {
         let st = &self.settings;
         let mut h = Mat::<f64>::zeros(15, 15);
         // Roll/pitch loosely, yaw and position tightly (the gauge), velocity and biases loosely.
@@ -331,7 +348,7 @@ impl Estimator {
         add_block(&mut h, 0, 0, &h_rot);
         let diag = |sigma: f64| Matrix3::identity() / sigma.powi(2);
         add_block(&mut h, 3, 3, &diag(1e-4));
-        add_block(&mut h, 6, 6, &diag(st.init_velocity_sigma_m_s));
+        add_block(&mut h, 6, 6, &diag(velocity_sigma_m_s));
         add_block(&mut h, 9, 9, &diag(st.init_gyro_bias_sigma_rad_s));
         add_block(&mut h, 12, 12, &diag(st.init_accel_bias_sigma_m_s2));
         Prior {
@@ -344,19 +361,17 @@ impl Estimator {
 
     /// Tries to initialise from the IMU history before `t`: at standstill, gravity gives roll
     /// and pitch and the mean gyro gives the gyroscope bias; yaw and position are zero.
-    fn try_standstill_init(&mut self, t: Timestamp) -> bool {
+    fn standstill_state(&self, t: Timestamp) -> Option<NavState> {
         let from = t - Timestamp::from_secs_f64(self.settings.standstill_duration_s);
         let window: Vec<&ImuSample> = self
             .imu
             .iter()
             .filter(|s| s.timestamp >= from && s.timestamp <= t)
             .collect();
-        let Some(first) = window.first() else {
-            return false;
-        };
+        let first = window.first()?;
         let span = t.secs_since(first.timestamp);
         if span < 0.9 * self.settings.standstill_duration_s || window.len() < 10 {
-            return false;
+            return None;
         }
         let n = window.len() as f64;
         let mean_a = window.iter().map(|s| s.accel_m_s2).sum::<Vector3<f64>>() / n;
@@ -374,11 +389,9 @@ impl Estimator {
         if sa > self.settings.standstill_max_accel_std_m_s2
             || sg > self.settings.standstill_max_gyro_std_rad_s
         {
-            return false;
+            return None;
         }
-        let Some(r) = UnitQuaternion::rotation_between(&mean_a, &Vector3::z()) else {
-            return false;
-        };
+        let r = UnitQuaternion::rotation_between(&mean_a, &Vector3::z())?;
         let state = NavState {
             timestamp: t,
             t_w_b: nalgebra::Isometry3::from_parts(nalgebra::Translation3::identity(), r),
@@ -386,9 +399,38 @@ impl Estimator {
             gyro_bias: mean_g,
             accel_bias: Vector3::zeros(),
         };
-        log::info!("initialised from standstill at {t} ns (accel std {sa:.3}, gyro std {sg:.4})");
-        self.initialize(state);
-        true
+        log::debug!("IMU at standstill at {t} ns (accel std {sa:.3}, gyro std {sg:.4})");
+        Some(state)
+    }
+
+    /// Whether the buffered frames confirm the standstill: the median image motion of the
+    /// landmarks tracked from the oldest buffered frame of the standstill window to the
+    /// newest is below `standstill_max_pixel_motion_px`. (A constant velocity looks like
+    /// rest to the IMU.) `None` when the frames cannot tell: no landmark tracked across them.
+    fn visually_still(&self) -> Option<bool> {
+        let newest = self.pending.last()?;
+        let from = newest.timestamp - Timestamp::from_secs_f64(self.settings.standstill_duration_s);
+        let oldest = self
+            .pending
+            .iter()
+            .find(|f| f.timestamp >= from && f.timestamp < newest.timestamp)?;
+        let old: BTreeMap<u64, Point2<f64>> = oldest
+            .observations
+            .iter()
+            .map(|o| (o.landmark_id, o.left_px))
+            .collect();
+        let mut motion: Vec<f64> = newest
+            .observations
+            .iter()
+            .filter_map(|o| old.get(&o.landmark_id).map(|p| (o.left_px - p).norm()))
+            .filter(|d| d.is_finite())
+            .collect();
+        if motion.is_empty() {
+            return None;
+        }
+        motion.sort_by(f64::total_cmp);
+        let median = motion[motion.len() / 2];
+        Some(median <= self.settings.standstill_max_pixel_motion_px)
     }
 
     fn preintegrate(&self, from: &NavState, to: Timestamp) -> Result<ImuFactor, VioError> {
@@ -425,10 +467,35 @@ impl Estimator {
             marginalised: false,
             update_time_s: 0.0,
         };
-        if self.frames.is_empty() && !self.try_standstill_init(timestamp) {
-            self.status = EstimatorStatus::Initializing;
-            outcome.status = self.status;
-            return Ok(outcome);
+        if self.frames.is_empty() {
+            if let Some(last) = self.pending.last()
+                && timestamp <= last.timestamp
+            {
+                return Err(VioError::FrameOutOfOrder {
+                    newest: last.timestamp,
+                    frame: timestamp,
+                });
+            }
+            self.pending.push(PendingFrame {
+                timestamp,
+                observations: observations.to_vec(),
+            });
+            let still = match self.standstill_state(timestamp) {
+                // Without observations in this frame, the IMU alone decides.
+                Some(s) if observations.is_empty() => Some(s),
+                Some(s) => match self.visually_still() {
+                    Some(true) => Some(s),
+                    _ => None,
+                },
+                None => None,
+            };
+            match still {
+                Some(s) => {
+                    log::info!("initialised from standstill at {timestamp} ns");
+                    self.initialize(s);
+                }
+                None => return self.try_moving_init(started, outcome),
+            }
         }
         let newest = self
             .frames
@@ -448,6 +515,7 @@ impl Estimator {
         if self.frames.len() > 1 && self.frames.last().is_some_and(|f| !f.keyframe) {
             self.frames.pop();
             self.imu_factors.pop();
+            self.imu_info.truncate(self.imu_factors.len());
         }
         let mut new_index = self.frames.len();
         if first_frame {
@@ -486,8 +554,11 @@ impl Estimator {
             self.frames.push(Frame {
                 state: predicted,
                 observations: Vec::new(),
+                seen: BTreeSet::new(),
                 keyframe: false,
             });
+            self.imu_info.truncate(self.imu_factors.len());
+            self.imu_info.push(factor.information());
             self.imu_factors.push(factor);
         }
         // Observations: known landmarks are referenced, new ones triangulated.
@@ -526,6 +597,7 @@ impl Estimator {
             ));
         }
         self.frames[new_index].observations = obs;
+        self.frames[new_index].seen = seen;
         self.refresh_preintegrations()?;
 
         // Optimise.
@@ -555,6 +627,44 @@ impl Estimator {
         Ok(outcome)
     }
 
+    /// Tries the initialisation while moving once the buffered
+    /// frames span `moving_init_duration_s`; on success the buffered frames are replayed
+    /// through the estimator (one longer update), otherwise the window slides.
+    fn try_moving_init(
+        &mut self,
+        started: Instant,
+        mut outcome: UpdateOutcome,
+    ) -> Result<UpdateOutcome, VioError> {
+        self.status = EstimatorStatus::Initializing;
+        outcome.status = self.status;
+        let span = |p: &[PendingFrame]| match (p.first(), p.last()) {
+            (Some(a), Some(b)) => b.timestamp.secs_since(a.timestamp),
+            _ => 0.0,
+        };
+        let st = &self.settings;
+        let duration = st.moving_init_duration_s;
+        let keep = duration.max(st.standstill_duration_s);
+        while self.pending.len() > 2 && span(&self.pending[1..]) >= keep {
+            self.pending.remove(0);
+        }
+        let n = self.pending.len();
+        let Some(start) = (0..n).rev().find(|&k| span(&self.pending[k..]) >= duration) else {
+            return Ok(outcome);
+        };
+        let Some(state) = init::initialise_moving(st, &self.imu, &self.pending[start..]) else {
+            return Ok(outcome);
+        };
+        let pending = self.pending.split_off(start);
+        self.pending.clear();
+        self.initialize_with_velocity_sigma(state, self.settings.moving_init_velocity_sigma_m_s);
+        let mut last = outcome;
+        for f in pending {
+            last = self.push_stereo(f.timestamp, &f.observations)?;
+        }
+        last.update_time_s = started.elapsed().as_secs_f64();
+        Ok(last)
+    }
+
     fn refresh_preintegrations(&mut self) -> Result<(), VioError> {
         for k in 0..self.imu_factors.len() {
             let s = self.frames[k].state;
@@ -563,6 +673,11 @@ impl Estimator {
                 self.imu_factors[k] = self.preintegrate(&s, self.frames[k + 1].state.timestamp)?;
             }
         }
+        self.imu_info = self
+            .imu_factors
+            .iter()
+            .map(ImuFactor::information)
+            .collect();
         Ok(())
     }
 
@@ -582,21 +697,24 @@ impl Estimator {
             .t_w_b
             .rotation
             .angle_to(&last_kf.state.t_w_b.rotation);
-        let kf_ids: BTreeSet<u64> = last_kf.observations.iter().map(|(id, _)| *id).collect();
-        let shared = newest
-            .observations
-            .iter()
-            .filter(|(id, _)| kf_ids.contains(id))
-            .count();
-        let ratio = if newest.observations.is_empty() {
+        let shared = newest.seen.intersection(&last_kf.seen).count();
+        let ratio = if newest.seen.is_empty() {
             0.0
         } else {
-            shared as f64 / newest.observations.len() as f64
+            shared as f64 / newest.seen.len() as f64
         };
         dt >= st.keyframe_max_interval_s
             || dp >= st.keyframe_min_translation_m
             || dr >= st.keyframe_min_rotation_rad
             || ratio < st.keyframe_covisibility_ratio
+    }
+
+    /// The cached information of IMU factor `k` (computed when the cache is stale).
+    fn imu_information(&self, k: usize, f: &ImuFactor) -> Matrix15 {
+        match self.imu_info.get(k) {
+            Some(i) if self.imu_info.len() == self.imu_factors.len() => *i,
+            _ => f.information(),
+        }
     }
 
     fn frame_index(&self, stamp: Timestamp) -> Option<usize> {
@@ -626,7 +744,7 @@ impl Estimator {
         let mut c = 0.0;
         for (k, f) in self.imu_factors.iter().enumerate() {
             let r = f.evaluate(&states[k], &states[k + 1]).residual;
-            c += (r.transpose() * f.information() * r)[(0, 0)];
+            c += (r.transpose() * self.imu_information(k, f) * r)[(0, 0)];
         }
         for p in &self.priors {
             if let Some(d) = self.prior_delta(p, states) {
@@ -682,7 +800,7 @@ impl Estimator {
         let mut b = vec![0.0; n];
         for (k, f) in self.imu_factors.iter().enumerate() {
             let r = f.evaluate(&states[k], &states[k + 1]);
-            let info = f.information();
+            let info = self.imu_information(k, f);
             let jti = r.jacobian_i.transpose() * info;
             let jtj = r.jacobian_j.transpose() * info;
             add_block(&mut h, 15 * k, 15 * k, &(jti * r.jacobian_i));
@@ -777,17 +895,19 @@ impl Estimator {
                 hll[(i, i)] += lambda * hll[(i, i)].max(1e-9) + 1e-9;
             }
             let inv = hll.try_inverse()?;
-            for (ka, ba) in &l.h_xl {
+            // Only the lower triangle: the Cholesky below reads nothing else. `h_xl` is in
+            // frame order, so `kc >= ka` for the later entries.
+            for (ia, (ka, ba)) in l.h_xl.iter().enumerate() {
                 let bai = ba * inv;
                 let g = bai * l.b_l;
                 for q in 0..6 {
                     rhs[(15 * ka + q, 0)] -= g[q];
                 }
-                for (kc, bc) in &l.h_xl {
+                for (kc, bc) in &l.h_xl[ia..] {
                     let m = bai * bc.transpose();
                     for i in 0..6 {
                         for j in 0..6 {
-                            s[(15 * ka + i, 15 * kc + j)] -= m[(i, j)];
+                            s[(15 * kc + j, 15 * ka + i)] -= m[(i, j)];
                         }
                     }
                 }
@@ -913,26 +1033,22 @@ impl Estimator {
         self.landmarks.retain(|id, _| observed.contains(id));
     }
 
-    /// Marginalises the oldest frame and the landmarks only it observes into a prior on the
-    /// remaining frames (Schur complement on the information form); its observations of
-    /// landmarks that other frames also see are dropped.
+    /// Marginalises the oldest frame and every landmark it observes (with all their
+    /// observations by the other frames) into a prior on the remaining frames: the Schur
+    /// complement on the information form.
     fn marginalize_oldest(&mut self) {
         if self.frames.len() < 2 {
             return;
         }
         let states: Vec<NavState> = self.frames.iter().map(|f| f.state).collect();
         let n = 15 * states.len();
-        let mut others: BTreeSet<u64> = BTreeSet::new();
-        for f in &self.frames[1..] {
-            others.extend(f.observations.iter().map(|(id, _)| *id));
-        }
         // The system of the factors touching frame 0.
         let mut h = Mat::<f64>::zeros(n, n);
         let mut b = vec![0.0; n];
         {
             let f = &self.imu_factors[0];
             let r = f.evaluate(&states[0], &states[1]);
-            let info = f.information();
+            let info = self.imu_information(0, f);
             let jti = r.jacobian_i.transpose() * info;
             let jtj = r.jacobian_j.transpose() * info;
             add_block(&mut h, 0, 0, &(jti * r.jacobian_i));
@@ -973,45 +1089,68 @@ impl Estimator {
                 }
             }
         }
-        // Landmarks seen only by frame 0: Schur them onto frame 0's pose.
+        // Every landmark frame 0 observes is marginalised with it, together with all its
+        // observations in the window (the exact Schur complement: no information is dropped
+        // and none is counted twice). A later observation of the same id starts a new
+        // landmark.
+        let marg: BTreeSet<u64> = self.frames[0]
+            .observations
+            .iter()
+            .map(|(id, _)| *id)
+            .filter(|id| self.landmarks.contains_key(id))
+            .collect();
         let w0 = 1.0 / self.settings.pixel_sigma_px.powi(2);
-        let mut by_lm: BTreeMap<u64, MargLandmark> = BTreeMap::new();
-        for (id, f) in &self.frames[0].observations {
-            if others.contains(id) {
-                continue;
+        let mut by_lm: BTreeMap<u64, LandmarkBlock> = BTreeMap::new();
+        for (k, fr) in self.frames.iter().enumerate() {
+            for (id, f) in &fr.observations {
+                if !marg.contains(id) {
+                    continue;
+                }
+                let Some(pt) = self.landmarks.get(id) else {
+                    continue;
+                };
+                let Some((r, _, w)) = self.reprojection(&states[k], pt, f) else {
+                    continue;
+                };
+                let w = w * w0;
+                let jp = r.jacobian_pose;
+                let jl = r.jacobian_landmark;
+                add_block(&mut h, 15 * k, 15 * k, &(jp.transpose() * jp * w));
+                let gp = jp.transpose() * r.residual * w;
+                for q in 0..6 {
+                    b[15 * k + q] -= gp[q];
+                }
+                let blk = by_lm.entry(*id).or_insert_with(|| LandmarkBlock {
+                    id: *id,
+                    h_ll: Matrix3::zeros(),
+                    b_l: Vector3::zeros(),
+                    h_xl: Vec::new(),
+                });
+                blk.h_ll += jl.transpose() * jl * w;
+                blk.b_l -= jl.transpose() * r.residual * w;
+                blk.h_xl.push((k, jp.transpose() * jl * w));
             }
-            let Some(pt) = self.landmarks.get(id) else {
-                continue;
-            };
-            let Some((r, _, w)) = self.reprojection(&states[0], pt, f) else {
-                continue;
-            };
-            let w = w * w0;
-            let jp = r.jacobian_pose;
-            let jl = r.jacobian_landmark;
-            add_block(&mut h, 0, 0, &(jp.transpose() * jp * w));
-            let gp = jp.transpose() * r.residual * w;
-            for q in 0..6 {
-                b[q] -= gp[q];
-            }
-            let e =
-                by_lm
-                    .entry(*id)
-                    .or_insert((Matrix3::zeros(), Vector3::zeros(), SMatrix::zeros()));
-            e.0 += jl.transpose() * jl * w;
-            e.1 -= jl.transpose() * r.residual * w;
-            e.2 += jp.transpose() * jl * w;
         }
-        for (hll, bl, hxl) in by_lm.values() {
-            let Some(inv) = (hll + Matrix3::identity() * 1e-9).try_inverse() else {
+        for l in by_lm.values() {
+            let Some(inv) = (l.h_ll + Matrix3::identity() * 1e-9).try_inverse() else {
                 continue;
             };
-            let m = hxl * inv;
-            add_block(&mut h, 0, 0, &(-(m * hxl.transpose())));
-            let g = m * bl;
-            for q in 0..6 {
-                b[q] -= g[q];
+            for (ka, ba) in &l.h_xl {
+                let m = ba * inv;
+                let g = m * l.b_l;
+                for q in 0..6 {
+                    b[15 * ka + q] -= g[q];
+                }
+                for (kc, bc) in &l.h_xl {
+                    add_block(&mut h, 15 * ka, 15 * kc, &(-(m * bc.transpose())));
+                }
             }
+        }
+        for fr in &mut self.frames {
+            fr.observations.retain(|(id, _)| !marg.contains(id));
+        }
+        for id in &marg {
+            self.landmarks.remove(id);
         }
         // Schur out frame 0.
         let nr = n - 15;
@@ -1077,6 +1216,9 @@ impl Estimator {
         if !self.imu_factors.is_empty() {
             self.imu_factors.remove(0);
         }
+        if !self.imu_info.is_empty() {
+            self.imu_info.remove(0);
+        }
     }
 
     fn compute_newest_covariance(&self) -> Option<Matrix15> {
@@ -1089,12 +1231,14 @@ impl Estimator {
             let Some(inv) = (l.h_ll + Matrix3::identity() * 1e-9).try_inverse() else {
                 continue;
             };
-            for (ka, ba) in &l.h_xl {
-                for (kc, bc) in &l.h_xl {
-                    let m = ba * inv * bc.transpose();
+            // Lower triangle only, as in `solve`.
+            for (ia, (ka, ba)) in l.h_xl.iter().enumerate() {
+                let bai = ba * inv;
+                for (kc, bc) in &l.h_xl[ia..] {
+                    let m = bai * bc.transpose();
                     for i in 0..6 {
                         for j in 0..6 {
-                            s[(15 * ka + i, 15 * kc + j)] -= m[(i, j)];
+                            s[(15 * kc + j, 15 * ka + i)] -= m[(i, j)];
                         }
                     }
                 }

@@ -4,9 +4,12 @@ mod error;
 mod estimator;
 pub mod eval;
 pub mod factors;
+mod init;
 pub mod lie;
 pub mod preintegration;
 mod settings;
+#[cfg(feature = "sim")]
+pub mod sim;
 mod state;
 
 pub use error::VioError;
