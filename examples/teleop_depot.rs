@@ -8,7 +8,8 @@
 //! cargo run --release --example teleop_depot -- --table1          # the paper's Table I protocol
 //! ```
 //!
-//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`, `--state ground-truth`,
+//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`, `--state vio|ground-truth`
+//! (the VIO of `vio-core` on simulated stereo features, the default, or the true state),
 //! `--filter-rate <Hz>|tick` (the paper's position model at 6 Hz, the default, or any rate
 //! dividing 60 Hz; `tick`: every controller tick with the 6-state look-ahead model), `--duration S`, `--no-filter`, `--table1`,
 //! `--operator scripted|random|<references.csv>`, `--camera-scale F` (depth image scale,
@@ -27,12 +28,15 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
 use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
-    FilterModel, Flight, FlightReport, FlightSettings, MappedPerception, Operator,
-    PerceptionSettings, PipelineError, RandomOperator, ReplayOperator, figures, record,
+    FilterModel, Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception,
+    Operator, PerceptionSettings, PipelineError, RandomOperator, ReplayOperator, StateEstimator,
+    VioEstimator, figures, record,
 };
+use vio_core::EstimatorSettings;
 
 #[derive(Clone, Debug)]
 struct Options {
@@ -49,14 +53,14 @@ struct Options {
 }
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--state vio|ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
 [--operator scripted|random|<references.csv>] [--camera-scale F] [--out DIR]";
 
 fn parse(args: &[String]) -> Result<Options, String> {
     let mut o = Options {
         world: "depot".into(),
         seed: 1,
-        state: "ground-truth".into(),
+        state: "vio".into(),
         filter_rate: Some(6.0),
         duration_s: None,
         filter: true,
@@ -88,10 +92,8 @@ fn parse(args: &[String]) -> Result<Options, String> {
             }
             "--state" => {
                 let v = value("--state")?;
-                if v != "ground-truth" {
-                    return Err(format!(
-                        "--state: `{v}` is not available in this build (ground-truth)"
-                    ));
+                if v != "ground-truth" && v != "vio" {
+                    return Err(format!("--state: expected vio or ground-truth, got `{v}`"));
                 }
                 o.state = v;
             }
@@ -146,6 +148,7 @@ fn flight_settings(o: &Options) -> FlightSettings {
         filter_rate_hz,
         filter: if o.filter { base.filter } else { None },
         start_w: worlds::START_POINT.coords,
+        seed: o.seed,
         ..base
     }
 }
@@ -186,7 +189,18 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
             let _ = std::io::stderr().flush();
         }
     });
-    let report = flight.run(operator.as_mut(), &mut perception, duration)?;
+    let mut estimator: Box<dyn StateEstimator> = if o.state == "vio" {
+        let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
+        Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?)
+    } else {
+        Box::new(GroundTruthState::new())
+    };
+    let report = flight.run_with(
+        operator.as_mut(),
+        &mut perception,
+        estimator.as_mut(),
+        duration,
+    )?;
     eprintln!("\r{:<60}", "");
     write_outputs(&o.out, &report, &perception)?;
     Ok(Trial {
@@ -250,6 +264,10 @@ fn print_summary(name: &str, trial: &Trial) {
         s.min_clearance_bound_m
     );
     println!("  collisions (steps)        {:8}", s.collision_steps);
+    println!(
+        "  state error rms / max     {:8.3} / {:.3} m",
+        s.position_error_rms_m, s.position_error_max_m
+    );
     println!(
         "  real-time factor          {:8.2} ({} depth frames, {:.1} s simulated in {:.1} s)",
         trial.report.real_time_factor(),

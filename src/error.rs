@@ -47,4 +47,7 @@ pub enum PipelineError {
     /// No state estimate, no previous reference and no hold position: nothing is safe to send.
     #[error("no state estimate and nothing to hold (see SafetyPipeline::with_hold)")]
     NothingToHold,
+    /// The state estimator was set up wrongly.
+    #[error("state estimator: {0}")]
+    Estimator(String),
 }

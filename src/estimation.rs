@@ -3,8 +3,9 @@
 
 use mav_model::QuadrotorState;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use sensor_types::{ImuSample, Timestamp};
+use sensor_types::{ImuSample, StereoRig, Timestamp};
 use sim_sensors::StereoFrame;
+use vio_core::StereoObservation;
 
 use crate::PipelineError;
 
@@ -69,6 +70,12 @@ pub trait StateEstimator {
     fn wants_stereo(&self) -> bool {
         false
     }
+    /// The stereo rig and its pose in the body frame (left camera to body) if the estimator
+    /// takes stereo feature observations ([`push_features`](Self::push_features)); the
+    /// simulator then runs a feature tracker for it.
+    fn feature_camera(&self) -> Option<(StereoRig, Isometry3<f64>)> {
+        None
+    }
     /// One IMU sample.
     ///
     /// # Errors
@@ -81,6 +88,18 @@ pub trait StateEstimator {
     /// # Errors
     /// As [`push_imu`](Self::push_imu).
     fn push_stereo(&mut self, _t: Timestamp, _frame: &StereoFrame) -> Result<(), PipelineError> {
+        Ok(())
+    }
+    /// The stereo feature observations of the frame taken at `t` (from an image frontend, or
+    /// in simulation from a feature tracker over the true geometry).
+    ///
+    /// # Errors
+    /// As [`push_imu`](Self::push_imu).
+    fn push_features(
+        &mut self,
+        _t: Timestamp,
+        _observations: &[StereoObservation],
+    ) -> Result<(), PipelineError> {
         Ok(())
     }
     /// Simulation only: the true state at `t_s` (ground-truth sources use it; an estimator

@@ -65,8 +65,13 @@ pub struct FlightSettings {
     pub max_map_age_s: f64,
     /// The simulated IMU (used when the estimator asks for IMU data).
     pub imu: ImuSettings,
-    /// Stereo frames per second (rendered when the estimator asks for them), Hz.
+    /// Stereo frames per second (rendered, or tracked as features, when the estimator asks
+    /// for them), Hz.
     pub stereo_rate_hz: f64,
+    /// Landmarks per square metre of the world's surfaces for the simulated feature tracker.
+    pub landmarks_per_m2: f64,
+    /// Seed of the simulated IMU and feature tracker.
+    pub seed: u64,
 }
 
 impl Default for FlightSettings {
@@ -89,6 +94,8 @@ impl Default for FlightSettings {
             max_map_age_s: 0.5,
             imu: ImuSettings::default(),
             stereo_rate_hz: 20.0,
+            landmarks_per_m2: 4.0,
+            seed: 1,
         }
     }
 }
@@ -250,6 +257,7 @@ pub struct Flight<'w> {
     stereo: Option<StereoCamera>,
     t_b_l: Isometry3<f64>,
     progress: Option<Box<dyn FnMut(f64) + 'w>>,
+    tracker: Option<vio_core::sim::SimulatedTracker>,
 }
 
 impl<'w> Flight<'w> {
@@ -368,10 +376,14 @@ impl<'w> Flight<'w> {
             ticks_per_filter: filter_ratio.round() as usize,
             steps_per_imu: imu_ratio.round() as usize,
             steps_per_stereo: stereo_ratio.round() as usize,
-            imu: ImuSimulator::new(settings.imu)?,
+            imu: ImuSimulator::new(ImuSettings {
+                seed: settings.seed,
+                ..settings.imu
+            })?,
             stereo: None,
             t_b_l: sim_sensors::forward_camera_t_b_c(0.1),
             progress: None,
+            tracker: None,
             settings,
         })
     }
@@ -451,6 +463,19 @@ impl<'w> Flight<'w> {
             self.stereo = Some(StereoCamera::d455());
         }
         let (want_imu, want_stereo) = (estimator.wants_imu(), estimator.wants_stereo());
+        let feature_camera = estimator.feature_camera();
+        if feature_camera.is_some() && self.tracker.is_none() {
+            let points = vio_core::sim::surface_points(
+                self.world,
+                self.settings.landmarks_per_m2,
+                self.settings.seed,
+            );
+            self.tracker = Some(vio_core::sim::SimulatedTracker::new(
+                points,
+                vio_core::sim::TrackerSettings::default(),
+                self.settings.seed.wrapping_add(1),
+            ));
+        }
         let start_step = (self.vehicle.time_s() / dt_s).round() as u64;
         let mut step = start_step;
         let mut command = PositionReference::new(self.vehicle.state().position_w, 0.0);
@@ -488,7 +513,14 @@ impl<'w> Flight<'w> {
                     estimated_ticks += 1;
                     summary.position_error_max_m = summary.position_error_max_m.max(err);
                 }
-                command = PositionReference::new(applied, reference.yaw_rad);
+                // A hold holds the heading too (the estimator may be initialising, and the
+                // operator's heading is as uncertified as the rest of the reference).
+                let yaw_rad = if record.fail_safe.is_some() {
+                    command.yaw_rad
+                } else {
+                    reference.yaw_rad
+                };
+                command = PositionReference::new(applied, yaw_rad);
                 records.push(record);
             }
             let mut collided = false;
@@ -528,6 +560,13 @@ impl<'w> Flight<'w> {
                 {
                     let frame = camera.render(self.world, &(t_w_b * self.t_b_l));
                     estimator.push_stereo(now, &frame)?;
+                }
+                if let (Some((rig, t_b_c)), Some(tracker)) =
+                    (&feature_camera, self.tracker.as_mut())
+                    && k.is_multiple_of(self.steps_per_stereo as u64)
+                {
+                    let observations = tracker.observe(self.world, rig, &t_w_b, t_b_c);
+                    estimator.push_features(now, &observations)?;
                 }
             }
             summary.min_clearance_bound_m = summary.min_clearance_bound_m.min(clearance);

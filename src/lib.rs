@@ -41,6 +41,7 @@ mod perception;
 mod pipeline;
 pub mod record;
 pub mod scenario;
+mod vio;
 
 pub use barriers::TesdfBarrier;
 pub use certifier::FilterModel;
@@ -55,5 +56,6 @@ pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, Scripted
 pub use oracle::GroundTruthBarrier;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
 pub use pipeline::{Decision, PipelineSettings, SafetyPipeline};
+pub use vio::VioEstimator;
 
 pub use cbf_filter;

@@ -5,12 +5,12 @@
 // Test code: a panic is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
 use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, Operator,
-    PerceptionSettings, ScriptedOperator, StateEstimator,
+    PerceptionSettings, ScriptedOperator, StateEstimator, VioEstimator,
 };
 
 /// A 320 x 240 depth camera at 10 Hz keeps the debug-mode test fast (at 160 x 120 the map has
@@ -91,6 +91,30 @@ fn the_filter_keeps_the_depot_flight_collision_free_and_without_it_the_vehicle_c
     assert!(s.unsafe_teleop_ticks > 0, "{s:?}");
     assert!(s.unsafe_applied_references > 0, "{s:?}");
     assert!(s.h_min_m < 0.0, "{s:?}");
+}
+
+#[test]
+fn with_the_vio_state_the_depot_flight_stays_collision_free() {
+    // The estimate is the VIO's (IMU + simulated stereo features), the map is built with it;
+    // ground truth judges.
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let (mut operator, _) =
+        through_obstacles(&world, &worlds::START_POINT, 1, &ScriptSettings::default());
+    let take_off = Isometry3::from_parts(Translation3::from(start), Default::default());
+    let mut vio = VioEstimator::new(vio_core::EstimatorSettings::default(), take_off).unwrap();
+    let report = fly(&world, &mut operator, &mut vio, true, 20.0);
+    let s = &report.summary;
+    println!("vio: {s:?}");
+    assert_eq!(s.collision_steps, 0, "{s:?}");
+    assert!(s.min_clearance_bound_m >= 0.0, "{s:?}");
+    assert_eq!(s.unsafe_applied_references, 0, "{s:?}");
+    assert!(s.distance_m > 2.0, "{s:?}");
+    // The VIO initialises at the take-off (the vehicle is held meanwhile) and then tracks.
+    assert!(s.fail_safe.estimator_untrusted > 0, "{s:?}");
+    assert!(s.fail_safe.estimator_untrusted < 20, "{s:?}");
+    assert!(s.position_error_rms_m < 0.05, "{s:?}");
+    assert!(s.position_error_max_m < 0.15, "{s:?}");
 }
 
 #[test]
