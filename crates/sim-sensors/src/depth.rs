@@ -6,7 +6,7 @@ use sensor_types::{DepthImage, Image, PinholeCamera};
 use crate::convert::pose_from_isometry;
 use crate::error::SettingsError;
 use crate::fast::{TiledRays, View, render_tiles};
-use crate::raster::{for_each_row, gaussians_at, pixel_rays};
+use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
 
 /// Noise stream of the depth camera, apart from the stereo camera's (which uses `2 k` and
@@ -177,36 +177,33 @@ impl DepthCamera {
         let mut out = vec![0.0f32; w * h];
         let t = truth.as_slice();
         for_each_row(&mut out, w, s.parallel, |y, row| {
-            // Valid pixels first; their noise then in a batch (each pixel's sample depends
-            // only on (seed, frame, index)).
-            let mut valid: Vec<u64> = Vec::with_capacity(row.len());
+            // Each row draws its own noise stream, one sample per valid pixel in order, so
+            // rows can be rendered in any order or in parallel with the same result.
+            let mut rng = RowRng::new(s.seed, frame_index | DEPTH_NOISE_STREAM, y as u64);
+            let (above, rest) = t.split_at(y * w);
+            let Some(here) = rest.get(..w) else { return };
+            let prev = y.checked_sub(1).and_then(|_| above.get(above.len() - w..));
+            let next = rest.get(w..2 * w);
             for (x, px) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                let z = t[i];
+                let z = here[x];
                 if !(z >= min_z && z <= max_z) {
                     continue;
                 }
-                let jump = |j: usize| (t[j] - z).abs() > ratio * z;
-                if (x > 0 && jump(i - 1))
-                    || (x + 1 < w && jump(i + 1))
-                    || (y > 0 && jump(i - w))
-                    || (y + 1 < h && jump(i + w))
+                let jump = |o: f32| (o - z).abs() > ratio * z;
+                if (x > 0 && jump(here[x - 1]))
+                    || (x + 1 < w && jump(here[x + 1]))
+                    || prev.is_some_and(|p| jump(p[x]))
+                    || next.is_some_and(|n| jump(n[x]))
                 {
                     continue;
                 }
-                if sigma1 > 0.0 {
-                    valid.push(i as u64);
+                *px = if sigma1 > 0.0 {
+                    let noisy = z + sigma1 * z * z * rng.normal();
+                    if noisy > 0.0 { noisy } else { 0.0 }
                 } else {
-                    *px = z;
-                }
+                    z
+                };
             }
-            gaussians_at(s.seed, frame_index | DEPTH_NOISE_STREAM, &valid, |k, g| {
-                let i = valid.get(k).map_or(0, |&i| i as usize);
-                if let (Some(px), Some(&z)) = (row.get_mut(i - y * w), t.get(i)) {
-                    let noisy = z + sigma1 * z * z * g;
-                    *px = if noisy > 0.0 { noisy } else { 0.0 };
-                }
-            });
         });
         Image::from_vec(w, h, out).unwrap_or_else(|_| Image::new(w, h, 0.0))
     }

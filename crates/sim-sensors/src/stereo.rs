@@ -7,7 +7,7 @@ use sensor_types::{DepthImage, GrayImage, Image, PinholeCamera, StereoRig};
 use crate::convert::pose_from_isometry;
 use crate::error::SettingsError;
 use crate::fast::{FastHit, LANES, TiledRays, View, render_tiles};
-use crate::raster::{for_each_row, gaussians, mix64, pixel_rays};
+use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
 
 /// Settings of the [`StereoCamera`].
@@ -63,92 +63,115 @@ pub struct StereoFrame {
     pub depth: DepthImage,
 }
 
-/// `x.floor() as i64` without the libm call that `floor` is on baseline x86-64 (same
-/// value for every `f32`, NaN and infinities included).
-#[inline]
-pub(crate) fn floor_i64(x: f32) -> i64 {
-    let i = x as i64;
-    // Branch-free: coordinates change sign across the world, a branch would mispredict.
-    i.saturating_sub(i64::from((i as f32) > x))
-}
-
 /// `v.round().clamp(0.0, 255.0) as u8` without the libm call of `round` (same value for
-/// every `f32`: halves away from zero, NaN to 0).
+/// every `f32`: halves away from zero, NaN to 0), and without branches (with image noise the
+/// rounding direction is random, and a branch on it mispredicts half the time).
 #[inline]
 pub(crate) fn round_to_u8(v: f32) -> u8 {
-    let c = v.clamp(-1.0, 256.0);
+    // Negative values round to 0 or below and end at 0 either way; NaN stays NaN and
+    // converts to 0.
+    let c = v.clamp(0.0, 255.0);
     let i = c as i32;
     let frac = c - i as f32;
-    let r = if frac >= 0.5 {
-        i + 1
-    } else if frac <= -0.5 {
-        i - 1
-    } else {
-        i
-    };
-    r.clamp(0, 255) as u8
+    (i + i32::from(frac >= 0.5)).min(255) as u8
 }
 
-/// Albedo (0 - 1) of a world point on a surface: hashed gray cells at two scales, anchored to
-/// world coordinates so features are stable as the camera moves. The point is moved half a
-/// fine cell into the surface so that cell boundaries never coincide with a face.
+/// Offset of the texture lattices, in cells: their planes lie at `(k - LATTICE_PHASE)` cells
+/// (`2 - golden ratio`), so that no face at a round coordinate (a multiple of a hundredth of
+/// a cell) lies on one, where the cell, and the texture, would be decided by the last bit of
+/// the hit point and flicker between frames.
+pub(crate) const LATTICE_PHASE: f32 = 0.381_966;
+
+/// `2^23 + 2^22`: adding it to an `f32` of magnitude below `2^22` rounds it to an integer
+/// held in the low mantissa bits of the sum.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// The cell of lattice coordinate `x` (cells of unit size, boundaries at the integers), as
+/// an integer key: the bits of `round(x - 1/2)`, computed with [`ROUND_MAGIC`] (two
+/// additions, no conversion: SIMD-friendly). Equal to `floor(x)` (mod `2^22`) except exactly
+/// on the boundaries, which round to the even side.
+#[inline(always)]
+fn cell_key(x: f32) -> u32 {
+    ((x - 0.5) + ROUND_MAGIC).to_bits()
+}
+
+/// murmur3's 32-bit finaliser of a spatial hash of the keys `(x, y, z)` (three odd
+/// multipliers) under `salt`, as a uniform value in `[0, 1)`.
+#[inline(always)]
+fn cell_value(x: u32, y: u32, z: u32, salt: u32) -> f32 {
+    let mut h = x.wrapping_mul(0x8DA6_B343)
+        ^ y.wrapping_mul(0xD816_3841)
+        ^ z.wrapping_mul(0xCB1A_B31F)
+        ^ salt;
+    h ^= h >> 16;
+    h = h.wrapping_mul(0x85EB_CA6B);
+    h ^= h >> 13;
+    h = h.wrapping_mul(0xC2B2_AE35);
+    h ^= h >> 16;
+    (h >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
+}
+
+/// Albedo of texture `salt_source = texture_id * golden`: `0.2 + 0.3 * frac(texture_id / phi)`
+/// (well spread for consecutive ids) plus the two cell values.
+#[inline(always)]
+fn mix_albedo(weyl: u32, coarse: f32, fine: f32) -> f32 {
+    let base = 0.2 + 0.3 * ((weyl >> 8) as f32 * (1.0 / (1u32 << 24) as f32));
+    (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0)
+}
+
+/// Salts of the coarse and the fine lattice.
+const COARSE_SALT: u32 = 0x5BD1_E995;
+const FINE_SALT: u32 = 0x1B87_3593;
+/// `2^32 / golden ratio`.
+const WEYL: u32 = 0x9E37_79B9;
+
+/// Albedo (0 - 1) of a world point on a surface: hashed gray cells at two scales (`cell_m`
+/// and `cell_m / 3`), anchored to world coordinates so features are stable as the camera
+/// moves. The point is moved a quarter cell into the surface, and the lattices are offset
+/// by [`LATTICE_PHASE`], so that cell boundaries never coincide with an axis-aligned face.
 ///
 /// The reference definition; the renderer evaluates it with [`albedo_lanes`].
 #[cfg(test)]
 pub(crate) fn albedo(p_w: Vec3, normal: Vec3, texture_id: u32, cell_m: f32) -> f32 {
     let q = p_w - normal * (0.25 * cell_m);
-    let cell_hash = |scale: f32, salt: u64| {
-        let c = (q / scale).floor();
-        let h = mix64(
-            (c.x as i64 as u64).wrapping_mul(0x9E37_79B9)
-                ^ mix64(
-                    (c.y as i64 as u64)
-                        ^ mix64((c.z as i64 as u64) ^ (u64::from(texture_id) << 32) ^ salt),
-                ),
-        );
-        (h >> 40) as f32 / (1u64 << 24) as f32
+    let weyl = texture_id.wrapping_mul(WEYL);
+    let cell = |scale: f32, salt: u32| {
+        let c = q * scale + LATTICE_PHASE;
+        cell_value(cell_key(c.x), cell_key(c.y), cell_key(c.z), weyl ^ salt)
     };
-    let coarse = cell_hash(cell_m, 1);
-    let fine = cell_hash(cell_m / 3.0, 2);
-    let base = 0.2 + 0.3 * (mix64(u64::from(texture_id)) >> 40) as f32 / (1u64 << 24) as f32;
-    (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0)
+    mix_albedo(
+        weyl,
+        cell(1.0 / cell_m, COARSE_SALT),
+        cell(3.0 / cell_m, FINE_SALT),
+    )
 }
 
-/// [`albedo`] of up to [`LANES`] points at once, stage by stage so that the lanes' long
-/// chains (divide, floor, three nested hashes) overlap. Bit-identical to [`albedo`].
+/// [`albedo`] of [`LANES`] points given as coordinate lanes (`p[axis][lane]`), stage by stage
+/// on `f32` and `u32` lanes that the compiler keeps in SIMD registers. Bit-identical to
+/// [`albedo`].
+#[inline]
 pub(crate) fn albedo_lanes(
-    p_w: &[Vec3; LANES],
-    normal: &[Vec3; LANES],
+    p_w: &[[f32; LANES]; 3],
+    normal: &[[f32; LANES]; 3],
     texture_id: &[u32; LANES],
     cell_m: f32,
 ) -> [f32; LANES] {
-    let fine_m = cell_m / 3.0;
-    let mut keys = [[0i64; 6]; LANES];
-    for ((k, p), n) in keys.iter_mut().zip(p_w).zip(normal) {
-        let q = *p - *n * (0.25 * cell_m);
-        let (c, f) = (q / cell_m, q / fine_m);
-        *k = [
-            floor_i64(c.x),
-            floor_i64(c.y),
-            floor_i64(c.z),
-            floor_i64(f.x),
-            floor_i64(f.y),
-            floor_i64(f.z),
-        ];
+    let (inv_coarse, inv_fine, inset) = (1.0 / cell_m, 3.0 / cell_m, 0.25 * cell_m);
+    let mut coarse = [[0u32; LANES]; 3];
+    let mut fine = [[0u32; LANES]; 3];
+    for axis in 0..3 {
+        for l in 0..LANES {
+            let q = p_w[axis][l] - normal[axis][l] * inset;
+            coarse[axis][l] = cell_key(q * inv_coarse + LATTICE_PHASE);
+            fine[axis][l] = cell_key(q * inv_fine + LATTICE_PHASE);
+        }
     }
-    let hash = |x: i64, y: i64, z: i64, tex: u32, salt: u64| {
-        let h = mix64(
-            (x as u64).wrapping_mul(0x9E37_79B9)
-                ^ mix64((y as u64) ^ mix64((z as u64) ^ (u64::from(tex) << 32) ^ salt)),
-        );
-        (h >> 40) as f32 / (1u64 << 24) as f32
-    };
     let mut out = [0.0f32; LANES];
-    for ((o, k), &tex) in out.iter_mut().zip(&keys).zip(texture_id) {
-        let coarse = hash(k[0], k[1], k[2], tex, 1);
-        let fine = hash(k[3], k[4], k[5], tex, 2);
-        let base = 0.2 + 0.3 * (mix64(u64::from(tex)) >> 40) as f32 / (1u64 << 24) as f32;
-        *o = (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0);
+    for l in 0..LANES {
+        let weyl = texture_id[l].wrapping_mul(WEYL);
+        let c = cell_value(coarse[0][l], coarse[1][l], coarse[2][l], weyl ^ COARSE_SALT);
+        let f = cell_value(fine[0][l], fine[1][l], fine[2][l], weyl ^ FINE_SALT);
+        out[l] = mix_albedo(weyl, c, f);
     }
     out
 }
@@ -316,14 +339,21 @@ impl StereoCamera {
             let seed = self.settings.seed;
             let stream = frame_index.wrapping_mul(2).wrapping_add(stream);
             let mut data = vec![0u8; acc.len()];
+            let inv_n = 1.0 / n as f32;
             for_each_row(&mut data, w, parallel, |y, row| {
-                let mut noise = vec![0.0f32; row.len()];
-                if sigma > 0.0 {
-                    gaussians(seed, stream, (y * w) as u64, &mut noise);
-                }
                 let start = y * w;
-                for ((px, &v), g) in row.iter_mut().zip(&acc[start..]).zip(noise) {
-                    *px = round_to_u8(v / n as f32 + sigma * g);
+                let Some(acc) = acc.get(start..start + row.len()) else {
+                    return;
+                };
+                if sigma > 0.0 {
+                    let mut rng = RowRng::new(seed, stream, y as u64);
+                    for (px, &v) in row.iter_mut().zip(acc) {
+                        *px = round_to_u8(v * inv_n + sigma * rng.normal());
+                    }
+                } else {
+                    for (px, &v) in row.iter_mut().zip(acc) {
+                        *px = round_to_u8(v * inv_n);
+                    }
                 }
             });
             Image::from_vec(w, h, data).unwrap_or_else(|_| Image::new(w, h, 0))
@@ -361,14 +391,17 @@ impl StereoCamera {
         let view = View::new(world, &pose, &self.rays, max_toi);
         // Shades a run of up to LANES pixels of a row from `first`: (intensity, depth).
         let shade_run = |first: usize, hits: &[Option<FastHit>], out: &mut [(f32, f32)]| {
-            let mut p = [Vec3::ZERO; LANES];
-            let mut n = [Vec3::Z; LANES];
+            let mut p = [[0.0f32; LANES]; 3];
+            let mut n = [[0.0f32; LANES]; 3];
             let mut tex = [0u32; LANES];
             for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
                 *out = (bg, 0.0);
                 if let (Some(hit), Some(r)) = (hit, self.rays.get(first + l)) {
-                    p[l] = pose.translation + (pose.rotation * r) * hit.toi;
-                    n[l] = hit.normal;
+                    let pl = pose.translation + (pose.rotation * r) * hit.toi;
+                    for k in 0..3 {
+                        p[k][l] = pl[k];
+                        n[k][l] = hit.normal[k];
+                    }
                     tex[l] = world.texture_of(hit.object);
                 }
             }

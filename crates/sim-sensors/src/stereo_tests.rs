@@ -297,7 +297,7 @@ fn motion_blur_smooths_and_noise_is_seeded() {
 
 #[test]
 fn libm_free_rounding_equals_std() {
-    use crate::stereo::{floor_i64, round_to_u8};
+    use crate::stereo::round_to_u8;
     let mut values = vec![
         f32::NAN,
         f32::INFINITY,
@@ -320,9 +320,6 @@ fn libm_free_rounding_equals_std() {
     }
     for v in values {
         assert_eq!(round_to_u8(v), v.round().clamp(0.0, 255.0) as u8, "{v}");
-        for s in [1.0, 0.1, 1.0 / 30.0, 1e-20] {
-            assert_eq!(floor_i64(v / s), (v / s).floor() as i64, "{v} / {s}");
-        }
     }
 }
 
@@ -338,7 +335,8 @@ fn albedo_lanes_equal_reference_albedo() {
         let points = [p, p * 1.7, -p, p + n];
         let normals = [n, -n, n, Vec3::X];
         let textures = [tex, 1, 2, 7];
-        let lanes = albedo_lanes(&points, &normals, &textures, 0.1);
+        let soa = |v: &[Vec3; 4]| std::array::from_fn(|k| std::array::from_fn(|l| v[l][k]));
+        let lanes = albedo_lanes(&soa(&points), &soa(&normals), &textures, 0.1);
         for l in 0..4 {
             let want = albedo(points[l], normals[l], textures[l], 0.1);
             assert_eq!(lanes[l].to_bits(), want.to_bits(), "{k} lane {l}");
@@ -346,8 +344,28 @@ fn albedo_lanes_equal_reference_albedo() {
     }
 }
 
-/// The stereo renderer before the fast path (its per-pixel code): parry's BVH cast with its
-/// normal and the reference albedo; noise-free left image and depth.
+/// Lattice coordinates (in cells of the coarse and the fine texture lattice) of the point the
+/// texture samples for a hit at `p` with normal `n`, with the lattice offset by `phase` cells.
+fn lattice_coords(p: glam::Vec3, n: glam::Vec3, cell: f32, phase: f32) -> [glam::Vec3; 2] {
+    let q = p - n * (0.25 * cell);
+    [q / cell + phase, q / (cell / 3.0) + phase]
+}
+
+/// Whether the sampled point of an axis-aligned face lies on a lattice plane along the face's
+/// normal: the whole face then sits on a cell boundary and its texture flickers.
+fn face_on_lattice_plane(p: glam::Vec3, n: glam::Vec3, cell: f32, phase: f32) -> bool {
+    let Some(axis) = (0..3).find(|&k| n[k].abs() > 0.9999) else {
+        return false;
+    };
+    lattice_coords(p, n, cell, phase)
+        .iter()
+        .any(|c| (c[axis] - c[axis].round()).abs() < 1e-3)
+}
+
+/// The left image of the stereo renderer computed per pixel the plain way: parry's BVH cast
+/// with its normal and the reference albedo; noise-free left image and depth, and per pixel
+/// whether the texture's sample point lies within 1e-3 cells of a lattice plane (its cell
+/// is then decided by rounding).
 fn reference_left(
     world: &World,
     cam: &StereoCamera,
@@ -368,13 +386,9 @@ fn reference_left(
         match world.cast_ray_f32(&ray, s.max_range_m as f32) {
             Some(hit) => {
                 let p = pose.translation + dir * hit.toi;
-                // The texture samples `q`; a `q` on a cell boundary (a face at a height
-                // k * cell - cell / 4) takes either cell's value with the last bit of `p`.
-                let q = p - hit.normal * (0.25 * cell);
-                let edge = [cell, cell / 3.0].iter().any(|&scale| {
-                    let c = q / scale;
-                    (c - c.round()).abs().min_element() < 1e-3
-                });
+                let edge = lattice_coords(p, hit.normal, cell, crate::stereo::LATTICE_PHASE)
+                    .iter()
+                    .any(|c| (*c - c.round()).abs().min_element() < 1e-3);
                 on_cell_edge.push(edge);
                 let a = crate::stereo::albedo(
                     p,
@@ -433,5 +447,67 @@ fn fast_stereo_render_equals_reference_render() {
         // are off by ~1e-2 (the fast path's are exact).
         assert!(gray_off * 100 <= n, "{gray_off}/{n}");
         assert!(depth_off * 200 <= n, "{depth_off}/{n}");
+        // Only pixels near in-plane cell edges are left uncompared (about 2 x 2 x 1e-3 x 2
+        // of them: two lattices, two in-plane axes, both sides of a plane).
+        assert!(edges * 50 <= n, "{edges}/{n}");
     }
+}
+
+#[test]
+fn no_axis_aligned_face_of_the_built_in_worlds_lies_on_a_texture_cell_boundary() {
+    // Every hit of the left camera in views of the three built-in worlds: with the lattice
+    // offset no face's sample point is on a lattice plane along its normal; without it
+    // (phase 0, the first texture), the faces at heights k * 0.1 - 0.025 m are, and their
+    // texture flickered with the last bit of the hit point.
+    let cam = StereoCamera::new(
+        PinholeCamera::d455_like().scaled(0.25),
+        StereoSettings::default(),
+    )
+    .unwrap();
+    let cell = cam.settings().texture_cell_m as f32;
+    let views = [
+        (
+            World::depot(),
+            Point3::new(0.0, 0.0, 1.2),
+            Point3::new(10.0, 1.0, 1.0),
+        ),
+        (
+            World::depot(),
+            Point3::new(8.0, -1.0, 2.0),
+            Point3::new(12.0, -6.0, 0.5),
+        ),
+        (
+            World::forest(),
+            Point3::new(0.0, 0.0, 1.5),
+            Point3::new(10.0, 2.0, 0.5),
+        ),
+        (
+            World::bridge(),
+            Point3::new(0.0, 0.0, 1.5),
+            Point3::new(10.0, 0.0, 2.0),
+        ),
+    ];
+    let (mut hits, mut on_plane_new, mut on_plane_old) = (0usize, 0usize, 0usize);
+    for (world, eye, target) in &views {
+        let pose = crate::convert::pose_from_isometry(&look_at(eye, target));
+        for r in crate::raster::pixel_rays(&cam.rig().left) {
+            let dir = pose.rotation * r.unwrap();
+            let ray = parry3d::query::Ray::new(pose.translation, dir);
+            if let Some(hit) = world.cast_ray_f32(&ray, 30.0) {
+                let p = pose.translation + dir * hit.toi;
+                hits += 1;
+                on_plane_new += usize::from(face_on_lattice_plane(
+                    p,
+                    hit.normal,
+                    cell,
+                    crate::stereo::LATTICE_PHASE,
+                ));
+                on_plane_old += usize::from(face_on_lattice_plane(p, hit.normal, cell, 0.0));
+            }
+        }
+    }
+    eprintln!("{hits} hits: {on_plane_new} on a lattice plane now, {on_plane_old} with phase 0");
+    assert!(hits > 10_000, "{hits}");
+    assert_eq!(on_plane_new, 0);
+    assert!(on_plane_old * 50 > hits, "{on_plane_old}/{hits}");
 }
