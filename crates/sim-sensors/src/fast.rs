@@ -58,10 +58,28 @@ pub(crate) type RayBounds = [f32; 4];
 pub(crate) struct TiledRays {
     width: usize,
     tiles_x: usize,
-    rays: Vec<Option<Vec3>>,
+    /// The rays by runs of [`LANES`] pixels of a row (`width.div_ceil(LANES)` a row; tiles
+    /// are a whole number of runs wide), lane-wise.
+    packets: Vec<RayPacket>,
     all: Option<RayBounds>,
     bands: Vec<Option<RayBounds>>,
     tiles: Vec<Option<RayBounds>>,
+}
+
+/// [`LANES`] pixel rays of a row, lane-wise; lanes without a ray are not `valid`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RayPacket {
+    x: Vec4,
+    y: Vec4,
+    z: Vec4,
+    /// Bit `l`: lane `l` has a ray.
+    valid: u8,
+}
+
+impl RayPacket {
+    fn lane(&self, l: usize) -> Vec3A {
+        Vec3A::new(self.x[l], self.y[l], self.z[l])
+    }
 }
 
 fn grow(b: &mut Option<RayBounds>, r: Vec3) {
@@ -97,19 +115,37 @@ impl TiledRays {
                 grow(t, *r);
             }
         }
+        let per_row = width.div_ceil(LANES);
+        let mut packets = Vec::with_capacity(per_row * height);
+        for y in 0..height {
+            for p in 0..per_row {
+                let mut lanes = [Vec3::Z; LANES];
+                let mut valid = 0u8;
+                for (l, lane) in lanes.iter_mut().enumerate() {
+                    let x = p * LANES + l;
+                    if x < width
+                        && let Some(Some(r)) = rays.get(y * width + x)
+                    {
+                        *lane = *r;
+                        valid |= 1 << l;
+                    }
+                }
+                packets.push(RayPacket {
+                    x: Vec4::from_array(lanes.map(|r| r.x)),
+                    y: Vec4::from_array(lanes.map(|r| r.y)),
+                    z: Vec4::from_array(lanes.map(|r| r.z)),
+                    valid,
+                });
+            }
+        }
         Self {
             width,
             tiles_x,
-            rays,
+            packets,
             all,
             bands,
             tiles,
         }
-    }
-
-    /// The ray of pixel `i`.
-    pub(crate) fn get(&self, i: usize) -> Option<Vec3> {
-        self.rays.get(i).copied().flatten()
     }
 }
 
@@ -119,19 +155,31 @@ pub(crate) struct FastHit {
     /// Ray parameter (camera depth for pixel rays).
     pub(crate) toi: f32,
     /// Index of the object.
+    #[cfg_attr(
+        not(test),
+        expect(dead_code, reason = "the tests check which object is hit")
+    )]
     pub(crate) object: u32,
     /// Outward unit normal, world frame (only if asked for).
     pub(crate) normal: Vec3,
+    /// The hit point, world frame (only if normals are asked for).
+    pub(crate) point: Vec3,
+    /// The object's texture id.
+    pub(crate) texture: u32,
 }
 
 /// The geometry of a view object, for the per-ray test.
 #[derive(Clone, Copy, Debug)]
 enum Geom {
-    /// Half extents, and the slab bounds relative to the camera origin (`-h - o`, `h - o`).
+    /// Half extents, the slab bounds relative to the camera origin (`-h - o`, `h - o`), and
+    /// the box's axes in the world frame (the outward normals of its `+` faces); `aligned`
+    /// if those are the world's (the box frame's ray directions are then the world's, shared
+    /// by every such box of a packet).
     Cuboid {
-        h: Vec3A,
         lo: Vec3A,
         hi: Vec3A,
+        axes: Mat3A,
+        aligned: bool,
     },
     Cylinder {
         radius: f32,
@@ -158,6 +206,8 @@ struct Candidate {
     z_min: f32,
     /// Object index.
     object: u32,
+    /// The object's texture id.
+    texture: u32,
     geom: Geom,
 }
 
@@ -194,6 +244,35 @@ fn frustum_planes(rot: &Mat3A, b: &RayBounds) -> [(Vec3A, Vec3A); 4] {
     .map(|n_c| {
         let n = *rot * n_c;
         (n, n.abs())
+    })
+}
+
+/// Whether a face plane of a box candidate separates it from the bundle of rays `(x, y, 1)`
+/// within `b` (camera frame): the camera is outside the face and no ray of the bundle heads
+/// towards it. Completes the side-plane test of [`box_meets_frustum`], which keeps the big
+/// boxes around the camera (floor, ceiling, walls: they extend behind it) for every bundle.
+fn box_faces_separate(c: &Candidate, b: &RayBounds) -> bool {
+    let Geom::Cuboid {
+        lo: below,
+        hi: above,
+        ..
+    } = c.geom
+    else {
+        return false;
+    };
+    // The bounds padded as in `frustum_planes`; a small slack on the direction keeps the
+    // test conservative against the rounding of the per-ray arithmetic.
+    const PAD: f32 = 1e-4;
+    const SLACK: f32 = 1e-6;
+    let [x0, x1, y0, y1] = [b[0] - PAD, b[1] + PAD, b[2] - PAD, b[3] + PAD];
+    (0..3).any(|k| {
+        // Component k of the box-frame direction `m * (x, y, 1)`: linear in x and y, so its
+        // range over the bundle is reached at the corners.
+        let (a, e, d) = (c.m.x_axis[k], c.m.y_axis[k], c.m.z_axis[k]);
+        let lo = d + (a * x0).min(a * x1) + (e * y0).min(e * y1);
+        let hi = d + (a * x0).max(a * x1) + (e * y0).max(e * y1);
+        // Outside the `+` face: `h - o < 0`; outside the `-` face: `-h - o > 0`.
+        (above[k] < 0.0 && lo >= SLACK) || (below[k] > 0.0 && hi <= -SLACK)
     })
 }
 
@@ -234,9 +313,10 @@ impl<'a> View<'a> {
                         (
                             (m, o),
                             Geom::Cuboid {
-                                h,
                                 lo: -h - o,
                                 hi: h - o,
+                                axes: Mat3A::from(*r),
+                                aligned: *r == Mat3::IDENTITY,
                             },
                         )
                     }
@@ -279,6 +359,7 @@ impl<'a> View<'a> {
                         o,
                         z_min: zc - zr,
                         object: i as u32,
+                        texture: world.texture_of(i as u32),
                         geom,
                     },
                     b,
@@ -305,48 +386,73 @@ impl<'a> View<'a> {
             self.boxes
                 .get(k as usize)
                 .is_some_and(|b| box_meets_frustum(&planes, b))
+                && self
+                    .candidates
+                    .get(k as usize)
+                    .is_some_and(|c| !box_faces_separate(c, bounds))
         }));
     }
 
-    /// The nearest hits of up to [`LANES`] camera-frame rays (`None` lanes are skipped) among
+    /// The nearest hits of the rays of a packet (lanes without a ray are skipped) among
     /// the candidates `list` (sorted by `z_min`, so the loop stops at the first box beyond
-    /// every lane's nearest hit), with normals if `normals`. Boxes are tested on all lanes
-    /// together (the arithmetic of [`ray_box`], lane-wise), other shapes lane by lane.
+    /// every lane's nearest hit), with normals and hit points if `normals`. Boxes are tested
+    /// on all lanes together (the arithmetic of [`ray_box`], lane-wise), other shapes lane by
+    /// lane.
+    #[inline(always)]
     fn cast_packet(
         &self,
-        list: &[Candidate],
-        lanes: &[Option<Vec3>; LANES],
+        list: &[&Candidate],
+        packet: &RayPacket,
         normals: bool,
     ) -> [Option<FastHit>; LANES] {
-        let mut r = [Vec3A::Z; LANES];
-        let mut start = [-1.0f32; LANES];
-        for ((r, s), lane) in r.iter_mut().zip(start.iter_mut()).zip(lanes) {
-            if let Some(v) = lane {
-                *r = Vec3A::from(*v);
-                *s = self.max_z;
+        let (rx, ry, rz) = (packet.x, packet.y, packet.z);
+        let start: [f32; LANES] = std::array::from_fn(|l| {
+            if packet.valid & (1 << l) != 0 {
+                self.max_z
+            } else {
+                -1.0
             }
-        }
-        let (rx, ry, rz) = (
-            Vec4::new(r[0].x, r[1].x, r[2].x, r[3].x),
-            Vec4::new(r[0].y, r[1].y, r[2].y, r[3].y),
-            Vec4::new(r[0].z, r[1].z, r[2].z, r[3].z),
-        );
+        });
         // Unused lanes start with a negative bound: nothing can improve them.
         let mut best = Vec4::from_array(start);
         let mut best_c: [Option<&Candidate>; LANES] = [None; LANES];
-        for c in list {
+        // World normals of box hits, lane-wise (x, y, z components), computed with the hit:
+        // `box_normal[l]` tells that lane `l`'s is there.
+        let mut best_n = [Vec4::ZERO; 3];
+        let mut box_normal = [false; LANES];
+        // The rays in the world frame, and their reciprocals, for the axis-aligned boxes
+        // (their `m` is the camera rotation: the same arithmetic as `local` below).
+        let world_dir = |k: usize| {
+            let (a, b, d) = (self.rot.x_axis[k], self.rot.y_axis[k], self.rot.z_axis[k]);
+            Vec4::splat(a) * rx + Vec4::splat(b) * ry + Vec4::splat(d) * rz
+        };
+        let dw = [world_dir(0), world_dir(1), world_dir(2)];
+        let inv_dw = [dw[0].recip(), dw[1].recip(), dw[2].recip()];
+        for &c in list {
             if c.z_min > best.max_element() {
                 break;
             }
             match c.geom {
-                Geom::Cuboid { lo, hi, .. } => {
+                Geom::Cuboid {
+                    lo,
+                    hi,
+                    axes,
+                    aligned,
+                    ..
+                } => {
                     let m = &c.m;
                     let local = |k: usize| {
                         let (a, b, d) = (m.x_axis[k], m.y_axis[k], m.z_axis[k]);
                         Vec4::splat(a) * rx + Vec4::splat(b) * ry + Vec4::splat(d) * rz
                     };
+                    let (d, inv) = if aligned {
+                        (dw, inv_dw)
+                    } else {
+                        let d = [local(0), local(1), local(2)];
+                        (d, [d[0].recip(), d[1].recip(), d[2].recip()])
+                    };
                     let axis = |k: usize| {
-                        let inv = local(k).recip();
+                        let inv = inv[k];
                         let t1 = Vec4::splat(lo[k]) * inv;
                         let t2 = Vec4::splat(hi[k]) * inv;
                         (t1.min(t2), t1.max(t2))
@@ -361,6 +467,23 @@ impl<'a> View<'a> {
                         for (l, b) in best_c.iter_mut().enumerate() {
                             if bits & (1 << l) != 0 {
                                 *b = Some(c);
+                                box_normal[l] = true;
+                            }
+                        }
+                        if normals {
+                            // The entry face: the axis of the latest slab entry (ties to the
+                            // lower axis), facing against the ray.
+                            let on_x = lx.cmpge(ly) & lx.cmpge(lz);
+                            let on_y = ly.cmpge(lz);
+                            let sign = |k: usize| -d[k].signum();
+                            let (sx, sy, sz) = (sign(0), sign(1), sign(2));
+                            for (j, n) in best_n.iter_mut().enumerate() {
+                                let face = Vec4::select(
+                                    on_x,
+                                    sx * axes.x_axis[j],
+                                    Vec4::select(on_y, sy * axes.y_axis[j], sz * axes.z_axis[j]),
+                                );
+                                *n = Vec4::select(take, face, *n);
                             }
                         }
                     }
@@ -371,27 +494,43 @@ impl<'a> View<'a> {
                         if c.z_min > b {
                             continue;
                         }
-                        if let Some(t) = self.hit(c, r[l], b)
+                        if let Some(t) = self.hit(c, packet.lane(l), b)
                             && t <= b
                         {
                             best[l] = t;
                             best_c[l] = Some(c);
+                            box_normal[l] = false;
                         }
                     }
                 }
             }
         }
+        // World hit points: origin + world ray * t, lane-wise.
+        let point = if normals {
+            let o = self.pose.translation;
+            [
+                Vec4::splat(o.x) + dw[0] * best,
+                Vec4::splat(o.y) + dw[1] * best,
+                Vec4::splat(o.z) + dw[2] * best,
+            ]
+        } else {
+            [Vec4::ZERO; 3]
+        };
         std::array::from_fn(|l| {
             let c = best_c[l]?;
-            let normal = if normals {
-                self.normal(c, r[l], best[l])
-            } else {
+            let normal = if !normals {
                 Vec3::Z
+            } else if box_normal[l] {
+                Vec3::new(best_n[0][l], best_n[1][l], best_n[2][l])
+            } else {
+                self.normal(c, packet.lane(l), best[l])
             };
             Some(FastHit {
                 toi: best[l],
                 object: c.object,
                 normal,
+                point: Vec3::new(point[0][l], point[1][l], point[2][l]),
+                texture: c.texture,
             })
         })
     }
@@ -400,7 +539,7 @@ impl<'a> View<'a> {
     #[inline]
     fn hit(&self, c: &Candidate, r: Vec3A, max_t: f32) -> Option<f32> {
         match c.geom {
-            Geom::Cuboid { h, .. } => ray_box(c.o, c.m * r, h),
+            Geom::Cuboid { lo, hi, .. } => ray_box(c.m * r, lo, hi),
             Geom::Cylinder {
                 radius,
                 half_height,
@@ -495,7 +634,7 @@ pub(crate) fn render_tiles<T: Send>(
         let mut band_list = Vec::with_capacity(all.len());
         view.cull(&all, band_bounds, &mut band_list);
         let mut tile_idx = Vec::with_capacity(band_list.len());
-        let mut tile_list: Vec<Candidate> = Vec::with_capacity(band_list.len());
+        let mut tile_list: Vec<&Candidate> = Vec::with_capacity(band_list.len());
         let rows = px.len() / w;
         for tx in 0..rays.tiles_x {
             let tile_bounds = rays.tiles.get(band * rays.tiles_x + tx).copied().flatten();
@@ -507,16 +646,19 @@ pub(crate) fn render_tiles<T: Send>(
             tile_list.extend(
                 tile_idx
                     .iter()
-                    .filter_map(|&k| view.candidates.get(k as usize).copied()),
+                    .filter_map(|&k| view.candidates.get(k as usize)),
             );
             let x_end = ((tx + 1) * TILE).min(w);
             for yy in 0..rows {
                 for x in (tx * TILE..x_end).step_by(LANES) {
                     let row = (band * TILE + yy) * w;
-                    let lanes: [Option<Vec3>; LANES] = std::array::from_fn(|l| {
-                        (x + l < x_end).then(|| rays.get(row + x + l)).flatten()
-                    });
-                    let hits = view.cast_packet(&tile_list, &lanes, normals);
+                    let Some(packet) = rays
+                        .packets
+                        .get((band * TILE + yy) * rays.width.div_ceil(LANES) + x / LANES)
+                    else {
+                        continue;
+                    };
+                    let hits = view.cast_packet(&tile_list, packet, normals);
                     let n = LANES.min(x_end - x);
                     if let (Some(p), Some(hits)) =
                         (px.get_mut(yy * w + x..yy * w + x + n), hits.get(..n))
@@ -529,12 +671,13 @@ pub(crate) fn render_tiles<T: Send>(
     });
 }
 
-/// Solid ray-box entry parameter in the box frame (`None`: misses).
+/// Solid ray-box entry parameter in the box frame, the slab bounds `lo = -h - o`,
+/// `hi = h - o` relative to the ray origin `o` (`None`: misses).
 #[inline]
-fn ray_box(o: Vec3A, d: Vec3A, h: Vec3A) -> Option<f32> {
+fn ray_box(d: Vec3A, lo: Vec3A, hi: Vec3A) -> Option<f32> {
     let inv = d.recip();
-    let t1 = (-h - o) * inv;
-    let t2 = (h - o) * inv;
+    let t1 = lo * inv;
+    let t2 = hi * inv;
     let t_in = t1.min(t2).max_element().max(0.0);
     let t_out = t1.max(t2).min_element();
     // Written so that a NaN (origin on a face plane, ray parallel to it) is a miss.
@@ -632,10 +775,14 @@ mod tests {
 
     #[test]
     fn primitives_match_simple_cases() {
-        let t = ray_box(Vec3A::new(-5.0, 0.0, 0.0), Vec3A::X, Vec3A::ONE).unwrap();
+        let slab = |o: Vec3A| (-Vec3A::ONE - o, Vec3A::ONE - o);
+        let (lo, hi) = slab(Vec3A::new(-5.0, 0.0, 0.0));
+        let t = ray_box(Vec3A::X, lo, hi).unwrap();
         assert!((t - 4.0).abs() < 1e-6);
-        assert!(ray_box(Vec3A::ZERO, Vec3A::X, Vec3A::ONE).unwrap().abs() < f32::EPSILON);
-        assert!(ray_box(Vec3A::new(-5.0, 2.0, 0.0), Vec3A::X, Vec3A::ONE).is_none());
+        let (lo, hi) = slab(Vec3A::ZERO);
+        assert!(ray_box(Vec3A::X, lo, hi).unwrap().abs() < f32::EPSILON);
+        let (lo, hi) = slab(Vec3A::new(-5.0, 2.0, 0.0));
+        assert!(ray_box(Vec3A::X, lo, hi).is_none());
         let (t, cap) = ray_cylinder(Vec3::new(0.0, 0.0, 5.0), -Vec3::Z, 1.0, 2.0).unwrap();
         assert!((t - 3.0).abs() < 1e-6 && cap);
         let (t, cap) = ray_cylinder(Vec3::new(5.0, 0.0, 0.0), -Vec3::X, 1.0, 2.0).unwrap();

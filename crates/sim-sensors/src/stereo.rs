@@ -390,32 +390,28 @@ impl StereoCamera {
         );
         let view = View::new(world, &pose, &self.rays, max_toi);
         // Shades a run of up to LANES pixels of a row from `first`: (intensity, depth).
-        let shade_run = |first: usize, hits: &[Option<FastHit>], out: &mut [(f32, f32)]| {
+        let shade_run = |hits: &[Option<FastHit>], out: &mut [(f32, f32)]| {
             let mut p = [[0.0f32; LANES]; 3];
             let mut n = [[0.0f32; LANES]; 3];
             let mut tex = [0u32; LANES];
-            for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
-                *out = (bg, 0.0);
-                if let (Some(hit), Some(r)) = (hit, self.rays.get(first + l)) {
-                    let pl = pose.translation + (pose.rotation * r) * hit.toi;
+            for (l, hit) in hits.iter().enumerate().take(LANES) {
+                if let Some(hit) = hit {
                     for k in 0..3 {
-                        p[k][l] = pl[k];
+                        p[k][l] = hit.point[k];
                         n[k][l] = hit.normal[k];
                     }
-                    tex[l] = world.texture_of(hit.object);
+                    tex[l] = hit.texture;
                 }
             }
             let a = albedo_lanes(&p, &n, &tex, cell);
             for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
-                if let Some(hit) = hit
-                    && self.rays.get(first + l).is_some()
-                {
-                    let lambert = hit.normal.dot(light).max(0.0);
-                    *out = (
-                        255.0 * a[l] * (ambient + (1.0 - ambient) * lambert),
-                        hit.toi,
-                    );
-                }
+                *out = match (hit, a.get(l)) {
+                    (Some(hit), Some(a)) => {
+                        let lambert = hit.normal.dot(light).max(0.0);
+                        (255.0 * a * (ambient + (1.0 - ambient) * lambert), hit.toi)
+                    }
+                    _ => (bg, 0.0),
+                };
             }
         };
         match depth {
@@ -427,7 +423,7 @@ impl StereoCamera {
                     &mut both,
                     s.parallel,
                     true,
-                    |first, hits, px| shade_run(first, hits, px),
+                    |_, hits, px| shade_run(hits, px),
                 );
                 for ((a, d), (v, z)) in acc.iter_mut().zip(depth.iter_mut()).zip(both) {
                     *a += v;
@@ -435,22 +431,15 @@ impl StereoCamera {
                 }
             }
             None => {
-                render_tiles(
-                    &view,
-                    &self.rays,
-                    acc,
-                    s.parallel,
-                    true,
-                    |first, hits, px| {
-                        let mut run = [(0.0, 0.0); LANES];
-                        if let Some(run) = run.get_mut(..px.len()) {
-                            shade_run(first, hits, run);
-                            for (a, (v, _)) in px.iter_mut().zip(run.iter()) {
-                                *a += v;
-                            }
+                render_tiles(&view, &self.rays, acc, s.parallel, true, |_, hits, px| {
+                    let mut run = [(0.0, 0.0); LANES];
+                    if let Some(run) = run.get_mut(..px.len()) {
+                        shade_run(hits, run);
+                        for (a, (v, _)) in px.iter_mut().zip(run.iter()) {
+                            *a += v;
                         }
-                    },
-                );
+                    }
+                });
             }
         }
     }
