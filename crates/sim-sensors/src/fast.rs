@@ -154,12 +154,6 @@ impl TiledRays {
 pub(crate) struct FastHit {
     /// Ray parameter (camera depth for pixel rays).
     pub(crate) toi: f32,
-    /// Index of the object.
-    #[cfg_attr(
-        not(test),
-        expect(dead_code, reason = "the tests check which object is hit")
-    )]
-    pub(crate) object: u32,
     /// Outward unit normal, world frame (only if asked for).
     pub(crate) normal: Vec3,
     /// The hit point, world frame (only if normals are asked for).
@@ -527,7 +521,6 @@ impl<'a> View<'a> {
             };
             Some(FastHit {
                 toi: best[l],
-                object: c.object,
                 normal,
                 point: Vec3::new(point[0][l], point[1][l], point[2][l]),
                 texture: c.texture,
