@@ -224,8 +224,8 @@ impl DepthCamera {
             self.settings.parallel,
             false,
             |_, hits, px| {
-                for (p, hit) in px.iter_mut().zip(hits) {
-                    *p = hit.map_or(0.0, |h| h.toi);
+                for (l, p) in px.iter_mut().enumerate() {
+                    *p = if hits.is_hit(l) { hits.toi[l] } else { 0.0 };
                 }
             },
         );

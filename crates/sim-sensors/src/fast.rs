@@ -149,7 +149,43 @@ impl TiledRays {
     }
 }
 
-/// A hit of the fast path.
+/// The nearest hits of a packet's rays, lane-wise (values of lanes without a hit are
+/// meaningless).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PacketHits {
+    /// Bit `l`: lane `l` hit something.
+    pub(crate) mask: u8,
+    /// Ray parameters (camera depth for pixel rays).
+    pub(crate) toi: Vec4,
+    /// Outward unit normals, world frame, by component (only if asked for).
+    pub(crate) normal: [Vec4; 3],
+    /// Hit points, world frame, by component (only if normals are asked for).
+    pub(crate) point: [Vec4; 3],
+    /// Texture ids of the objects hit.
+    pub(crate) texture: [u32; LANES],
+}
+
+impl PacketHits {
+    /// Whether lane `l` hit something.
+    #[inline]
+    pub(crate) fn is_hit(&self, l: usize) -> bool {
+        self.mask & (1 << l) != 0
+    }
+
+    /// The hit of lane `l`.
+    #[cfg(test)]
+    pub(crate) fn get(&self, l: usize) -> Option<FastHit> {
+        self.is_hit(l).then(|| FastHit {
+            toi: self.toi[l],
+            normal: Vec3::new(self.normal[0][l], self.normal[1][l], self.normal[2][l]),
+            point: Vec3::new(self.point[0][l], self.point[1][l], self.point[2][l]),
+            texture: self.texture[l],
+        })
+    }
+}
+
+/// One hit of the fast path (of a [`PacketHits`] lane).
+#[cfg(test)]
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct FastHit {
     /// Ray parameter (camera depth for pixel rays).
@@ -393,12 +429,7 @@ impl<'a> View<'a> {
     /// on all lanes together (the arithmetic of [`ray_box`], lane-wise), other shapes lane by
     /// lane.
     #[inline(always)]
-    fn cast_packet(
-        &self,
-        list: &[&Candidate],
-        packet: &RayPacket,
-        normals: bool,
-    ) -> [Option<FastHit>; LANES] {
+    fn cast_packet(&self, list: &[&Candidate], packet: &RayPacket, normals: bool) -> PacketHits {
         let (rx, ry, rz) = (packet.x, packet.y, packet.z);
         let start: [f32; LANES] = std::array::from_fn(|l| {
             if packet.valid & (1 << l) != 0 {
@@ -510,22 +541,25 @@ impl<'a> View<'a> {
         } else {
             [Vec4::ZERO; 3]
         };
-        std::array::from_fn(|l| {
-            let c = best_c[l]?;
-            let normal = if !normals {
-                Vec3::Z
-            } else if box_normal[l] {
-                Vec3::new(best_n[0][l], best_n[1][l], best_n[2][l])
-            } else {
-                self.normal(c, packet.lane(l), best[l])
-            };
-            Some(FastHit {
-                toi: best[l],
-                normal,
-                point: Vec3::new(point[0][l], point[1][l], point[2][l]),
-                texture: c.texture,
-            })
-        })
+        let (mut mask, mut texture, mut normal) = (0u8, [0u32; LANES], best_n);
+        for (l, c) in best_c.iter().enumerate() {
+            let Some(c) = c else { continue };
+            mask |= 1 << l;
+            texture[l] = c.texture;
+            if normals && !box_normal[l] {
+                let n = self.normal(c, packet.lane(l), best[l]);
+                for (k, comp) in normal.iter_mut().enumerate() {
+                    comp[l] = n[k];
+                }
+            }
+        }
+        PacketHits {
+            mask,
+            toi: best,
+            normal,
+            point,
+            texture,
+        }
     }
 
     /// The entry parameter of ray `r` into candidate `c`, if it hits within `max_t`.
@@ -605,22 +639,29 @@ impl<'a> View<'a> {
 }
 
 /// Renders every pixel of `out` (row-major, `rays`' width) by runs of up to [`LANES`]
-/// pixels of a row: `f(index of the first pixel, hits, values)` (as many hits as
-/// values).
+/// pixels of a row: `f(index of the first pixel, hits, values)`; lane `l` of the hits is
+/// pixel `l` of the values (there may be fewer values than lanes at the end of a row).
 pub(crate) fn render_tiles<T: Send>(
     view: &View<'_>,
     rays: &TiledRays,
     out: &mut [T],
     parallel: bool,
     normals: bool,
-    f: impl Fn(usize, &[Option<FastHit>], &mut [T]) + Sync,
+    f: impl Fn(usize, &PacketHits, &mut [T]) + Sync,
 ) {
     let w = rays.width;
     let all: Vec<u32> = (0..view.candidates.len() as u32).collect();
     for_each_row(out, w * TILE, parallel, |band, px| {
         let Some(Some(band_bounds)) = rays.bands.get(band) else {
+            let none = PacketHits {
+                mask: 0,
+                toi: Vec4::ZERO,
+                normal: [Vec4::ZERO; 3],
+                point: [Vec4::ZERO; 3],
+                texture: [0; LANES],
+            };
             for (j, p) in px.iter_mut().enumerate() {
-                f(band * TILE * w + j, &[None], std::slice::from_mut(p));
+                f(band * TILE * w + j, &none, std::slice::from_mut(p));
             }
             return;
         };
@@ -653,10 +694,8 @@ pub(crate) fn render_tiles<T: Send>(
                     };
                     let hits = view.cast_packet(&tile_list, packet, normals);
                     let n = LANES.min(x_end - x);
-                    if let (Some(p), Some(hits)) =
-                        (px.get_mut(yy * w + x..yy * w + x + n), hits.get(..n))
-                    {
-                        f(row + x, hits, p);
+                    if let Some(p) = px.get_mut(yy * w + x..yy * w + x + n) {
+                        f(row + x, &hits, p);
                     }
                 }
             }

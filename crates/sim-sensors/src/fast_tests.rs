@@ -154,7 +154,7 @@ fn fast_cast(world: &World, t_w_c: &Isometry3<f64>, r: Vec3, max_toi: f32) -> Op
     let view = View::new(world, &pose_from_isometry(t_w_c), &rays, max_toi);
     let mut out = [None];
     render_tiles(&view, &rays, &mut out, false, true, |_, hits, px| {
-        px.copy_from_slice(hits)
+        px[0] = hits.get(0);
     });
     out[0]
 }

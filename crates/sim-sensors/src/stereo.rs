@@ -1,12 +1,12 @@
 //! A rectified stereo pair of grayscale IR cameras rendering world-anchored textures.
 
-use glam::Vec3;
+use glam::{BVec4A, Vec3, Vec4};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sensor_types::{DepthImage, GrayImage, Image, PinholeCamera, StereoRig};
 
 use crate::convert::pose_from_isometry;
 use crate::error::SettingsError;
-use crate::fast::{FastHit, LANES, TiledRays, View, render_tiles};
+use crate::fast::{LANES, PacketHits, TiledRays, View, render_tiles};
 use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
 
@@ -83,22 +83,16 @@ pub(crate) fn round_to_u8(v: f32) -> u8 {
 pub(crate) const LATTICE_PHASE: f32 = 0.381_966;
 
 /// `2^23 + 2^22`: adding it to an `f32` of magnitude below `2^22` rounds it to an integer
-/// held in the low mantissa bits of the sum.
+/// held in the low mantissa bits of the sum. A lattice coordinate `x` (unit cells,
+/// boundaries at the integers) has the cell key `bits((x - 1/2) + ROUND_MAGIC)`: the bits of
+/// `round(x - 1/2)`, i.e. `floor(x)` (mod `2^22`) except exactly on a boundary, which rounds
+/// to the even side; two additions and no conversion, SIMD-friendly.
 const ROUND_MAGIC: f32 = 12_582_912.0;
 
-/// The cell of lattice coordinate `x` (cells of unit size, boundaries at the integers), as
-/// an integer key: the bits of `round(x - 1/2)`, computed with [`ROUND_MAGIC`] (two
-/// additions, no conversion: SIMD-friendly). Equal to `floor(x)` (mod `2^22`) except exactly
-/// on the boundaries, which round to the even side.
-#[inline(always)]
-fn cell_key(x: f32) -> u32 {
-    ((x - 0.5) + ROUND_MAGIC).to_bits()
-}
-
 /// murmur3's 32-bit finaliser of a spatial hash of the keys `(x, y, z)` (three odd
-/// multipliers) under `salt`, as a uniform value in `[0, 1)`.
+/// multipliers) under `salt`.
 #[inline(always)]
-fn cell_value(x: u32, y: u32, z: u32, salt: u32) -> f32 {
+fn cell_hash(x: u32, y: u32, z: u32, salt: u32) -> u32 {
     let mut h = x.wrapping_mul(0x8DA6_B343)
         ^ y.wrapping_mul(0xD816_3841)
         ^ z.wrapping_mul(0xCB1A_B31F)
@@ -107,16 +101,22 @@ fn cell_value(x: u32, y: u32, z: u32, salt: u32) -> f32 {
     h = h.wrapping_mul(0x85EB_CA6B);
     h ^= h >> 13;
     h = h.wrapping_mul(0xC2B2_AE35);
-    h ^= h >> 16;
-    (h >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
+    h ^ (h >> 16)
 }
 
-/// Albedo of texture `salt_source = texture_id * golden`: `0.2 + 0.3 * frac(texture_id / phi)`
-/// (well spread for consecutive ids) plus the two cell values.
-#[inline(always)]
+/// [`cell_hash`] as a uniform value in `[0, 1)`.
+#[cfg(test)]
+fn cell_value(x: u32, y: u32, z: u32, salt: u32) -> f32 {
+    (cell_hash(x, y, z, salt) >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
+}
+
+/// The albedo from the texture's Weyl number `texture_id * WEYL` (its brightness
+/// `0.2 + 0.3 * frac(texture_id / phi)`, well spread for consecutive ids) and the two cell
+/// values.
+#[cfg(test)]
 fn mix_albedo(weyl: u32, coarse: f32, fine: f32) -> f32 {
-    let base = 0.2 + 0.3 * ((weyl >> 8) as f32 * (1.0 / (1u32 << 24) as f32));
-    (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0)
+    let base = (weyl >> 8) as f32 * (0.3 / (1u32 << 24) as f32) + 0.2;
+    (base + coarse * 0.45 + fine * 0.2 - 0.1).clamp(0.02, 1.0)
 }
 
 /// Salts of the coarse and the fine lattice.
@@ -136,8 +136,8 @@ pub(crate) fn albedo(p_w: Vec3, normal: Vec3, texture_id: u32, cell_m: f32) -> f
     let q = p_w - normal * (0.25 * cell_m);
     let weyl = texture_id.wrapping_mul(WEYL);
     let cell = |scale: f32, salt: u32| {
-        let c = q * scale + LATTICE_PHASE;
-        cell_value(cell_key(c.x), cell_key(c.y), cell_key(c.z), weyl ^ salt)
+        let key = |x: f32| ((x * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC).to_bits();
+        cell_value(key(q.x), key(q.y), key(q.z), weyl ^ salt)
     };
     mix_albedo(
         weyl,
@@ -146,34 +146,35 @@ pub(crate) fn albedo(p_w: Vec3, normal: Vec3, texture_id: u32, cell_m: f32) -> f
     )
 }
 
-/// [`albedo`] of [`LANES`] points given as coordinate lanes (`p[axis][lane]`), stage by stage
-/// on `f32` and `u32` lanes that the compiler keeps in SIMD registers. Bit-identical to
-/// [`albedo`].
+/// [`albedo`] of [`LANES`] points given by coordinate (`p_w[axis]`, lane-wise), in `f32`
+/// and `u32` lanes that the compiler keeps in SIMD registers. Bit-identical to [`albedo`].
 #[inline]
 pub(crate) fn albedo_lanes(
-    p_w: &[[f32; LANES]; 3],
-    normal: &[[f32; LANES]; 3],
+    p_w: &[Vec4; 3],
+    normal: &[Vec4; 3],
     texture_id: &[u32; LANES],
     cell_m: f32,
-) -> [f32; LANES] {
+) -> Vec4 {
     let (inv_coarse, inv_fine, inset) = (1.0 / cell_m, 3.0 / cell_m, 0.25 * cell_m);
-    let mut coarse = [[0u32; LANES]; 3];
-    let mut fine = [[0u32; LANES]; 3];
-    for axis in 0..3 {
+    let keys = |scale: f32| -> [[u32; LANES]; 3] {
+        std::array::from_fn(|axis| {
+            let q = p_w[axis] - normal[axis] * inset;
+            let c = (q * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC;
+            c.to_array().map(f32::to_bits)
+        })
+    };
+    let (coarse, fine) = (keys(inv_coarse), keys(inv_fine));
+    let weyl = texture_id.map(|t| t.wrapping_mul(WEYL));
+    let value = |k: &[[u32; LANES]; 3], salt: u32| -> Vec4 {
+        let mut h = [0u32; LANES];
         for l in 0..LANES {
-            let q = p_w[axis][l] - normal[axis][l] * inset;
-            coarse[axis][l] = cell_key(q * inv_coarse + LATTICE_PHASE);
-            fine[axis][l] = cell_key(q * inv_fine + LATTICE_PHASE);
+            h[l] = cell_hash(k[0][l], k[1][l], k[2][l], weyl[l] ^ salt);
         }
-    }
-    let mut out = [0.0f32; LANES];
-    for l in 0..LANES {
-        let weyl = texture_id[l].wrapping_mul(WEYL);
-        let c = cell_value(coarse[0][l], coarse[1][l], coarse[2][l], weyl ^ COARSE_SALT);
-        let f = cell_value(fine[0][l], fine[1][l], fine[2][l], weyl ^ FINE_SALT);
-        out[l] = mix_albedo(weyl, c, f);
-    }
-    out
+        Vec4::from_array(h.map(|h| (h >> 8) as f32)) * (1.0 / (1u32 << 24) as f32)
+    };
+    let (c, f) = (value(&coarse, COARSE_SALT), value(&fine, FINE_SALT));
+    let base = Vec4::from_array(weyl.map(|w| (w >> 8) as f32)) * (0.3 / (1u32 << 24) as f32) + 0.2;
+    (base + c * 0.45 + f * 0.2 - 0.1).clamp(Vec4::splat(0.02), Vec4::ONE)
 }
 
 /// A rectified stereo IR camera: two identical undistorted cameras, the right one
@@ -389,29 +390,23 @@ impl StereoCamera {
             f32::from(s.background_gray),
         );
         let view = View::new(world, &pose, &self.rays, max_toi);
-        // Shades a run of up to LANES pixels of a row from `first`: (intensity, depth).
-        let shade_run = |hits: &[Option<FastHit>], out: &mut [(f32, f32)]| {
-            let mut p = [[0.0f32; LANES]; 3];
-            let mut n = [[0.0f32; LANES]; 3];
-            let mut tex = [0u32; LANES];
-            for (l, hit) in hits.iter().enumerate().take(LANES) {
-                if let Some(hit) = hit {
-                    for k in 0..3 {
-                        p[k][l] = hit.point[k];
-                        n[k][l] = hit.normal[k];
-                    }
-                    tex[l] = hit.texture;
-                }
-            }
-            let a = albedo_lanes(&p, &n, &tex, cell);
-            for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
-                *out = match (hit, a.get(l)) {
-                    (Some(hit), Some(a)) => {
-                        let lambert = hit.normal.dot(light).max(0.0);
-                        (255.0 * a * (ambient + (1.0 - ambient) * lambert), hit.toi)
-                    }
-                    _ => (bg, 0.0),
-                };
+        // Shades a packet: (intensity, depth) lane-wise.
+        let shade_packet = |hits: &PacketHits| -> (Vec4, Vec4) {
+            let a = albedo_lanes(&hits.point, &hits.normal, &hits.texture, cell);
+            let [nx, ny, nz] = hits.normal;
+            let lambert = (nx * light.x + ny * light.y + nz * light.z).max(Vec4::ZERO);
+            let lit = a * 255.0 * (lambert * (1.0 - ambient) + ambient);
+            let m = hits.mask;
+            let hit = BVec4A::new(m & 1 != 0, m & 2 != 0, m & 4 != 0, m & 8 != 0);
+            (
+                Vec4::select(hit, lit, Vec4::splat(bg)),
+                Vec4::select(hit, hits.toi, Vec4::ZERO),
+            )
+        };
+        let shade_run = |hits: &PacketHits, out: &mut [(f32, f32)]| {
+            let (v, z) = shade_packet(hits);
+            for (l, o) in out.iter_mut().enumerate().take(LANES) {
+                *o = (v[l], z[l]);
             }
         };
         match depth {
@@ -432,12 +427,9 @@ impl StereoCamera {
             }
             None => {
                 render_tiles(&view, &self.rays, acc, s.parallel, true, |_, hits, px| {
-                    let mut run = [(0.0, 0.0); LANES];
-                    if let Some(run) = run.get_mut(..px.len()) {
-                        shade_run(hits, run);
-                        for (a, (v, _)) in px.iter_mut().zip(run.iter()) {
-                            *a += v;
-                        }
+                    let (v, _) = shade_packet(hits);
+                    for (l, a) in px.iter_mut().enumerate().take(LANES) {
+                        *a += v[l];
                     }
                 });
             }

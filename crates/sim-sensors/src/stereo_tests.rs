@@ -335,7 +335,9 @@ fn albedo_lanes_equal_reference_albedo() {
         let points = [p, p * 1.7, -p, p + n];
         let normals = [n, -n, n, Vec3::X];
         let textures = [tex, 1, 2, 7];
-        let soa = |v: &[Vec3; 4]| std::array::from_fn(|k| std::array::from_fn(|l| v[l][k]));
+        let soa = |v: &[Vec3; 4]| {
+            std::array::from_fn(|k| glam::Vec4::from_array(std::array::from_fn(|l| v[l][k])))
+        };
         let lanes = albedo_lanes(&soa(&points), &soa(&normals), &textures, 0.1);
         for l in 0..4 {
             let want = albedo(points[l], normals[l], textures[l], 0.1);
