@@ -178,8 +178,6 @@ impl PacketHits {
         self.is_hit(l).then(|| FastHit {
             toi: self.toi[l],
             normal: Vec3::new(self.normal[0][l], self.normal[1][l], self.normal[2][l]),
-            point: Vec3::new(self.point[0][l], self.point[1][l], self.point[2][l]),
-            texture: self.texture[l],
         })
     }
 }
@@ -192,10 +190,6 @@ pub(crate) struct FastHit {
     pub(crate) toi: f32,
     /// Outward unit normal, world frame (only if asked for).
     pub(crate) normal: Vec3,
-    /// The hit point, world frame (only if normals are asked for).
-    pub(crate) point: Vec3,
-    /// The object's texture id.
-    pub(crate) texture: u32,
 }
 
 /// The geometry of a view object, for the per-ray test.
