@@ -4,7 +4,7 @@ use nalgebra::Isometry3;
 use sensor_types::{DepthImage, Image, PinholeCamera};
 
 use crate::convert::pose_from_isometry;
-use crate::error::SettingsError;
+use crate::error::{SettingsError, check_setting};
 use crate::fast::{TiledRays, View, render_tiles};
 use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
@@ -56,18 +56,9 @@ impl DepthSettings {
         }
     }
 
-    fn validate(&self) -> Result<(), SettingsError> {
-        let check = |name, value: f64, ok: bool, reason| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SettingsError::Invalid {
-                    name,
-                    value,
-                    reason,
-                })
-            }
-        };
+    /// Checks every setting (as [`DepthCamera::new`] does).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = check_setting;
         check(
             "min_range_m",
             self.min_range_m,

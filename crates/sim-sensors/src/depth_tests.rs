@@ -283,7 +283,9 @@ fn invalid_settings_are_rejected() {
             ..DepthSettings::default()
         },
     ];
+    assert_eq!(DepthSettings::default().validate(), Ok(()));
     for s in bad {
+        assert!(s.validate().is_err());
         assert!(DepthCamera::new(small_cam(), s).is_err());
     }
     assert!(

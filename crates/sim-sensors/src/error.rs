@@ -56,3 +56,21 @@ pub enum SettingsError {
     #[error("camera: {0}")]
     Camera(#[from] sensor_types::CameraError),
 }
+
+/// `Ok` if `ok`, else the [`SettingsError::Invalid`] of setting `name` = `value`.
+pub(crate) fn check_setting(
+    name: &'static str,
+    value: f64,
+    ok: bool,
+    reason: &'static str,
+) -> Result<(), SettingsError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(SettingsError::Invalid {
+            name,
+            value,
+            reason,
+        })
+    }
+}

@@ -5,7 +5,7 @@ use nalgebra::{Isometry3, Translation3, Vector3};
 use sensor_types::{DepthImage, GrayImage, Image, PinholeCamera, StereoRig};
 
 use crate::convert::pose_from_isometry;
-use crate::error::SettingsError;
+use crate::error::{SettingsError, check_setting};
 use crate::fast::{LANES, PacketHits, TiledRays, View, render_tiles};
 use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
@@ -49,6 +49,39 @@ impl Default for StereoSettings {
             seed: 0,
             parallel: true,
         }
+    }
+}
+
+impl StereoSettings {
+    /// Checks every setting (as [`StereoCamera::new`] does).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = |name, value: f64, ok: bool| check_setting(name, value, ok, "out of range");
+        check(
+            "baseline_m",
+            self.baseline_m,
+            self.baseline_m.is_finite() && self.baseline_m > 0.0,
+        )?;
+        check(
+            "texture_cell_m",
+            self.texture_cell_m,
+            self.texture_cell_m.is_finite() && self.texture_cell_m > 1e-4,
+        )?;
+        check("ambient", self.ambient, (0.0..=1.0).contains(&self.ambient))?;
+        check(
+            "noise_sigma_gray",
+            self.noise_sigma_gray,
+            self.noise_sigma_gray.is_finite() && self.noise_sigma_gray >= 0.0,
+        )?;
+        check(
+            "max_range_m",
+            self.max_range_m,
+            self.max_range_m.is_finite() && self.max_range_m > 0.0,
+        )?;
+        check(
+            "light_dir_w",
+            self.light_dir_w.norm(),
+            self.light_dir_w.norm() > 0.0 && self.light_dir_w.iter().all(|v| v.is_finite()),
+        )
     }
 }
 
@@ -201,47 +234,7 @@ impl StereoCamera {
     /// A stereo camera; the camera's distortion is ignored (the images are rectified).
     pub fn new(camera: PinholeCamera, settings: StereoSettings) -> Result<Self, SettingsError> {
         camera.validate()?;
-        let check = |name, value: f64, ok: bool| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SettingsError::Invalid {
-                    name,
-                    value,
-                    reason: "out of range",
-                })
-            }
-        };
-        check(
-            "baseline_m",
-            settings.baseline_m,
-            settings.baseline_m.is_finite() && settings.baseline_m > 0.0,
-        )?;
-        check(
-            "texture_cell_m",
-            settings.texture_cell_m,
-            settings.texture_cell_m.is_finite() && settings.texture_cell_m > 1e-4,
-        )?;
-        check(
-            "ambient",
-            settings.ambient,
-            (0.0..=1.0).contains(&settings.ambient),
-        )?;
-        check(
-            "noise_sigma_gray",
-            settings.noise_sigma_gray,
-            settings.noise_sigma_gray.is_finite() && settings.noise_sigma_gray >= 0.0,
-        )?;
-        check(
-            "max_range_m",
-            settings.max_range_m,
-            settings.max_range_m.is_finite() && settings.max_range_m > 0.0,
-        )?;
-        check(
-            "light_dir_w",
-            settings.light_dir_w.norm(),
-            settings.light_dir_w.norm() > 0.0 && settings.light_dir_w.iter().all(|v| v.is_finite()),
-        )?;
+        settings.validate()?;
         let rectified = PinholeCamera {
             distortion: sensor_types::RadialTangential::default(),
             ..camera

@@ -513,3 +513,54 @@ fn no_axis_aligned_face_of_the_built_in_worlds_lies_on_a_texture_cell_boundary()
     assert_eq!(on_plane_new, 0);
     assert!(on_plane_old * 50 > hits, "{on_plane_old}/{hits}");
 }
+
+#[test]
+fn stereo_settings_validate_reports_each_bad_setting() {
+    let d = StereoSettings::default();
+    assert_eq!(d.validate(), Ok(()));
+    let cases: [(&str, StereoSettings); 6] = [
+        (
+            "baseline_m",
+            StereoSettings {
+                baseline_m: -0.1,
+                ..d
+            },
+        ),
+        (
+            "texture_cell_m",
+            StereoSettings {
+                texture_cell_m: f64::NAN,
+                ..d
+            },
+        ),
+        ("ambient", StereoSettings { ambient: 1.5, ..d }),
+        (
+            "noise_sigma_gray",
+            StereoSettings {
+                noise_sigma_gray: -1.0,
+                ..d
+            },
+        ),
+        (
+            "max_range_m",
+            StereoSettings {
+                max_range_m: 0.0,
+                ..d
+            },
+        ),
+        (
+            "light_dir_w",
+            StereoSettings {
+                light_dir_w: Vector3::zeros(),
+                ..d
+            },
+        ),
+    ];
+    for (want, s) in cases {
+        match s.validate() {
+            Err(SettingsError::Invalid { name, .. }) => assert_eq!(name, want),
+            other => panic!("{want}: {other:?}"),
+        }
+        assert!(StereoCamera::new(half_cam(), s).is_err());
+    }
+}

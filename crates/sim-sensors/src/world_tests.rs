@@ -364,3 +364,74 @@ fn random_clutter_never_panics_on_odd_settings() {
         assert!(world.objects().len() > 1, "{s:?}");
     }
 }
+
+#[test]
+fn clutter_settings_validate_reports_each_bad_setting() {
+    assert_eq!(ClutterSettings::default().validate(), Ok(()));
+    let d = ClutterSettings::default();
+    let cases: [(&str, ClutterSettings); 7] = [
+        (
+            "half_extent_m[0]",
+            ClutterSettings {
+                half_extent_m: [0.5, 15.0],
+                ..d
+            },
+        ),
+        (
+            "half_extent_m[1]",
+            ClutterSettings {
+                half_extent_m: [15.0, f64::NAN],
+                ..d
+            },
+        ),
+        (
+            "min_size_m",
+            ClutterSettings {
+                min_size_m: 0.0,
+                ..d
+            },
+        ),
+        (
+            "max_size_m",
+            ClutterSettings {
+                max_size_m: 0.05,
+                ..d
+            },
+        ),
+        (
+            "max_size_m",
+            ClutterSettings {
+                max_size_m: 3.0,
+                ..d
+            },
+        ),
+        (
+            "clear_radius_m",
+            ClutterSettings {
+                clear_radius_m: f64::INFINITY,
+                ..d
+            },
+        ),
+        (
+            "count",
+            ClutterSettings {
+                count: ClutterSettings::MAX_COUNT + 1,
+                ..d
+            },
+        ),
+    ];
+    for (want, s) in cases {
+        match s.validate() {
+            Err(crate::SettingsError::Invalid { name, .. }) => assert_eq!(name, want, "{s:?}"),
+            other => panic!("{s:?}: {other:?}"),
+        }
+    }
+    // A huge count is clamped, so the generator still ends.
+    let world = random_clutter(&ClutterSettings {
+        count: usize::MAX,
+        half_extent_m: [1.0, 1.0],
+        clear_radius_m: 0.0,
+        ..d
+    });
+    assert!(world.objects().len() > 1);
+}

@@ -7,6 +7,7 @@ use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::error::{SettingsError, check_setting};
 use crate::world::{Object, World};
 
 /// A start point that is free in every built-in world and in generated clutter.
@@ -310,6 +311,48 @@ pub struct ClutterSettings {
     pub clear_radius_m: f64,
 }
 
+impl ClutterSettings {
+    /// Largest accepted [`count`](Self::count).
+    pub const MAX_COUNT: usize = 100_000;
+
+    /// Checks every setting: the ranges [`random_clutter`] would otherwise clamp to (half
+    /// extents in `[1, 10⁴]` m, `0.01 <= min_size_m < max_size_m <= 2.5` m, a finite
+    /// `clear_radius_m >= 0`, `count <= MAX_COUNT`).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = |name, value: f64, ok: bool, reason| check_setting(name, value, ok, reason);
+        for (name, v) in [
+            ("half_extent_m[0]", self.half_extent_m[0]),
+            ("half_extent_m[1]", self.half_extent_m[1]),
+        ] {
+            check(name, v, (1.0..=1e4).contains(&v), "must be in [1, 1e4] m")?;
+        }
+        check(
+            "min_size_m",
+            self.min_size_m,
+            (0.01..=2.5).contains(&self.min_size_m),
+            "must be in [0.01, 2.5] m",
+        )?;
+        check(
+            "max_size_m",
+            self.max_size_m,
+            self.max_size_m > self.min_size_m && self.max_size_m <= 2.5,
+            "must be in (min_size_m, 2.5] m",
+        )?;
+        check(
+            "clear_radius_m",
+            self.clear_radius_m,
+            self.clear_radius_m.is_finite() && self.clear_radius_m >= 0.0,
+            "must be finite and >= 0",
+        )?;
+        check(
+            "count",
+            self.count as f64,
+            self.count <= Self::MAX_COUNT,
+            "must be at most ClutterSettings::MAX_COUNT",
+        )
+    }
+}
+
 impl Default for ClutterSettings {
     fn default() -> Self {
         Self {
@@ -326,7 +369,8 @@ impl Default for ClutterSettings {
 /// A seeded random world of boxes, cylinders, spheres and capsules on a floor.
 ///
 /// Settings out of range never panic: the extent is clamped to `[1, 10⁴]` m, sizes to
-/// `[0.01, 2.5]` m (non-finite values fall back to the defaults).
+/// `[0.01, 2.5]` m (non-finite values fall back to the defaults), the count to
+/// [`ClutterSettings::MAX_COUNT`]; [`ClutterSettings::validate`] reports such settings.
 #[must_use]
 pub fn random_clutter(settings: &ClutterSettings) -> World {
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
@@ -340,8 +384,9 @@ pub fn random_clutter(settings: &ClutterSettings) -> World {
     let lo = finite_or(settings.min_size_m, defaults.min_size_m).clamp(0.01, 2.5);
     let hi = finite_or(settings.max_size_m, defaults.max_size_m).clamp(lo * 1.0001, 2.5001);
     let mut o = vec![floor(ex + 1.0, ey + 1.0, 0.0)];
+    let count = settings.count.min(ClutterSettings::MAX_COUNT);
     let mut attempts = 0;
-    while o.len() <= settings.count && attempts < settings.count * 100 {
+    while o.len() <= count && attempts < count * 100 {
         attempts += 1;
         let s = rng.random_range(lo..hi);
         let c = Point3::new(rng.random_range(-ex..ex), rng.random_range(-ey..ey), 0.0);
