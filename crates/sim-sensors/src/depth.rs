@@ -18,7 +18,9 @@ const DEPTH_NOISE_STREAM: u64 = 1 << 63;
 pub struct DepthSettings {
     /// Nearest valid depth, metres.
     pub min_range_m: f64,
-    /// Farthest valid depth, metres.
+    /// Farthest valid depth, metres: farther returns (and rays that hit nothing) are `0`.
+    /// Independent of any map's integration range; a longer range simulates far returns
+    /// (see the crate docs).
     pub max_range_m: f64,
     /// Depth noise standard deviation at 1 m, metres; it grows with the square of the depth,
     /// `sigma(z) = noise_sigma_at_1m_m * z^2`, as for active stereo (subpixel error
@@ -168,14 +170,16 @@ impl DepthCamera {
         let mut out = vec![0.0f32; w * h];
         let t = truth.as_slice();
         for_each_row(&mut out, w, s.parallel, |y, row| {
-            // Each row draws its own noise stream, one sample per valid pixel in order, so
-            // rows can be rendered in any order or in parallel with the same result.
+            // Each row draws its own noise stream, one sample per pixel in order (valid or
+            // not), so rows can be rendered in any order or in parallel with the same result,
+            // and a pixel's noise does not depend on the range or masking of the others.
             let mut rng = RowRng::new(s.seed, frame_index | DEPTH_NOISE_STREAM, y as u64);
             let (above, rest) = t.split_at(y * w);
             let Some(here) = rest.get(..w) else { return };
             let prev = y.checked_sub(1).and_then(|_| above.get(above.len() - w..));
             let next = rest.get(w..2 * w);
             for (x, px) in row.iter_mut().enumerate() {
+                let g = if sigma1 > 0.0 { rng.normal() } else { 0.0 };
                 let z = here[x];
                 if !(z >= min_z && z <= max_z) {
                     continue;
@@ -189,7 +193,7 @@ impl DepthCamera {
                     continue;
                 }
                 *px = if sigma1 > 0.0 {
-                    let noisy = z + sigma1 * z * z * rng.normal();
+                    let noisy = z + sigma1 * z * z * g;
                     if noisy > 0.0 { noisy } else { 0.0 }
                 } else {
                     z

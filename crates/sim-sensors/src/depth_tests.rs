@@ -296,3 +296,44 @@ fn invalid_settings_are_rejected() {
         .is_err()
     );
 }
+
+#[test]
+fn a_longer_range_adds_far_returns_and_keeps_the_near_pixels() {
+    // Down the depot's hall: the default 6 m range leaves the far shelves and walls at 0;
+    // 30 m returns them, and every pixel valid at 6 m is unchanged, noise included (a pixel's
+    // noise depends only on the seed, the frame and the pixel).
+    let world = World::depot();
+    let t = look_at(&Point3::new(0.0, 0.0, 1.2), &Point3::new(10.0, 1.0, 1.0));
+    let near_cam = DepthCamera::new(small_cam(), DepthSettings::default()).unwrap();
+    let far_cam = DepthCamera::new(
+        small_cam(),
+        DepthSettings {
+            max_range_m: 30.0,
+            ..DepthSettings::default()
+        },
+    )
+    .unwrap();
+    let (near, far) = (
+        near_cam.render_frame(&world, &t, 5),
+        far_cam.render_frame(&world, &t, 5),
+    );
+    let truth = far_cam.render_true_depth(&world, &t);
+    let (mut kept, mut far_returns) = (0usize, 0usize);
+    for ((&a, &b), &z) in near
+        .as_slice()
+        .iter()
+        .zip(far.as_slice())
+        .zip(truth.as_slice())
+    {
+        if a > 0.0 {
+            assert_eq!(a.to_bits(), b.to_bits());
+            kept += 1;
+        } else if b > 0.0 && z > 6.0 {
+            far_returns += 1;
+            assert!((b - z).abs() < 6.0 * 0.0022 * z * z, "{b} vs {z}");
+        }
+    }
+    let n = near.as_slice().len();
+    assert!(kept > n / 10, "{kept}/{n}");
+    assert!(far_returns > n / 10, "{far_returns}/{n}");
+}
