@@ -434,11 +434,14 @@ impl<'a> View<'a> {
         });
         // Unused lanes start with a negative bound: nothing can improve them.
         let mut best = Vec4::from_array(start);
-        let mut best_c: [Option<&Candidate>; LANES] = [None; LANES];
-        // World normals of box hits, lane-wise (x, y, z components), computed with the hit:
-        // `box_normal[l]` tells that lane `l`'s is there.
+        // Bit masks of the lanes that hit something, and of those whose nearest hit is a box
+        // (its normal is computed with the hit); the texture of each lane's nearest hit.
+        let (mut mask, mut box_mask) = (0u8, 0u8);
+        let mut texture = [0u32; LANES];
+        // The nearest non-box hit of each lane (its normal is computed at the end).
+        let mut other: [Option<&Candidate>; LANES] = [None; LANES];
+        // World normals of box hits, lane-wise (x, y, z components).
         let mut best_n = [Vec4::ZERO; 3];
-        let mut box_normal = [false; LANES];
         // The rays in the world frame, and their reciprocals, for the axis-aligned boxes
         // (their `m` is the camera rotation: the same arithmetic as `local` below).
         let world_dir = |k: usize| {
@@ -483,10 +486,12 @@ impl<'a> View<'a> {
                     let bits = take.bitmask();
                     if bits != 0 {
                         best = Vec4::select(take, t_in, best);
-                        for (l, b) in best_c.iter_mut().enumerate() {
+                        let bits = bits as u8;
+                        mask |= bits;
+                        box_mask |= bits;
+                        for (l, t) in texture.iter_mut().enumerate() {
                             if bits & (1 << l) != 0 {
-                                *b = Some(c);
-                                box_normal[l] = true;
+                                *t = c.texture;
                             }
                         }
                         if normals {
@@ -517,8 +522,10 @@ impl<'a> View<'a> {
                             && t <= b
                         {
                             best[l] = t;
-                            best_c[l] = Some(c);
-                            box_normal[l] = false;
+                            other[l] = Some(c);
+                            texture[l] = c.texture;
+                            mask |= 1 << l;
+                            box_mask &= !(1 << l);
                         }
                     }
                 }
@@ -535,22 +542,22 @@ impl<'a> View<'a> {
         } else {
             [Vec4::ZERO; 3]
         };
-        let (mut mask, mut texture, mut normal) = (0u8, [0u32; LANES], best_n);
-        for (l, c) in best_c.iter().enumerate() {
-            let Some(c) = c else { continue };
-            mask |= 1 << l;
-            texture[l] = c.texture;
-            if normals && !box_normal[l] {
-                let n = self.normal(c, packet.lane(l), best[l]);
-                for (k, comp) in normal.iter_mut().enumerate() {
-                    comp[l] = n[k];
+        if normals && mask & !box_mask != 0 {
+            for (l, c) in other.iter().enumerate() {
+                if let Some(c) = c
+                    && (mask & !box_mask) & (1 << l) != 0
+                {
+                    let n = self.normal(c, packet.lane(l), best[l]);
+                    for (k, comp) in best_n.iter_mut().enumerate() {
+                        comp[l] = n[k];
+                    }
                 }
             }
         }
         PacketHits {
             mask,
             toi: best,
-            normal,
+            normal: best_n,
             point,
             texture,
         }
