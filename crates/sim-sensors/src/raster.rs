@@ -1,8 +1,8 @@
 //! Shared per-pixel machinery of the renderers: camera rays, row loops, seeded noise.
 
 use glam::Vec3;
-use rand::RngCore;
-use rand_distr::{Distribution, StandardNormal};
+use std::sync::OnceLock;
+
 use sensor_types::PinholeCamera;
 
 /// Rays through every pixel centre in the camera frame, scaled to `z = 1` (so the ray
@@ -49,12 +49,80 @@ pub(crate) fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Equiprobable bins of the table-driven normal sampler.
+const NORMAL_BINS: usize = 2048;
+
+/// `quantiles()[k]` = `Φ⁻¹(k / NORMAL_BINS)` for `k` in `1..NORMAL_BINS` (the ends are the
+/// tails, sampled exactly).
+fn quantiles() -> &'static [f32; NORMAL_BINS + 1] {
+    static TABLE: OnceLock<[f32; NORMAL_BINS + 1]> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut q = [0.0f32; NORMAL_BINS + 1];
+        for (k, v) in q.iter_mut().enumerate().take(NORMAL_BINS).skip(1) {
+            *v = normal_quantile(k as f64 / NORMAL_BINS as f64) as f32;
+        }
+        q[0] = f32::NEG_INFINITY;
+        q[NORMAL_BINS] = f32::INFINITY;
+        q
+    })
+}
+
+/// `Φ⁻¹(p)` for `p` in `(0, 1)`: P. J. Acklam's rational approximations (relative error below
+/// 1.2e-9).
+pub(crate) fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    const P_LOW: f64 = 0.02425;
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < P_LOW {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - P_LOW {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
 /// A counter-based random stream (SplitMix64: a Weyl sequence through [`mix64`]), started
 /// from a hash of `(seed, stream, row)`, so that every image row has its own reproducible
 /// sequence whatever order (or thread) the rows are rendered in.
 #[derive(Clone, Debug)]
 pub(crate) struct RowRng {
     state: u64,
+    quantiles: &'static [f32; NORMAL_BINS + 1],
 }
 
 impl RowRng {
@@ -62,34 +130,50 @@ impl RowRng {
     pub(crate) fn new(seed: u64, stream: u64, row: u64) -> Self {
         Self {
             state: mix64(seed ^ mix64(stream ^ mix64(row))),
+            quantiles: quantiles(),
         }
     }
 
-    /// The next standard normal sample: `rand_distr`'s ziggurat [`StandardNormal`] (one
-    /// 64-bit draw for about 99 % of samples; the exact tail otherwise).
+    /// The next 64 random bits (SplitMix64).
     #[inline]
-    pub(crate) fn normal(&mut self) -> f32 {
-        let x: f64 = StandardNormal.sample(self);
-        x as f32
-    }
-}
-
-impl RngCore for RowRng {
-    #[inline]
-    fn next_u64(&mut self) -> u64 {
+    pub(crate) fn next_u64(&mut self) -> u64 {
         // `mix64` adds the golden-ratio increment itself: this is SplitMix64.
         let z = mix64(self.state);
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         z
     }
 
+    /// The next standard normal sample, by inversion: one 64-bit draw picks one of
+    /// [`NORMAL_BINS`] equiprobable bins (11 bits) and a point in it (32 bits), and the
+    /// quantile function is interpolated linearly within the bin (a density error of order
+    /// `1 / NORMAL_BINS²`); the two tail bins (`|x| > 3.3`, probability 1 / 1024) are
+    /// sampled exactly (Marsaglia's method), so the tails are those of the normal.
     #[inline]
-    fn next_u32(&mut self) -> u32 {
-        (self.next_u64() >> 32) as u32
+    pub(crate) fn normal(&mut self) -> f32 {
+        let u = self.next_u64();
+        let bin = (u >> 53) as usize;
+        let frac = ((u >> 21) & 0xFFFF_FFFF) as f32 * (1.0 / 4_294_967_296.0);
+        match (self.quantiles.get(bin), self.quantiles.get(bin + 1)) {
+            (Some(&lo), Some(&hi)) if bin > 0 && bin + 1 < NORMAL_BINS => lo + (hi - lo) * frac,
+            _ => self.tail(bin == 0),
+        }
     }
 
-    fn fill_bytes(&mut self, dst: &mut [u8]) {
-        rand::rand_core::impls::fill_bytes_via_next(self, dst);
+    /// A sample of the normal beyond the outer bin edge `a = Φ⁻¹(1 - 1 / NORMAL_BINS)`,
+    /// negated if `lower`: Marsaglia's exact tail method (accept `a + x`, `x = -ln(u1) / a`,
+    /// when `-2 ln(u2) > x²`).
+    #[cold]
+    fn tail(&mut self, lower: bool) -> f32 {
+        let a = normal_quantile(1.0 - 1.0 / NORMAL_BINS as f64);
+        let unit = |v: u64| ((v >> 11) as f64 + 1.0) * (1.0 / (1u64 << 53) as f64);
+        loop {
+            let x = -unit(self.next_u64()).ln() / a;
+            let y = -unit(self.next_u64()).ln();
+            if 2.0 * y > x * x {
+                let v = (a + x) as f32;
+                return if lower { -v } else { v };
+            }
+        }
     }
 }
 
@@ -126,6 +210,23 @@ mod tests {
             xs.extend((0..per_row).map(|_| f64::from(rng.normal())));
         }
         xs
+    }
+
+    #[test]
+    fn quantile_table_inverts_the_normal_cdf() {
+        let q = quantiles();
+        for k in 1..NORMAL_BINS {
+            let p = k as f64 / NORMAL_BINS as f64;
+            let x = f64::from(q[k]);
+            // f32 rounding of x (6e-8 relative) and the reference's 1.2e-7.
+            assert!(
+                (normal_cdf(x) - p).abs() < 4e-7 * p.min(1.0 - p).max(1e-3),
+                "{k}"
+            );
+            assert!(q[k] > q[k - 1]);
+        }
+        assert!((normal_quantile(0.975) - 1.959_963_984_540_054).abs() < 1e-8);
+        assert!((normal_quantile(1e-4) + 3.719_016_485_455_68).abs() < 1e-8);
     }
 
     #[test]
@@ -198,6 +299,28 @@ mod tests {
             );
         }
         assert!(xs.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn row_noise_tails_are_normal() {
+        // 2 M samples: the tail bins (|x| > 3.29) are sampled exactly; their counts beyond
+        // 3.29, 3.5, 4 and 4.5 sigma match the normal's within 4 binomial deviations.
+        let xs = samples(17, 2, 2000, 1000);
+        let n = xs.len() as f64;
+        for k in [3.29, 3.5, 4.0, 4.5] {
+            let want = 2.0 * normal_cdf(-k) * n;
+            let got = xs.iter().filter(|x| x.abs() > k).count() as f64;
+            assert!(
+                (got - want).abs() < 4.0 * want.sqrt() + 1.0,
+                "|x| > {k}: {got} vs {want}"
+            );
+        }
+        let beyond = xs.iter().filter(|&&x| x > 3.29).count() as f64;
+        let below = xs.iter().filter(|&&x| x < -3.29).count() as f64;
+        assert!(
+            (beyond - below).abs() < 4.0 * (beyond + below).sqrt(),
+            "{beyond} {below}"
+        );
     }
 
     #[test]
