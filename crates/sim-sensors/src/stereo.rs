@@ -189,24 +189,36 @@ pub(crate) fn albedo_lanes(
     cell_m: f32,
 ) -> Vec4 {
     let (inv_coarse, inv_fine, inset) = (1.0 / cell_m, 3.0 / cell_m, 0.25 * cell_m);
-    let keys = |scale: f32| -> [[u32; LANES]; 3] {
-        std::array::from_fn(|axis| {
-            let q = p_w[axis] - normal[axis] * inset;
-            let c = (q * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC;
-            c.to_array().map(f32::to_bits)
-        })
-    };
-    let (coarse, fine) = (keys(inv_coarse), keys(inv_fine));
-    let weyl = texture_id.map(|t| t.wrapping_mul(WEYL));
-    let value = |k: &[[u32; LANES]; 3], salt: u32| -> Vec4 {
-        let mut h = [0u32; LANES];
-        for l in 0..LANES {
-            h[l] = cell_hash(k[0][l], k[1][l], k[2][l], weyl[l] ^ salt);
+    // Cell keys, [lattice][axis][lane]: the float stage in Vec4 lanes, then the bits.
+    let mut keys = [[[0u32; LANES]; 3]; 2];
+    for axis in 0..3 {
+        let q = p_w[axis] - normal[axis] * inset;
+        for (lattice, scale) in [inv_coarse, inv_fine].into_iter().enumerate() {
+            let c = ((q * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC).to_array();
+            for l in 0..LANES {
+                keys[lattice][axis][l] = c[l].to_bits();
+            }
         }
-        Vec4::from_array(h.map(|h| (h >> 8) as f32)) * (1.0 / (1u32 << 24) as f32)
+    }
+    let mut weyl = [0u32; LANES];
+    for l in 0..LANES {
+        weyl[l] = texture_id[l].wrapping_mul(WEYL);
+    }
+    let value = |k: &[[u32; LANES]; 3], salt: u32| -> Vec4 {
+        let mut h = [0.0f32; LANES];
+        for l in 0..LANES {
+            h[l] = (cell_hash(k[0][l], k[1][l], k[2][l], weyl[l] ^ salt) >> 8) as f32;
+        }
+        Vec4::from_array(h) * (1.0 / (1u32 << 24) as f32)
     };
-    let (c, f) = (value(&coarse, COARSE_SALT), value(&fine, FINE_SALT));
-    let base = Vec4::from_array(weyl.map(|w| (w >> 8) as f32)) * (0.3 / (1u32 << 24) as f32) + 0.2;
+    let (c, f) = (value(&keys[0], COARSE_SALT), value(&keys[1], FINE_SALT));
+    let base = Vec4::new(
+        (weyl[0] >> 8) as f32,
+        (weyl[1] >> 8) as f32,
+        (weyl[2] >> 8) as f32,
+        (weyl[3] >> 8) as f32,
+    ) * (0.3 / (1u32 << 24) as f32)
+        + 0.2;
     (base + c * 0.45 + f * 0.2 - 0.1).clamp(Vec4::splat(0.02), Vec4::ONE)
 }
 
