@@ -33,8 +33,11 @@ fn measure(what: &str, n: u64, mut f: impl FnMut(u64)) {
     }
     let wall = start.elapsed().as_secs_f64() * 1e3 / n as f64;
     cpu.sort_by(f64::total_cmp);
+    // The kernel may account on-CPU time by scheduler ticks (4 ms here): the mean over many
+    // frames is then the meaningful figure.
+    let mean = cpu.iter().sum::<f64>() / cpu.len() as f64;
     println!(
-        "{what}: wall {wall:.2} ms/frame; this thread on CPU: min {:.2}, median {:.2} ms",
+        "{what}: wall {wall:.2} ms/frame; this thread on CPU: mean {mean:.2}, min {:.2}, median {:.2} ms",
         cpu[0],
         cpu[cpu.len() / 2]
     );

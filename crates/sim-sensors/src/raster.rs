@@ -123,6 +123,8 @@ pub(crate) fn normal_quantile(p: f64) -> f64 {
 pub(crate) struct RowRng {
     state: u64,
     quantiles: &'static [f32; NORMAL_BINS + 1],
+    /// The unused half of the last 64-bit draw, if any (two normal samples per draw).
+    spare: Option<u32>,
 }
 
 impl RowRng {
@@ -131,6 +133,7 @@ impl RowRng {
         Self {
             state: mix64(seed ^ mix64(stream ^ mix64(row))),
             quantiles: quantiles(),
+            spare: None,
         }
     }
 
@@ -143,16 +146,23 @@ impl RowRng {
         z
     }
 
-    /// The next standard normal sample, by inversion: one 64-bit draw picks one of
-    /// [`NORMAL_BINS`] equiprobable bins (11 bits) and a point in it (32 bits), and the
-    /// quantile function is interpolated linearly within the bin (a density error of order
-    /// `1 / NORMAL_BINS²`); the two tail bins (`|x| > 3.3`, probability 1 / 1024) are
+    /// The next standard normal sample, by inversion: 32 random bits (half a 64-bit draw)
+    /// pick one of [`NORMAL_BINS`] equiprobable bins (11 bits) and a point in it (21 bits),
+    /// and the quantile function is interpolated linearly within the bin (a density error of
+    /// order `1 / NORMAL_BINS²`); the two tail bins (`|x| > 3.3`, probability 1 / 1024) are
     /// sampled exactly (Marsaglia's method), so the tails are those of the normal.
     #[inline]
     pub(crate) fn normal(&mut self) -> f32 {
-        let u = self.next_u64();
-        let bin = (u >> 53) as usize;
-        let frac = ((u >> 21) & 0xFFFF_FFFF) as f32 * (1.0 / 4_294_967_296.0);
+        let u = match self.spare.take() {
+            Some(u) => u,
+            None => {
+                let v = self.next_u64();
+                self.spare = Some(v as u32);
+                (v >> 32) as u32
+            }
+        };
+        let bin = (u >> 21) as usize;
+        let frac = (u & 0x1F_FFFF) as f32 * (1.0 / 2_097_152.0);
         match (self.quantiles.get(bin), self.quantiles.get(bin + 1)) {
             (Some(&lo), Some(&hi)) if bin > 0 && bin + 1 < NORMAL_BINS => lo + (hi - lo) * frac,
             _ => self.tail(bin == 0),

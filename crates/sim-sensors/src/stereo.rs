@@ -179,6 +179,25 @@ pub(crate) fn albedo(p_w: Vec3, normal: Vec3, texture_id: u32, cell_m: f32) -> f
     )
 }
 
+/// The texture lattices' constants for a cell size (computed once per frame).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Lattice {
+    inv_coarse: f32,
+    inv_fine: f32,
+    inset: f32,
+}
+
+impl Lattice {
+    /// The lattices of coarse cells of `cell_m` metres.
+    pub(crate) fn new(cell_m: f32) -> Self {
+        Self {
+            inv_coarse: 1.0 / cell_m,
+            inv_fine: 3.0 / cell_m,
+            inset: 0.25 * cell_m,
+        }
+    }
+}
+
 /// [`albedo`] of [`LANES`] points given by coordinate (`p_w[axis]`, lane-wise), in `f32`
 /// and `u32` lanes that the compiler keeps in SIMD registers. Bit-identical to [`albedo`].
 #[inline]
@@ -186,9 +205,13 @@ pub(crate) fn albedo_lanes(
     p_w: &[Vec4; 3],
     normal: &[Vec4; 3],
     texture_id: &[u32; LANES],
-    cell_m: f32,
+    lattice: &Lattice,
 ) -> Vec4 {
-    let (inv_coarse, inv_fine, inset) = (1.0 / cell_m, 3.0 / cell_m, 0.25 * cell_m);
+    let Lattice {
+        inv_coarse,
+        inv_fine,
+        inset,
+    } = *lattice;
     // Cell keys, [lattice][axis][lane]: the float stage in Vec4 lanes, then the bits.
     let mut keys = [[[0u32; LANES]; 3]; 2];
     for axis in 0..3 {
@@ -395,9 +418,10 @@ impl StereoCamera {
             f32::from(s.background_gray),
         );
         let view = View::new(world, &pose, &self.rays, max_toi);
+        let lattice = Lattice::new(cell);
         // Shades a packet: (intensity, depth) lane-wise.
         let shade_packet = |hits: &PacketHits| -> (Vec4, Vec4) {
-            let a = albedo_lanes(&hits.point, &hits.normal, &hits.texture, cell);
+            let a = albedo_lanes(&hits.point, &hits.normal, &hits.texture, &lattice);
             let [nx, ny, nz] = hits.normal;
             let lambert = (nx * light.x + ny * light.y + nz * light.z).max(Vec4::ZERO);
             let lit = a * 255.0 * (lambert * (1.0 - ambient) + ambient);

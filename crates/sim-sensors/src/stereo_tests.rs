@@ -338,7 +338,8 @@ fn albedo_lanes_equal_reference_albedo() {
         let soa = |v: &[Vec3; 4]| {
             std::array::from_fn(|k| glam::Vec4::from_array(std::array::from_fn(|l| v[l][k])))
         };
-        let lanes = albedo_lanes(&soa(&points), &soa(&normals), &textures, 0.1);
+        let lattice = crate::stereo::Lattice::new(0.1);
+        let lanes = albedo_lanes(&soa(&points), &soa(&normals), &textures, &lattice);
         for l in 0..4 {
             let want = albedo(points[l], normals[l], textures[l], 0.1);
             assert_eq!(lanes[l].to_bits(), want.to_bits(), "{k} lane {l}");
