@@ -4,9 +4,9 @@ use nalgebra::Isometry3;
 use sensor_types::{DepthImage, Image, PinholeCamera};
 
 use crate::convert::pose_from_isometry;
-use crate::error::SettingsError;
+use crate::error::{SettingsError, check_setting};
 use crate::fast::{TiledRays, View, render_tiles};
-use crate::raster::{for_each_row, gaussians_at, pixel_rays};
+use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
 
 /// Noise stream of the depth camera, apart from the stereo camera's (which uses `2 k` and
@@ -18,7 +18,9 @@ const DEPTH_NOISE_STREAM: u64 = 1 << 63;
 pub struct DepthSettings {
     /// Nearest valid depth, metres.
     pub min_range_m: f64,
-    /// Farthest valid depth, metres.
+    /// Farthest valid depth, metres: farther returns (and rays that hit nothing) are `0`.
+    /// Independent of any map's integration range; a longer range simulates far returns
+    /// (see the crate docs).
     pub max_range_m: f64,
     /// Depth noise standard deviation at 1 m, metres; it grows with the square of the depth,
     /// `sigma(z) = noise_sigma_at_1m_m * z^2`, as for active stereo (subpixel error
@@ -56,18 +58,9 @@ impl DepthSettings {
         }
     }
 
-    fn validate(&self) -> Result<(), SettingsError> {
-        let check = |name, value: f64, ok: bool, reason| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SettingsError::Invalid {
-                    name,
-                    value,
-                    reason,
-                })
-            }
-        };
+    /// Checks every setting (as [`DepthCamera::new`] does).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = check_setting;
         check(
             "min_range_m",
             self.min_range_m,
@@ -177,36 +170,35 @@ impl DepthCamera {
         let mut out = vec![0.0f32; w * h];
         let t = truth.as_slice();
         for_each_row(&mut out, w, s.parallel, |y, row| {
-            // Valid pixels first; their noise then in a batch (each pixel's sample depends
-            // only on (seed, frame, index)).
-            let mut valid: Vec<u64> = Vec::with_capacity(row.len());
+            // Each row draws its own noise stream, one sample per pixel in order (valid or
+            // not), so rows can be rendered in any order or in parallel with the same result,
+            // and a pixel's noise does not depend on the range or masking of the others.
+            let mut rng = RowRng::new(s.seed, frame_index | DEPTH_NOISE_STREAM, y as u64);
+            let (above, rest) = t.split_at(y * w);
+            let Some(here) = rest.get(..w) else { return };
+            let prev = y.checked_sub(1).and_then(|_| above.get(above.len() - w..));
+            let next = rest.get(w..2 * w);
             for (x, px) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                let z = t[i];
+                let g = if sigma1 > 0.0 { rng.normal() } else { 0.0 };
+                let z = here[x];
                 if !(z >= min_z && z <= max_z) {
                     continue;
                 }
-                let jump = |j: usize| (t[j] - z).abs() > ratio * z;
-                if (x > 0 && jump(i - 1))
-                    || (x + 1 < w && jump(i + 1))
-                    || (y > 0 && jump(i - w))
-                    || (y + 1 < h && jump(i + w))
+                let jump = |o: f32| (o - z).abs() > ratio * z;
+                if (x > 0 && jump(here[x - 1]))
+                    || (x + 1 < w && jump(here[x + 1]))
+                    || prev.is_some_and(|p| jump(p[x]))
+                    || next.is_some_and(|n| jump(n[x]))
                 {
                     continue;
                 }
-                if sigma1 > 0.0 {
-                    valid.push(i as u64);
-                } else {
-                    *px = z;
-                }
-            }
-            gaussians_at(s.seed, frame_index | DEPTH_NOISE_STREAM, &valid, |k, g| {
-                let i = valid.get(k).map_or(0, |&i| i as usize);
-                if let (Some(px), Some(&z)) = (row.get_mut(i - y * w), t.get(i)) {
+                *px = if sigma1 > 0.0 {
                     let noisy = z + sigma1 * z * z * g;
-                    *px = if noisy > 0.0 { noisy } else { 0.0 };
-                }
-            });
+                    if noisy > 0.0 { noisy } else { 0.0 }
+                } else {
+                    z
+                };
+            }
         });
         Image::from_vec(w, h, out).unwrap_or_else(|_| Image::new(w, h, 0.0))
     }
@@ -227,8 +219,8 @@ impl DepthCamera {
             self.settings.parallel,
             false,
             |_, hits, px| {
-                for (p, hit) in px.iter_mut().zip(hits) {
-                    *p = hit.map_or(0.0, |h| h.toi);
+                for (l, p) in px.iter_mut().enumerate() {
+                    *p = if hits.is_hit(l) { hits.toi[l] } else { 0.0 };
                 }
             },
         );

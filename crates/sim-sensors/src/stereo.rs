@@ -1,13 +1,13 @@
 //! A rectified stereo pair of grayscale IR cameras rendering world-anchored textures.
 
-use glam::Vec3;
+use glam::{BVec4A, Vec3, Vec4};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sensor_types::{DepthImage, GrayImage, Image, PinholeCamera, StereoRig};
 
 use crate::convert::pose_from_isometry;
-use crate::error::SettingsError;
-use crate::fast::{FastHit, LANES, TiledRays, View, render_tiles};
-use crate::raster::{for_each_row, gaussians, mix64, pixel_rays};
+use crate::error::{SettingsError, check_setting};
+use crate::fast::{LANES, PacketHits, TiledRays, View, render_tiles};
+use crate::raster::{RowRng, for_each_row, pixel_rays};
 use crate::world::World;
 
 /// Settings of the [`StereoCamera`].
@@ -52,6 +52,39 @@ impl Default for StereoSettings {
     }
 }
 
+impl StereoSettings {
+    /// Checks every setting (as [`StereoCamera::new`] does).
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let check = |name, value: f64, ok: bool| check_setting(name, value, ok, "out of range");
+        check(
+            "baseline_m",
+            self.baseline_m,
+            self.baseline_m.is_finite() && self.baseline_m > 0.0,
+        )?;
+        check(
+            "texture_cell_m",
+            self.texture_cell_m,
+            self.texture_cell_m.is_finite() && self.texture_cell_m > 1e-4,
+        )?;
+        check("ambient", self.ambient, (0.0..=1.0).contains(&self.ambient))?;
+        check(
+            "noise_sigma_gray",
+            self.noise_sigma_gray,
+            self.noise_sigma_gray.is_finite() && self.noise_sigma_gray >= 0.0,
+        )?;
+        check(
+            "max_range_m",
+            self.max_range_m,
+            self.max_range_m.is_finite() && self.max_range_m > 0.0,
+        )?;
+        check(
+            "light_dir_w",
+            self.light_dir_w.norm(),
+            self.light_dir_w.norm() > 0.0 && self.light_dir_w.iter().all(|v| v.is_finite()),
+        )
+    }
+}
+
 /// One rendered stereo pair with the left camera's exact depth (0 = nothing hit).
 #[derive(Clone, Debug, PartialEq)]
 pub struct StereoFrame {
@@ -63,94 +96,153 @@ pub struct StereoFrame {
     pub depth: DepthImage,
 }
 
-/// `x.floor() as i64` without the libm call that `floor` is on baseline x86-64 (same
-/// value for every `f32`, NaN and infinities included).
-#[inline]
-pub(crate) fn floor_i64(x: f32) -> i64 {
-    let i = x as i64;
-    // Branch-free: coordinates change sign across the world, a branch would mispredict.
-    i.saturating_sub(i64::from((i as f32) > x))
-}
-
 /// `v.round().clamp(0.0, 255.0) as u8` without the libm call of `round` (same value for
-/// every `f32`: halves away from zero, NaN to 0).
+/// every `f32`: halves away from zero, NaN to 0), and without branches (with image noise the
+/// rounding direction is random, and a branch on it mispredicts half the time).
 #[inline]
 pub(crate) fn round_to_u8(v: f32) -> u8 {
-    let c = v.clamp(-1.0, 256.0);
+    // Negative values round to 0 or below and end at 0 either way; NaN stays NaN and
+    // converts to 0.
+    let c = v.clamp(0.0, 255.0);
     let i = c as i32;
     let frac = c - i as f32;
-    let r = if frac >= 0.5 {
-        i + 1
-    } else if frac <= -0.5 {
-        i - 1
-    } else {
-        i
-    };
-    r.clamp(0, 255) as u8
+    (i + i32::from(frac >= 0.5)).min(255) as u8
 }
 
-/// Albedo (0 - 1) of a world point on a surface: hashed gray cells at two scales, anchored to
-/// world coordinates so features are stable as the camera moves. The point is moved half a
-/// fine cell into the surface so that cell boundaries never coincide with a face.
+/// Offset of the texture lattices, in cells: their planes lie at `(k - LATTICE_PHASE)` cells
+/// (`2 - golden ratio`), so that no face at a round coordinate (a multiple of a hundredth of
+/// a cell) lies on one, where the cell, and the texture, would be decided by the last bit of
+/// the hit point and flicker between frames.
+pub(crate) const LATTICE_PHASE: f32 = 0.381_966;
+
+/// `2^23 + 2^22`: adding it to an `f32` of magnitude below `2^22` rounds it to an integer
+/// held in the low mantissa bits of the sum. A lattice coordinate `x` (unit cells,
+/// boundaries at the integers) has the cell key `bits((x - 1/2) + ROUND_MAGIC)`: the bits of
+/// `round(x - 1/2)`, i.e. `floor(x)` (mod `2^22`) except exactly on a boundary, which rounds
+/// to the even side; two additions and no conversion, SIMD-friendly.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// murmur3's 32-bit finaliser of a spatial hash of the keys `(x, y, z)` (three odd
+/// multipliers) under `salt`.
+#[inline(always)]
+fn cell_hash(x: u32, y: u32, z: u32, salt: u32) -> u32 {
+    let mut h = x.wrapping_mul(0x8DA6_B343)
+        ^ y.wrapping_mul(0xD816_3841)
+        ^ z.wrapping_mul(0xCB1A_B31F)
+        ^ salt;
+    h ^= h >> 16;
+    h = h.wrapping_mul(0x85EB_CA6B);
+    h ^= h >> 13;
+    h = h.wrapping_mul(0xC2B2_AE35);
+    h ^ (h >> 16)
+}
+
+/// [`cell_hash`] as a uniform value in `[0, 1)`.
+#[cfg(test)]
+fn cell_value(x: u32, y: u32, z: u32, salt: u32) -> f32 {
+    (cell_hash(x, y, z, salt) >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
+}
+
+/// The albedo from the texture's Weyl number `texture_id * WEYL` (its brightness
+/// `0.2 + 0.3 * frac(texture_id / phi)`, well spread for consecutive ids) and the two cell
+/// values.
+#[cfg(test)]
+fn mix_albedo(weyl: u32, coarse: f32, fine: f32) -> f32 {
+    let base = (weyl >> 8) as f32 * (0.3 / (1u32 << 24) as f32) + 0.2;
+    (base + coarse * 0.45 + fine * 0.2 - 0.1).clamp(0.02, 1.0)
+}
+
+/// Salts of the coarse and the fine lattice.
+const COARSE_SALT: u32 = 0x5BD1_E995;
+const FINE_SALT: u32 = 0x1B87_3593;
+/// `2^32 / golden ratio`.
+const WEYL: u32 = 0x9E37_79B9;
+
+/// Albedo (0 - 1) of a world point on a surface: hashed gray cells at two scales (`cell_m`
+/// and `cell_m / 3`), anchored to world coordinates so features are stable as the camera
+/// moves. The point is moved a quarter cell into the surface, and the lattices are offset
+/// by [`LATTICE_PHASE`], so that cell boundaries never coincide with an axis-aligned face.
 ///
 /// The reference definition; the renderer evaluates it with [`albedo_lanes`].
 #[cfg(test)]
 pub(crate) fn albedo(p_w: Vec3, normal: Vec3, texture_id: u32, cell_m: f32) -> f32 {
     let q = p_w - normal * (0.25 * cell_m);
-    let cell_hash = |scale: f32, salt: u64| {
-        let c = (q / scale).floor();
-        let h = mix64(
-            (c.x as i64 as u64).wrapping_mul(0x9E37_79B9)
-                ^ mix64(
-                    (c.y as i64 as u64)
-                        ^ mix64((c.z as i64 as u64) ^ (u64::from(texture_id) << 32) ^ salt),
-                ),
-        );
-        (h >> 40) as f32 / (1u64 << 24) as f32
+    let weyl = texture_id.wrapping_mul(WEYL);
+    let cell = |scale: f32, salt: u32| {
+        let key = |x: f32| ((x * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC).to_bits();
+        cell_value(key(q.x), key(q.y), key(q.z), weyl ^ salt)
     };
-    let coarse = cell_hash(cell_m, 1);
-    let fine = cell_hash(cell_m / 3.0, 2);
-    let base = 0.2 + 0.3 * (mix64(u64::from(texture_id)) >> 40) as f32 / (1u64 << 24) as f32;
-    (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0)
+    mix_albedo(
+        weyl,
+        cell(1.0 / cell_m, COARSE_SALT),
+        cell(3.0 / cell_m, FINE_SALT),
+    )
 }
 
-/// [`albedo`] of up to [`LANES`] points at once, stage by stage so that the lanes' long
-/// chains (divide, floor, three nested hashes) overlap. Bit-identical to [`albedo`].
+/// The texture lattices' constants for a cell size (computed once per frame).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Lattice {
+    inv_coarse: f32,
+    inv_fine: f32,
+    inset: f32,
+}
+
+impl Lattice {
+    /// The lattices of coarse cells of `cell_m` metres.
+    pub(crate) fn new(cell_m: f32) -> Self {
+        Self {
+            inv_coarse: 1.0 / cell_m,
+            inv_fine: 3.0 / cell_m,
+            inset: 0.25 * cell_m,
+        }
+    }
+}
+
+/// [`albedo`] of [`LANES`] points given by coordinate (`p_w[axis]`, lane-wise), in `f32`
+/// and `u32` lanes that the compiler keeps in SIMD registers. Bit-identical to [`albedo`].
+#[inline]
 pub(crate) fn albedo_lanes(
-    p_w: &[Vec3; LANES],
-    normal: &[Vec3; LANES],
+    p_w: &[Vec4; 3],
+    normal: &[Vec4; 3],
     texture_id: &[u32; LANES],
-    cell_m: f32,
-) -> [f32; LANES] {
-    let fine_m = cell_m / 3.0;
-    let mut keys = [[0i64; 6]; LANES];
-    for ((k, p), n) in keys.iter_mut().zip(p_w).zip(normal) {
-        let q = *p - *n * (0.25 * cell_m);
-        let (c, f) = (q / cell_m, q / fine_m);
-        *k = [
-            floor_i64(c.x),
-            floor_i64(c.y),
-            floor_i64(c.z),
-            floor_i64(f.x),
-            floor_i64(f.y),
-            floor_i64(f.z),
-        ];
+    lattice: &Lattice,
+) -> Vec4 {
+    let Lattice {
+        inv_coarse,
+        inv_fine,
+        inset,
+    } = *lattice;
+    // Cell keys, [lattice][axis][lane]: the float stage in Vec4 lanes, then the bits.
+    let mut keys = [[[0u32; LANES]; 3]; 2];
+    for axis in 0..3 {
+        let q = p_w[axis] - normal[axis] * inset;
+        for (lattice, scale) in [inv_coarse, inv_fine].into_iter().enumerate() {
+            let c = ((q * scale + LATTICE_PHASE - 0.5) + ROUND_MAGIC).to_array();
+            for l in 0..LANES {
+                keys[lattice][axis][l] = c[l].to_bits();
+            }
+        }
     }
-    let hash = |x: i64, y: i64, z: i64, tex: u32, salt: u64| {
-        let h = mix64(
-            (x as u64).wrapping_mul(0x9E37_79B9)
-                ^ mix64((y as u64) ^ mix64((z as u64) ^ (u64::from(tex) << 32) ^ salt)),
-        );
-        (h >> 40) as f32 / (1u64 << 24) as f32
+    let mut weyl = [0u32; LANES];
+    for l in 0..LANES {
+        weyl[l] = texture_id[l].wrapping_mul(WEYL);
+    }
+    let value = |k: &[[u32; LANES]; 3], salt: u32| -> Vec4 {
+        let mut h = [0.0f32; LANES];
+        for l in 0..LANES {
+            h[l] = (cell_hash(k[0][l], k[1][l], k[2][l], weyl[l] ^ salt) >> 8) as f32;
+        }
+        Vec4::from_array(h) * (1.0 / (1u32 << 24) as f32)
     };
-    let mut out = [0.0f32; LANES];
-    for ((o, k), &tex) in out.iter_mut().zip(&keys).zip(texture_id) {
-        let coarse = hash(k[0], k[1], k[2], tex, 1);
-        let fine = hash(k[3], k[4], k[5], tex, 2);
-        let base = 0.2 + 0.3 * (mix64(u64::from(tex)) >> 40) as f32 / (1u64 << 24) as f32;
-        *o = (base + 0.45 * coarse + 0.2 * fine - 0.1).clamp(0.02, 1.0);
-    }
-    out
+    let (c, f) = (value(&keys[0], COARSE_SALT), value(&keys[1], FINE_SALT));
+    let base = Vec4::new(
+        (weyl[0] >> 8) as f32,
+        (weyl[1] >> 8) as f32,
+        (weyl[2] >> 8) as f32,
+        (weyl[3] >> 8) as f32,
+    ) * (0.3 / (1u32 << 24) as f32)
+        + 0.2;
+    (base + c * 0.45 + f * 0.2 - 0.1).clamp(Vec4::splat(0.02), Vec4::ONE)
 }
 
 /// A rectified stereo IR camera: two identical undistorted cameras, the right one
@@ -177,47 +269,7 @@ impl StereoCamera {
     /// A stereo camera; the camera's distortion is ignored (the images are rectified).
     pub fn new(camera: PinholeCamera, settings: StereoSettings) -> Result<Self, SettingsError> {
         camera.validate()?;
-        let check = |name, value: f64, ok: bool| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SettingsError::Invalid {
-                    name,
-                    value,
-                    reason: "out of range",
-                })
-            }
-        };
-        check(
-            "baseline_m",
-            settings.baseline_m,
-            settings.baseline_m.is_finite() && settings.baseline_m > 0.0,
-        )?;
-        check(
-            "texture_cell_m",
-            settings.texture_cell_m,
-            settings.texture_cell_m.is_finite() && settings.texture_cell_m > 1e-4,
-        )?;
-        check(
-            "ambient",
-            settings.ambient,
-            (0.0..=1.0).contains(&settings.ambient),
-        )?;
-        check(
-            "noise_sigma_gray",
-            settings.noise_sigma_gray,
-            settings.noise_sigma_gray.is_finite() && settings.noise_sigma_gray >= 0.0,
-        )?;
-        check(
-            "max_range_m",
-            settings.max_range_m,
-            settings.max_range_m.is_finite() && settings.max_range_m > 0.0,
-        )?;
-        check(
-            "light_dir_w",
-            settings.light_dir_w.norm(),
-            settings.light_dir_w.norm() > 0.0 && settings.light_dir_w.iter().all(|v| v.is_finite()),
-        )?;
+        settings.validate()?;
         let rectified = PinholeCamera {
             distortion: sensor_types::RadialTangential::default(),
             ..camera
@@ -316,14 +368,21 @@ impl StereoCamera {
             let seed = self.settings.seed;
             let stream = frame_index.wrapping_mul(2).wrapping_add(stream);
             let mut data = vec![0u8; acc.len()];
+            let inv_n = 1.0 / n as f32;
             for_each_row(&mut data, w, parallel, |y, row| {
-                let mut noise = vec![0.0f32; row.len()];
-                if sigma > 0.0 {
-                    gaussians(seed, stream, (y * w) as u64, &mut noise);
-                }
                 let start = y * w;
-                for ((px, &v), g) in row.iter_mut().zip(&acc[start..]).zip(noise) {
-                    *px = round_to_u8(v / n as f32 + sigma * g);
+                let Some(acc) = acc.get(start..start + row.len()) else {
+                    return;
+                };
+                if sigma > 0.0 {
+                    let mut rng = RowRng::new(seed, stream, y as u64);
+                    for (px, &v) in row.iter_mut().zip(acc) {
+                        *px = round_to_u8(v * inv_n + sigma * rng.normal());
+                    }
+                } else {
+                    for (px, &v) in row.iter_mut().zip(acc) {
+                        *px = round_to_u8(v * inv_n);
+                    }
                 }
             });
             Image::from_vec(w, h, data).unwrap_or_else(|_| Image::new(w, h, 0))
@@ -359,30 +418,24 @@ impl StereoCamera {
             f32::from(s.background_gray),
         );
         let view = View::new(world, &pose, &self.rays, max_toi);
-        // Shades a run of up to LANES pixels of a row from `first`: (intensity, depth).
-        let shade_run = |first: usize, hits: &[Option<FastHit>], out: &mut [(f32, f32)]| {
-            let mut p = [Vec3::ZERO; LANES];
-            let mut n = [Vec3::Z; LANES];
-            let mut tex = [0u32; LANES];
-            for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
-                *out = (bg, 0.0);
-                if let (Some(hit), Some(r)) = (hit, self.rays.get(first + l)) {
-                    p[l] = pose.translation + (pose.rotation * r) * hit.toi;
-                    n[l] = hit.normal;
-                    tex[l] = world.texture_of(hit.object);
-                }
-            }
-            let a = albedo_lanes(&p, &n, &tex, cell);
-            for (l, (hit, out)) in hits.iter().zip(out.iter_mut()).enumerate() {
-                if let Some(hit) = hit
-                    && self.rays.get(first + l).is_some()
-                {
-                    let lambert = hit.normal.dot(light).max(0.0);
-                    *out = (
-                        255.0 * a[l] * (ambient + (1.0 - ambient) * lambert),
-                        hit.toi,
-                    );
-                }
+        let lattice = Lattice::new(cell);
+        // Shades a packet: (intensity, depth) lane-wise.
+        let shade_packet = |hits: &PacketHits| -> (Vec4, Vec4) {
+            let a = albedo_lanes(&hits.point, &hits.normal, &hits.texture, &lattice);
+            let [nx, ny, nz] = hits.normal;
+            let lambert = (nx * light.x + ny * light.y + nz * light.z).max(Vec4::ZERO);
+            let lit = a * 255.0 * (lambert * (1.0 - ambient) + ambient);
+            let m = hits.mask;
+            let hit = BVec4A::new(m & 1 != 0, m & 2 != 0, m & 4 != 0, m & 8 != 0);
+            (
+                Vec4::select(hit, lit, Vec4::splat(bg)),
+                Vec4::select(hit, hits.toi, Vec4::ZERO),
+            )
+        };
+        let shade_run = |hits: &PacketHits, out: &mut [(f32, f32)]| {
+            let (v, z) = shade_packet(hits);
+            for (l, o) in out.iter_mut().enumerate().take(LANES) {
+                *o = (v[l], z[l]);
             }
         };
         match depth {
@@ -394,7 +447,7 @@ impl StereoCamera {
                     &mut both,
                     s.parallel,
                     true,
-                    |first, hits, px| shade_run(first, hits, px),
+                    |_, hits, px| shade_run(hits, px),
                 );
                 for ((a, d), (v, z)) in acc.iter_mut().zip(depth.iter_mut()).zip(both) {
                     *a += v;
@@ -402,22 +455,12 @@ impl StereoCamera {
                 }
             }
             None => {
-                render_tiles(
-                    &view,
-                    &self.rays,
-                    acc,
-                    s.parallel,
-                    true,
-                    |first, hits, px| {
-                        let mut run = [(0.0, 0.0); LANES];
-                        if let Some(run) = run.get_mut(..px.len()) {
-                            shade_run(first, hits, run);
-                            for (a, (v, _)) in px.iter_mut().zip(run.iter()) {
-                                *a += v;
-                            }
-                        }
-                    },
-                );
+                render_tiles(&view, &self.rays, acc, s.parallel, true, |_, hits, px| {
+                    let (v, _) = shade_packet(hits);
+                    for (l, a) in px.iter_mut().enumerate().take(LANES) {
+                        *a += v[l];
+                    }
+                });
             }
         }
     }
