@@ -184,7 +184,8 @@ impl SafetyPipeline {
     /// Certifies the operator's reference at time `t_s`, given the newest state estimate and
     /// its health, against the barrier of `perception`. Holds the vehicle where it believes it
     /// is when the estimate is untrusted or stale, the map is stale, or the filter is
-    /// infeasible; without any estimate it holds the last applied reference (or the one given
+    /// infeasible (when that position is itself outside the safe set, the filter's
+    /// least-violating input instead, which leads back in); without any estimate it holds the last applied reference (or the one given
     /// to [`with_hold`](Self::with_hold); the operator's reference when the filter is off).
     ///
     /// # Errors
@@ -240,6 +241,16 @@ impl SafetyPipeline {
         };
         let (applied, fail_safe) = match (filtering, reason) {
             (false, _) => (*reference_w, None),
+            // Infeasible outside the safe set (the map grew into the vehicle's envelope):
+            // holding there holds an unsafe position; the filter's least-violating input
+            // leads back in.
+            (true, Some(FailSafe::Infeasible))
+                if self.certifier.envelope_h(&estimate.position_w, perception) < 0.0
+                    && self.certifier.envelope_h(&verdict.input, perception)
+                        > self.certifier.envelope_h(&estimate.position_w, perception) =>
+            {
+                (verdict.input, Some(FailSafe::Infeasible))
+            }
             // Fail-safe: hold where the vehicle believes it is.
             (true, Some(r)) => (estimate.position_w, Some(r)),
             (true, None) => (verdict.input, None),
