@@ -94,7 +94,7 @@ impl Default for FlightSettings {
             max_map_age_s: 0.5,
             imu: ImuSettings::default(),
             stereo_rate_hz: 20.0,
-            landmarks_per_m2: 4.0,
+            landmarks_per_m2: 32.0,
             seed: 1,
         }
     }

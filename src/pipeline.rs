@@ -182,9 +182,9 @@ impl SafetyPipeline {
     }
 
     /// Certifies the operator's reference at time `t_s`, given the newest state estimate and
-    /// its health, against the barrier of `perception`. Holds the vehicle where it believes it
-    /// is when the estimate is untrusted or stale, the map is stale, or the filter is
-    /// infeasible (when that position is itself outside the safe set, the filter's
+    /// its health, against the barrier of `perception`. Holds the last applied reference when
+    /// the estimate is untrusted or stale; holds the vehicle where it believes it is when the
+    /// map is stale or the filter is infeasible (when that position is itself outside the safe set, the filter's
     /// least-violating input instead, which leads back in); without any estimate it holds the last applied reference (or the one given
     /// to [`with_hold`](Self::with_hold); the operator's reference when the filter is off).
     ///
@@ -250,6 +250,12 @@ impl SafetyPipeline {
                         > self.certifier.envelope_h(&estimate.position_w, perception) =>
             {
                 (verdict.input, Some(FailSafe::Infeasible))
+            }
+            // An estimate that cannot be trusted cannot say where to hold: keep the last
+            // reference sent (certified with a trusted estimate), as the position controller
+            // keeps flying on its own state.
+            (true, Some(r @ (FailSafe::EstimatorUntrusted | FailSafe::StateStale))) => {
+                (self.last_applied.unwrap_or(estimate.position_w), Some(r))
             }
             // Fail-safe: hold where the vehicle believes it is.
             (true, Some(r)) => (estimate.position_w, Some(r)),
