@@ -4,6 +4,7 @@ mod error;
 mod estimator;
 pub mod eval;
 pub mod factors;
+pub mod frontend;
 pub mod lie;
 pub mod preintegration;
 mod settings;
@@ -14,6 +15,7 @@ pub use estimator::{
     Estimator, EstimatorStatus, StereoObservation, UnreliableReason, UpdateOutcome,
 };
 pub use factors::RobustLoss;
+pub use frontend::{FrameOutcome, FrameWarning, VioSettings, VisualInertialOdometry};
 pub use preintegration::Preintegration;
 pub use settings::EstimatorSettings;
 pub use state::NavState;

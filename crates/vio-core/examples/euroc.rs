@@ -1,0 +1,148 @@
+//! Runs the stereo-inertial odometry on an EuRoC-format folder and writes the trajectory
+//! (TUM format) and per-frame timing.
+//!
+//! ```text
+//! cargo run --release -p vio-core --example euroc -- <folder> --out traj.txt [--timing timing.csv]
+//! ```
+//!
+//! Prints the median / p90 / max processing time per stereo frame, the frames tracked, and,
+//! when the folder has ground truth, the ATE after a position + yaw alignment.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use sensor_types::{EurocDataset, StampedPose};
+use vio_core::eval::{Alignment, ate};
+use vio_core::{VioSettings, VisualInertialOdometry};
+
+struct Args {
+    folder: PathBuf,
+    out: PathBuf,
+    timing: Option<PathBuf>,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut it = std::env::args().skip(1);
+    let (mut folder, mut out, mut timing) = (None, None, None);
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => out = it.next().map(PathBuf::from),
+            "--timing" => timing = it.next().map(PathBuf::from),
+            _ if folder.is_none() => folder = Some(PathBuf::from(a)),
+            _ => return Err(format!("unexpected argument {a}")),
+        }
+    }
+    Ok(Args {
+        folder: folder.ok_or("missing <folder>")?,
+        out: out.unwrap_or_else(|| PathBuf::from("traj.txt")),
+        timing,
+    })
+}
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+#[allow(clippy::print_stdout, clippy::print_stderr)]
+fn run() -> Result<(), String> {
+    let args = parse_args()
+        .map_err(|e| format!("{e}\nusage: euroc <folder> --out traj.txt [--timing timing.csv]"))?;
+    let ds = EurocDataset::read(&args.folder).map_err(|e| e.to_string())?;
+    let settings =
+        VioSettings::from_euroc(&ds).ok_or("the dataset has no cam0/cam1 calibration")?;
+    let mut vio = VisualInertialOdometry::new(settings).map_err(|e| e.to_string())?;
+    let (Some(cam0), Some(cam1)) = (ds.cam0.as_ref(), ds.cam1.as_ref()) else {
+        return Err("the dataset has no cam0/cam1".into());
+    };
+    let pairs = ds.stereo_pairs();
+    let mut imu = ds.imu.iter().peekable();
+    let mut trajectory = Vec::new();
+    let mut timing = vec!["timestamp_ns,frontend_ms,total_ms,stereo_features,status".to_string()];
+    let (mut totals, mut fronts) = (Vec::new(), Vec::new());
+    let (mut tracked, mut warnings) = (0usize, 0usize);
+    for &(t, i0, i1) in &pairs {
+        while let Some(s) = imu.next_if(|s| s.timestamp <= t) {
+            // Rejected samples and gaps are logged and reported with the next frame.
+            let _ = vio.push_imu(*s);
+        }
+        let out = vio.push_stereo_png(t, &cam0.frames[i0].path, &cam1.frames[i1].path);
+        if !out.warnings.is_empty() {
+            warnings += 1;
+            eprintln!("{t}: {:?}", out.warnings);
+        }
+        if out.frontend.is_some() {
+            totals.push(out.total_time_s);
+            fronts.push(out.frontend_time_s);
+        }
+        let stereo = out.frontend.as_ref().map_or(0, |f| f.stats.stereo);
+        timing.push(format!(
+            "{},{:.3},{:.3},{stereo},{:?}",
+            t.as_nanos(),
+            out.frontend_time_s * 1e3,
+            out.total_time_s * 1e3,
+            out.status
+        ));
+        if out.is_trusted() {
+            tracked += 1;
+        }
+        if let Some(s) = vio.state_at(t) {
+            trajectory.push(StampedPose {
+                timestamp: t,
+                t_w_b: s.t_w_b,
+            });
+        }
+    }
+    sensor_types::tum::write_tum_trajectory(&args.out, &trajectory).map_err(|e| e.to_string())?;
+    if let Some(path) = &args.timing {
+        let mut f = std::fs::File::create(path).map_err(|e| e.to_string())?;
+        writeln!(f, "{}", timing.join("\n")).map_err(|e| e.to_string())?;
+    }
+    println!(
+        "{} stereo frames, {tracked} tracked, {warnings} with warnings; trajectory of {} poses written to {}",
+        pairs.len(),
+        trajectory.len(),
+        args.out.display()
+    );
+    println!(
+        "time per stereo frame (frontend + estimator): median {:.1} ms, p90 {:.1} ms, max {:.1} ms; frontend alone median {:.1} ms",
+        percentile(&totals, 0.5) * 1e3,
+        percentile(&totals, 0.9) * 1e3,
+        percentile(&totals, 1.0) * 1e3,
+        percentile(&fronts, 0.5) * 1e3,
+    );
+    if !ds.ground_truth.is_empty() {
+        let gt: Vec<StampedPose> = ds
+            .ground_truth
+            .iter()
+            .map(|g| StampedPose {
+                timestamp: g.timestamp,
+                t_w_b: g.t_w_b,
+            })
+            .collect();
+        match ate(&trajectory, &gt, Alignment::PositionYaw, 5_000_000) {
+            Ok(a) => println!(
+                "ATE (position + yaw aligned, {} poses): RMSE {:.4} m, max {:.4} m",
+                a.matched, a.rmse_m, a.max_m
+            ),
+            Err(e) => println!("ATE not computed: {e}"),
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::print_stderr)]
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

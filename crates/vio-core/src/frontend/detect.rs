@@ -1,0 +1,310 @@
+//! FAST-9 corners scored by the Shi-Tomasi minimum eigenvalue, one per grid cell.
+
+use sensor_types::GrayImage;
+
+/// The 16 pixels of the Bresenham circle of radius 3, clockwise from the top.
+const CIRCLE: [(i32, i32); 16] = [
+    (0, -3),
+    (1, -3),
+    (2, -2),
+    (3, -1),
+    (3, 0),
+    (3, 1),
+    (2, 2),
+    (1, 3),
+    (0, 3),
+    (-1, 3),
+    (-2, 2),
+    (-3, 1),
+    (-3, 0),
+    (-3, -1),
+    (-2, -2),
+    (-1, -3),
+];
+
+/// A detected corner.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Corner {
+    /// Column.
+    pub x: usize,
+    /// Row.
+    pub y: usize,
+    /// Shi-Tomasi score (smaller eigenvalue of the mean structure tensor, gray levels^2).
+    pub score: f32,
+}
+
+/// `true` if `(x, y)` is a FAST-9 corner: 9 contiguous circle pixels all brighter than
+/// `p + threshold` or all darker than `p - threshold`. The caller keeps `(x, y)` at least 3
+/// pixels from the border.
+#[must_use]
+pub fn is_fast_corner(img: &GrayImage, x: usize, y: usize, threshold: u8) -> bool {
+    let w = img.width();
+    let d = img.as_slice();
+    let c = y * w + x;
+    let p = i32::from(d[c]);
+    let t = i32::from(threshold);
+    let px = |k: usize| {
+        let (dx, dy) = CIRCLE[k];
+        let i = (c as isize + dy as isize * w as isize + dx as isize) as usize;
+        i32::from(d[i])
+    };
+    // Quick rejection: of the 4 compass pixels, a 9-arc covers at least 2 adjacent ones.
+    let (n, e, s, wst) = (px(0), px(4), px(8), px(12));
+    let bright = |v: i32| v > p + t;
+    let dark = |v: i32| v < p - t;
+    let nb = [n, e, s, wst].iter().filter(|&&v| bright(v)).count();
+    let nd = [n, e, s, wst].iter().filter(|&&v| dark(v)).count();
+    if nb < 2 && nd < 2 {
+        return false;
+    }
+    let mut ring = [0i32; 16];
+    for (k, r) in ring.iter_mut().enumerate() {
+        *r = px(k);
+    }
+    for test in [&bright as &dyn Fn(i32) -> bool, &dark] {
+        let mut run = 0;
+        for k in 0..25 {
+            if test(ring[k % 16]) {
+                run += 1;
+                if run >= 9 {
+                    return true;
+                }
+            } else {
+                run = 0;
+            }
+        }
+    }
+    false
+}
+
+/// The smaller eigenvalue of the structure tensor of central-difference gradients over a
+/// `(2 half + 1)^2` window (per pixel mean), or 0 when the window leaves the image.
+#[must_use]
+pub fn shi_tomasi(img: &GrayImage, x: usize, y: usize, half: usize) -> f32 {
+    let (w, h) = (img.width(), img.height());
+    if x < half + 1 || y < half + 1 || x + half + 1 >= w || y + half + 1 >= h {
+        return 0.0;
+    }
+    let d = img.as_slice();
+    let (mut sxx, mut sxy, mut syy) = (0.0f32, 0.0f32, 0.0f32);
+    for v in y - half..=y + half {
+        let row = v * w;
+        for u in x - half..=x + half {
+            let gx = 0.5 * (f32::from(d[row + u + 1]) - f32::from(d[row + u - 1]));
+            let gy = 0.5 * (f32::from(d[row + w + u]) - f32::from(d[row - w + u]));
+            sxx += gx * gx;
+            sxy += gx * gy;
+            syy += gy * gy;
+        }
+    }
+    let n = ((2 * half + 1) * (2 * half + 1)) as f32;
+    let (a, b, c) = (sxx / n, sxy / n, syy / n);
+    0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt())
+}
+
+/// Settings of the detector.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DetectorSettings {
+    /// FAST intensity threshold, gray levels.
+    pub fast_threshold: u8,
+    /// Side of a bucketing cell, pixels: at most one new corner per cell.
+    pub cell_px: usize,
+    /// Corners with a smaller Shi-Tomasi score are ignored, gray levels^2.
+    pub min_score: f32,
+    /// Pixels left free at the image border.
+    pub border_px: usize,
+}
+
+impl Default for DetectorSettings {
+    fn default() -> Self {
+        Self {
+            fast_threshold: 12,
+            cell_px: 32,
+            min_score: 20.0,
+            border_px: 12,
+        }
+    }
+}
+
+/// A bucketing grid over the image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grid {
+    cols: usize,
+    rows: usize,
+    cell: usize,
+    occupied: Vec<bool>,
+}
+
+impl Grid {
+    /// An empty grid of `cell`-pixel cells covering `width x height`.
+    #[must_use]
+    pub fn new(width: usize, height: usize, cell: usize) -> Self {
+        let cell = cell.max(4);
+        let cols = width.div_ceil(cell);
+        let rows = height.div_ceil(cell);
+        Self {
+            cols,
+            rows,
+            cell,
+            occupied: vec![false; cols * rows],
+        }
+    }
+
+    fn index(&self, x: f64, y: f64) -> Option<usize> {
+        if x.is_nan() || y.is_nan() || x < 0.0 || y < 0.0 {
+            return None;
+        }
+        let (c, r) = ((x as usize) / self.cell, (y as usize) / self.cell);
+        (c < self.cols && r < self.rows).then_some(r * self.cols + c)
+    }
+
+    /// Marks the cell of `(x, y)` as taken.
+    pub fn occupy(&mut self, x: f64, y: f64) {
+        if let Some(i) = self.index(x, y) {
+            self.occupied[i] = true;
+        }
+    }
+
+    /// Fraction of cells taken.
+    #[must_use]
+    pub fn coverage(&self) -> f64 {
+        self.occupied.iter().filter(|&&o| o).count() as f64 / self.occupied.len().max(1) as f64
+    }
+
+    /// Number of cells.
+    #[must_use]
+    pub fn cells(&self) -> usize {
+        self.occupied.len()
+    }
+}
+
+/// Detects at most one corner (the best-scored FAST corner) in every free cell of `grid`,
+/// best first, and marks those cells taken.
+#[must_use]
+pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> Vec<Corner> {
+    let (w, h) = (img.width(), img.height());
+    let b = settings.border_px.max(4);
+    let mut out = Vec::new();
+    if w <= 2 * b || h <= 2 * b {
+        return out;
+    }
+    for r in 0..grid.rows {
+        for c in 0..grid.cols {
+            let i = r * grid.cols + c;
+            if grid.occupied[i] {
+                continue;
+            }
+            let (x0, y0) = ((c * grid.cell).max(b), (r * grid.cell).max(b));
+            let (x1, y1) = (
+                ((c + 1) * grid.cell).min(w - b),
+                ((r + 1) * grid.cell).min(h - b),
+            );
+            let mut best: Option<Corner> = None;
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    if !is_fast_corner(img, x, y, settings.fast_threshold) {
+                        continue;
+                    }
+                    let score = shi_tomasi(img, x, y, 3);
+                    if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
+                        best = Some(Corner { x, y, score });
+                    }
+                }
+            }
+            if let Some(corner) = best {
+                grid.occupied[i] = true;
+                out.push(corner);
+            }
+        }
+    }
+    out.sort_by(|a, b| b.score.total_cmp(&a.score));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dark image with bright axis-aligned squares; returns it and the squares' corners.
+    fn squares() -> (GrayImage, Vec<(usize, usize)>) {
+        let (w, h) = (160, 120);
+        let mut img = GrayImage::new(w, h, 40);
+        let rects = [(20usize, 20usize, 30usize, 25usize), (90, 60, 40, 35)];
+        let mut corners = Vec::new();
+        for &(x0, y0, sw, sh) in &rects {
+            for y in y0..y0 + sh {
+                for x in x0..x0 + sw {
+                    *img.get_mut(x, y).unwrap() = 200;
+                }
+            }
+            corners.extend([
+                (x0, y0),
+                (x0 + sw - 1, y0),
+                (x0, y0 + sh - 1),
+                (x0 + sw - 1, y0 + sh - 1),
+            ]);
+        }
+        (img, corners)
+    }
+
+    #[test]
+    fn fast_fires_at_square_corners_not_on_edges_or_flat() {
+        let (img, corners) = squares();
+        for &(x, y) in &corners {
+            assert!(is_fast_corner(&img, x, y, 20), "corner {x} {y}");
+        }
+        // Middle of an edge, inside, outside.
+        assert!(!is_fast_corner(&img, 35, 20, 20));
+        assert!(!is_fast_corner(&img, 35, 30, 20));
+        assert!(!is_fast_corner(&img, 70, 10, 20));
+    }
+
+    #[test]
+    fn shi_tomasi_orders_corner_edge_flat() {
+        let (img, _) = squares();
+        let corner = shi_tomasi(&img, 20, 20, 3);
+        let edge = shi_tomasi(&img, 35, 20, 3);
+        let flat = shi_tomasi(&img, 35, 32, 3);
+        assert!(corner > 100.0, "{corner}");
+        // A straight edge has one zero eigenvalue.
+        assert!(edge.abs() < 1e-3 && flat.abs() < 1e-3, "{edge} {flat}");
+    }
+
+    #[test]
+    fn detection_finds_each_known_corner_once_per_cell() {
+        let (img, corners) = squares();
+        let mut grid = Grid::new(img.width(), img.height(), 16);
+        let found = detect(&img, &mut grid, &DetectorSettings::default());
+        // Every known corner has a detection within 2 px, and every detection is within 2 px
+        // of a known corner (FAST also fires next to a corner; bucketing keeps one per cell).
+        for &(x, y) in &corners {
+            assert!(
+                found
+                    .iter()
+                    .any(|c| c.x.abs_diff(x) <= 2 && c.y.abs_diff(y) <= 2),
+                "corner {x} {y} missed: {found:?}"
+            );
+        }
+        for c in &found {
+            assert!(
+                corners
+                    .iter()
+                    .any(|&(x, y)| c.x.abs_diff(x) <= 2 && c.y.abs_diff(y) <= 2),
+                "spurious {c:?}"
+            );
+        }
+        // A second pass finds nothing new in the cells now taken.
+        let again = detect(&img, &mut grid, &DetectorSettings::default());
+        assert!(again.is_empty(), "{again:?}");
+    }
+
+    #[test]
+    fn textureless_image_gives_no_corners() {
+        let img = GrayImage::new(100, 80, 128);
+        let mut grid = Grid::new(100, 80, 16);
+        assert!(detect(&img, &mut grid, &DetectorSettings::default()).is_empty());
+        let tiny = GrayImage::new(5, 5, 0);
+        let mut g = Grid::new(5, 5, 16);
+        assert!(detect(&tiny, &mut g, &DetectorSettings::default()).is_empty());
+    }
+}
