@@ -1,0 +1,155 @@
+//! Benches: one stereo frame through the whole odometry (frontend + estimator update) and
+//! through the frontend alone, at 752 x 480 on the real EuRoC V1_01 excerpt (skipped when
+//! `../shared/data` is missing) and at 640 x 480 on images rendered in the depot. Each
+//! iteration processes one frame from a snapshot of the odometry just before it, cycling
+//! over 30 frames of a run that is already tracking.
+
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    missing_docs,
+    clippy::print_stdout
+)] // bench set-up code
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::cell::Cell;
+use std::path::PathBuf;
+
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use nalgebra::{Point3, Vector3};
+use sensor_types::{EurocDataset, GrayImage, PinholeCamera, Timestamp};
+use sim_sensors::{
+    ImuSettings, ImuSimulator, LissajousTrajectory, StereoCamera, StereoSettings, Trajectory,
+    World, forward_camera_t_b_c,
+};
+use vio_core::frontend::{Frontend, MotionPrior};
+use vio_core::{VioSettings, VisualInertialOdometry};
+
+/// Odometry snapshots just before a frame, and that frame's images.
+type Snapshots = Vec<(
+    VisualInertialOdometry,
+    Frontend,
+    Timestamp,
+    GrayImage,
+    GrayImage,
+)>;
+
+fn frontend_of(settings: &VioSettings) -> Frontend {
+    Frontend::new(settings.estimator.rig, settings.frontend)
+}
+
+fn euroc() -> Option<Snapshots> {
+    let root =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/euroc_v1_01_micro");
+    if !root.is_dir() {
+        println!("skipping the EuRoC bench: no data at {}", root.display());
+        return None;
+    }
+    let ds = EurocDataset::read(&root).unwrap();
+    let settings = VioSettings::from_euroc(&ds).unwrap();
+    let mut vio = VisualInertialOdometry::new(settings).unwrap();
+    let mut fe = frontend_of(&settings);
+    let (cam0, cam1) = (ds.cam0.as_ref().unwrap(), ds.cam1.as_ref().unwrap());
+    let mut imu = ds.imu.iter().peekable();
+    let mut out = Vec::new();
+    for (k, &(t, i0, i1)) in ds.stereo_pairs().iter().take(60).enumerate() {
+        while let Some(s) = imu.next_if(|s| s.timestamp <= t) {
+            vio.push_imu(*s).unwrap();
+        }
+        let (l, r) = (
+            cam0.load(i0).unwrap().unwrap(),
+            cam1.load(i1).unwrap().unwrap(),
+        );
+        if k >= 30 {
+            out.push((vio.clone(), fe.clone(), t, l.clone(), r.clone()));
+        }
+        let _ = vio.push_stereo_images(t, &l, &r);
+        let _ = fe.process(&l, &r, &MotionPrior::identity());
+    }
+    assert!(vio.status().is_trusted());
+    Some(out)
+}
+
+fn depot() -> Snapshots {
+    let traj = common::RestThenFly {
+        inner: LissajousTrajectory {
+            center_m: Point3::new(0.0, 0.0, 1.2),
+            amplitude_m: Vector3::new(1.0, 0.8, 0.3),
+            omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
+            phase_rad: Vector3::zeros(),
+            euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
+            euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
+        },
+        rest_s: 1.0,
+        ramp_s: 1.0,
+    };
+    let t_b_c = forward_camera_t_b_c(0.1);
+    let mut stereo =
+        StereoCamera::new(PinholeCamera::d455_like(), StereoSettings::default()).unwrap();
+    let mut imu = ImuSimulator::new(ImuSettings::default()).unwrap();
+    let mut settings = VioSettings::default();
+    settings.estimator.rig = *stereo.rig();
+    settings.estimator.t_b_c = t_b_c;
+    let mut vio = VisualInertialOdometry::new(settings).unwrap();
+    let mut fe = frontend_of(&settings);
+    let world = World::depot();
+    let mut out = Vec::new();
+    for k in 0..=600 {
+        let t_s = k as f64 / 200.0;
+        let t = Timestamp::from_secs_f64(t_s);
+        let x = traj.state_at(t_s);
+        vio.push_imu(imu.sample(&x, t)).unwrap();
+        if k % 10 != 0 {
+            continue;
+        }
+        let f = stereo.render(&world, &(x.t_w_b * t_b_c));
+        if k >= 300 {
+            out.push((vio.clone(), fe.clone(), t, f.left.clone(), f.right.clone()));
+        }
+        let _ = vio.push_stereo_images(t, &f.left, &f.right);
+        let _ = fe.process(&f.left, &f.right, &MotionPrior::identity());
+    }
+    assert!(vio.status().is_trusted());
+    out
+}
+
+fn bench_set(c: &mut Criterion, name: &str, snaps: &Snapshots) {
+    let next = Cell::new(0usize);
+    let pick = || {
+        let i = next.get();
+        next.set((i + 1) % snaps.len());
+        i
+    };
+    c.bench_function(&format!("vio stereo frame {name}"), |b| {
+        b.iter_batched(
+            || snaps[pick()].clone(),
+            |(mut vio, _, t, l, r)| std::hint::black_box(vio.push_stereo_images(t, &l, &r)),
+            BatchSize::PerIteration,
+        );
+    });
+    c.bench_function(&format!("frontend stereo frame {name}"), |b| {
+        b.iter_batched(
+            || snaps[pick()].clone(),
+            |(_, mut fe, _, l, r)| {
+                std::hint::black_box(fe.process(&l, &r, &MotionPrior::identity()).is_ok())
+            },
+            BatchSize::PerIteration,
+        );
+    });
+}
+
+fn frames(c: &mut Criterion) {
+    if let Some(s) = euroc() {
+        bench_set(c, "752x480 EuRoC V1_01", &s);
+    }
+    bench_set(c, "640x480 depot", &depot());
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = frames
+}
+criterion_main!(benches);

@@ -1,0 +1,175 @@
+//! The stereo-inertial odometry on images rendered by `sim-sensors` (textured stereo + IMU)
+//! in the built-in worlds, against the simulator's ground truth.
+
+// Tests may unwrap: a failure is a test failure.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+mod common;
+
+use nalgebra::{Point3, Vector3};
+use sensor_types::{PinholeCamera, StampedPose, Timestamp};
+use sim_sensors::{
+    ImuSettings, ImuSimulator, LissajousTrajectory, StereoCamera, StereoSettings, Trajectory,
+    World, forward_camera_t_b_c,
+};
+use vio_core::eval::{Alignment, ate};
+use vio_core::{VioSettings, VisualInertialOdometry};
+
+pub struct SimRun {
+    pub ate_rmse_m: f64,
+    pub distance_m: f64,
+    pub frames: usize,
+    pub untrusted_after_init: usize,
+    pub init_s: Option<f64>,
+    pub median_frame_ms: f64,
+}
+
+/// A gentle flight around the start point: at rest for 1 s (standstill initialisation), then
+/// ramping up into a Lissajous figure with yaw.
+fn trajectory() -> common::RestThenFly {
+    common::RestThenFly {
+        inner: LissajousTrajectory {
+            center_m: Point3::new(0.0, 0.0, 1.2),
+            amplitude_m: Vector3::new(1.0, 0.8, 0.3),
+            omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
+            phase_rad: Vector3::zeros(),
+            euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
+            euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
+        },
+        rest_s: 1.0,
+        ramp_s: 1.0,
+    }
+}
+
+#[allow(clippy::print_stdout)]
+pub fn fly(world: &World, name: &str, duration_s: f64, seed: u64) -> SimRun {
+    let traj = trajectory();
+    let t_b_c = forward_camera_t_b_c(0.1);
+    let mut stereo = StereoCamera::new(
+        PinholeCamera::d455_like(),
+        StereoSettings {
+            seed,
+            ..StereoSettings::default()
+        },
+    )
+    .unwrap();
+    let imu_settings = ImuSettings {
+        seed: seed + 1,
+        initial_gyro_bias_rad_s: Vector3::new(0.002, -0.001, 0.001),
+        initial_accel_bias_m_s2: Vector3::new(0.02, -0.01, 0.02),
+        ..ImuSettings::default()
+    };
+    let mut imu = ImuSimulator::new(imu_settings).unwrap();
+    let mut settings = VioSettings::default();
+    settings.estimator.rig = *stereo.rig();
+    settings.estimator.t_b_c = t_b_c;
+    settings.estimator.imu_noise = imu_settings.noise;
+    let mut vio = VisualInertialOdometry::new(settings).unwrap();
+    let (imu_hz, cam_every) = (200.0, 10); // 20 Hz stereo
+    let n = (duration_s * imu_hz) as usize;
+    let (mut estimate, mut truth) = (Vec::new(), Vec::new());
+    let mut res = SimRun {
+        ate_rmse_m: f64::NAN,
+        distance_m: 0.0,
+        frames: 0,
+        untrusted_after_init: 0,
+        init_s: None,
+        median_frame_ms: 0.0,
+    };
+    let mut times = Vec::new();
+    let mut last_p: Option<Vector3<f64>> = None;
+    for k in 0..=n {
+        let t_s = k as f64 / imu_hz;
+        let t = Timestamp::from_secs_f64(t_s);
+        let x = traj.state_at(t_s);
+        vio.push_imu(imu.sample(&x, t)).unwrap();
+        if k % cam_every != 0 {
+            continue;
+        }
+        assert!(
+            world.distance(&Point3::from(x.t_w_b.translation.vector)) > 0.3,
+            "the flight leaves free space at {t_s} s"
+        );
+        let frame = stereo.render(world, &(x.t_w_b * t_b_c));
+        let out = vio.push_stereo_images(t, &frame.left, &frame.right);
+        res.frames += 1;
+        times.push(out.total_time_s);
+        if out.status.is_trusted() && res.init_s.is_none() {
+            res.init_s = Some(t_s);
+        }
+        if res.init_s.is_some() {
+            if !out.is_trusted() {
+                res.untrusted_after_init += 1;
+            }
+            if let Some(s) = vio.state_at(t) {
+                estimate.push(s.to_stamped_pose());
+                truth.push(StampedPose {
+                    timestamp: t,
+                    t_w_b: x.t_w_b,
+                });
+                let p = x.t_w_b.translation.vector;
+                if let Some(q) = last_p {
+                    res.distance_m += (p - q).norm();
+                }
+                last_p = Some(p);
+            }
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    res.median_frame_ms = times[times.len() / 2] * 1e3;
+    if let Ok(a) = ate(&estimate, &truth, Alignment::PositionYaw, 1_000_000) {
+        res.ate_rmse_m = a.rmse_m;
+    }
+    println!(
+        "{name}, {duration_s} s: initialised at {:?} s, {} frames, {} untrusted after init, distance {:.2} m, ATE RMSE {:.4} m ({:.2} % of distance), median frame {:.1} ms",
+        res.init_s,
+        res.frames,
+        res.untrusted_after_init,
+        res.distance_m,
+        res.ate_rmse_m,
+        100.0 * res.ate_rmse_m / res.distance_m,
+        res.median_frame_ms
+    );
+    res
+}
+
+#[test]
+fn short_flight_in_the_depot() {
+    let r = fly(&World::depot(), "depot", 5.0, 11);
+    let init = r.init_s.expect("never initialised");
+    assert!(init <= 1.0, "initialised at {init} s");
+    assert_eq!(r.untrusted_after_init, 0);
+    assert!(r.distance_m > 1.5, "distance {}", r.distance_m);
+    assert!(
+        r.ate_rmse_m < 0.01 * r.distance_m,
+        "ATE {} m over {} m",
+        r.ate_rmse_m,
+        r.distance_m
+    );
+}
+
+/// The 60 s flights of issue 8 in the three worlds (slow in debug: run with
+/// `cargo test --release -p vio-core --test frontend_sim -- --ignored`).
+#[test]
+#[ignore]
+fn sixty_second_flights_in_the_three_worlds() {
+    for (name, world) in [
+        ("depot", World::depot()),
+        ("forest", World::forest()),
+        ("bridge", World::bridge()),
+    ] {
+        let r = fly(&world, name, 60.0, 21);
+        assert!(
+            r.init_s.is_some_and(|t| t <= 1.0),
+            "{name}: init {:?}",
+            r.init_s
+        );
+        assert_eq!(r.untrusted_after_init, 0, "{name}");
+        assert!(
+            r.ate_rmse_m < 0.005 * r.distance_m,
+            "{name}: ATE {} m over {} m",
+            r.ate_rmse_m,
+            r.distance_m
+        );
+    }
+}
