@@ -16,8 +16,9 @@ mod common;
 
 use std::cell::Cell;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
-use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Point3, Vector3};
 use sensor_types::{EurocDataset, GrayImage, PinholeCamera, Timestamp};
 use sim_sensors::{
@@ -28,13 +29,14 @@ use vio_core::frontend::{Frontend, MotionPrior};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
 /// Odometry snapshots just before a frame, and that frame's images.
-type Snapshots = Vec<(
+type Snapshot = (
     VisualInertialOdometry,
     Frontend,
     Timestamp,
     GrayImage,
     GrayImage,
-)>;
+);
+type Snapshots = Vec<Snapshot>;
 
 fn frontend_of(settings: &VioSettings) -> Frontend {
     Frontend::new(settings.estimator.rig, settings.frontend)
@@ -115,28 +117,53 @@ fn depot() -> Snapshots {
     out
 }
 
-fn bench_set(c: &mut Criterion, name: &str, snaps: &Snapshots) {
-    let next = Cell::new(0usize);
-    let pick = || {
+/// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`).
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// Runs `f` on a fresh snapshot per iteration; returns the on-CPU time of the frames alone
+/// (the machine is shared: wall time would count other processes), or the wall time where
+/// the CPU clock is unavailable.
+fn measure(
+    snaps: &Snapshots,
+    next: &Cell<usize>,
+    iters: u64,
+    f: &dyn Fn(&mut Snapshot),
+) -> Duration {
+    let mut total = Duration::ZERO;
+    for _ in 0..iters {
         let i = next.get();
         next.set((i + 1) % snaps.len());
-        i
-    };
-    c.bench_function(&format!("vio stereo frame {name}"), |b| {
-        b.iter_batched(
-            || snaps[pick()].clone(),
-            |(mut vio, _, t, l, r)| std::hint::black_box(vio.push_stereo_images(t, &l, &r)),
-            BatchSize::PerIteration,
-        );
+        let mut snap = snaps[i].clone();
+        let (c0, w0) = (thread_cpu_ns(), Instant::now());
+        f(&mut snap);
+        let wall = w0.elapsed();
+        total += match (c0, thread_cpu_ns()) {
+            (Some(a), Some(b)) => Duration::from_nanos(b.saturating_sub(a)),
+            _ => wall,
+        };
+        drop(snap);
+    }
+    total
+}
+
+fn bench_set(c: &mut Criterion, name: &str, snaps: &Snapshots) {
+    let next = Cell::new(0usize);
+    c.bench_function(&format!("vio stereo frame {name} (on-CPU)"), |b| {
+        b.iter_custom(|iters| {
+            measure(snaps, &next, iters, &|(vio, _, t, l, r)| {
+                std::hint::black_box(vio.push_stereo_images(*t, l, r));
+            })
+        });
     });
-    c.bench_function(&format!("frontend stereo frame {name}"), |b| {
-        b.iter_batched(
-            || snaps[pick()].clone(),
-            |(_, mut fe, _, l, r)| {
-                std::hint::black_box(fe.process(&l, &r, &MotionPrior::identity()).is_ok())
-            },
-            BatchSize::PerIteration,
-        );
+    c.bench_function(&format!("frontend stereo frame {name} (on-CPU)"), |b| {
+        b.iter_custom(|iters| {
+            measure(snaps, &next, iters, &|(_, fe, _, l, r)| {
+                std::hint::black_box(fe.process(l, r, &MotionPrior::identity()).is_ok());
+            })
+        });
     });
 }
 

@@ -40,6 +40,13 @@ fn parse_args() -> Result<Args, String> {
     })
 }
 
+/// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
+/// core costs, independent of other processes sharing the machine.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
 fn percentile(v: &[f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -63,15 +70,27 @@ fn run() -> Result<(), String> {
     let pairs = ds.stereo_pairs();
     let mut imu = ds.imu.iter().peekable();
     let mut trajectory = Vec::new();
-    let mut timing = vec!["timestamp_ns,frontend_ms,total_ms,stereo_features,status".to_string()];
-    let (mut totals, mut fronts) = (Vec::new(), Vec::new());
+    let mut timing =
+        vec!["timestamp_ns,frontend_ms,total_ms,total_cpu_ms,stereo_features,status".to_string()];
+    let (mut totals, mut fronts, mut cpus) = (Vec::new(), Vec::new(), Vec::new());
     let (mut tracked, mut warnings) = (0usize, 0usize);
     for &(t, i0, i1) in &pairs {
         while let Some(s) = imu.next_if(|s| s.timestamp <= t) {
             // Rejected samples and gaps are logged and reported with the next frame.
             let _ = vio.push_imu(*s);
         }
-        let out = vio.push_stereo_png(t, &cam0.frames[i0].path, &cam1.frames[i1].path);
+        // Images are read outside the timed part (as a camera driver would deliver them).
+        let images = (cam0.load(i0), cam1.load(i1));
+        let cpu0 = thread_cpu_ns();
+        let out = match images {
+            (Ok(Some(l)), Ok(Some(r))) => vio.push_stereo_images(t, &l, &r),
+            // Unreadable: the odometry reports it (warning and health).
+            _ => vio.push_stereo_png(t, &cam0.frames[i0].path, &cam1.frames[i1].path),
+        };
+        let cpu_ms = match (cpu0, thread_cpu_ns()) {
+            (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-6,
+            _ => f64::NAN,
+        };
         if !out.warnings.is_empty() {
             warnings += 1;
             eprintln!("{t}: {:?}", out.warnings);
@@ -79,10 +98,11 @@ fn run() -> Result<(), String> {
         if out.frontend.is_some() {
             totals.push(out.total_time_s);
             fronts.push(out.frontend_time_s);
+            cpus.push(cpu_ms * 1e-3);
         }
         let stereo = out.frontend.as_ref().map_or(0, |f| f.stats.stereo);
         timing.push(format!(
-            "{},{:.3},{:.3},{stereo},{:?}",
+            "{},{:.3},{:.3},{cpu_ms:.3},{stereo},{:?}",
             t.as_nanos(),
             out.frontend_time_s * 1e3,
             out.total_time_s * 1e3,
@@ -110,11 +130,17 @@ fn run() -> Result<(), String> {
         args.out.display()
     );
     println!(
-        "time per stereo frame (frontend + estimator): median {:.1} ms, p90 {:.1} ms, max {:.1} ms; frontend alone median {:.1} ms",
+        "time per stereo frame (frontend + estimator), wall: median {:.1} ms, p90 {:.1} ms, max {:.1} ms; frontend alone median {:.1} ms",
         percentile(&totals, 0.5) * 1e3,
         percentile(&totals, 0.9) * 1e3,
         percentile(&totals, 1.0) * 1e3,
         percentile(&fronts, 0.5) * 1e3,
+    );
+    println!(
+        "on-CPU time per stereo frame (one thread): median {:.1} ms, p90 {:.1} ms, max {:.1} ms",
+        percentile(&cpus, 0.5) * 1e3,
+        percentile(&cpus, 0.9) * 1e3,
+        percentile(&cpus, 1.0) * 1e3,
     );
     if !ds.ground_truth.is_empty() {
         let gt: Vec<StampedPose> = ds

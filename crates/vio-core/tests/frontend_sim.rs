@@ -24,6 +24,12 @@ pub struct SimRun {
     pub median_frame_ms: f64,
 }
 
+/// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`).
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
 /// A gentle flight around the start point: at rest for 1 s (standstill initialisation), then
 /// ramping up into a Lissajous figure with yaw.
 fn trajectory() -> common::RestThenFly {
@@ -91,9 +97,14 @@ pub fn fly(world: &World, name: &str, duration_s: f64, seed: u64) -> SimRun {
             "the flight leaves free space at {t_s} s"
         );
         let frame = stereo.render(world, &(x.t_w_b * t_b_c));
+        let cpu0 = thread_cpu_ns();
         let out = vio.push_stereo_images(t, &frame.left, &frame.right);
         res.frames += 1;
-        times.push(out.total_time_s);
+        // On-CPU time of this thread when available (the machine is shared), else wall time.
+        times.push(match (cpu0, thread_cpu_ns()) {
+            (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-9,
+            _ => out.total_time_s,
+        });
         if out.status.is_trusted() && res.init_s.is_none() {
             res.init_s = Some(t_s);
         }
@@ -121,7 +132,7 @@ pub fn fly(world: &World, name: &str, duration_s: f64, seed: u64) -> SimRun {
         res.ate_rmse_m = a.rmse_m;
     }
     println!(
-        "{name}, {duration_s} s: initialised at {:?} s, {} frames, {} untrusted after init, distance {:.2} m, ATE RMSE {:.4} m ({:.2} % of distance), median frame {:.1} ms",
+        "{name}, {duration_s} s: initialised at {:?} s, {} frames, {} untrusted after init, distance {:.2} m, ATE RMSE {:.4} m ({:.2} % of distance), median frame {:.1} ms on-CPU",
         res.init_s,
         res.frames,
         res.untrusted_after_init,

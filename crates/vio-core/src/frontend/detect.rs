@@ -33,35 +33,40 @@ pub struct Corner {
     pub score: f32,
 }
 
-/// `true` if `(x, y)` is a FAST-9 corner: 9 contiguous circle pixels all brighter than
-/// `p + threshold` or all darker than `p - threshold`. The caller keeps `(x, y)` at least 3
-/// pixels from the border.
-#[must_use]
-pub fn is_fast_corner(img: &GrayImage, x: usize, y: usize, threshold: u8) -> bool {
-    let w = img.width();
-    let d = img.as_slice();
-    let c = y * w + x;
+/// Index offsets of the circle pixels for rows of `width` pixels.
+fn circle_offsets(width: usize) -> [isize; 16] {
+    let mut o = [0isize; 16];
+    for (k, &(dx, dy)) in CIRCLE.iter().enumerate() {
+        o[k] = dy as isize * width as isize + dx as isize;
+    }
+    o
+}
+
+/// FAST-9 at buffer index `c` with precomputed circle offsets (the caller keeps the circle
+/// inside the image).
+fn fast_at(d: &[u8], c: usize, offsets: &[isize; 16], threshold: u8) -> bool {
+    let at = |k: usize| i32::from(d[c.wrapping_add_signed(offsets[k])]);
     let p = i32::from(d[c]);
     let t = i32::from(threshold);
-    let px = |k: usize| {
-        let (dx, dy) = CIRCLE[k];
-        let i = (c as isize + dy as isize * w as isize + dx as isize) as usize;
-        i32::from(d[i])
-    };
-    // Quick rejection: of the 4 compass pixels, a 9-arc covers at least 2 adjacent ones.
-    let (n, e, s, wst) = (px(0), px(4), px(8), px(12));
-    let bright = |v: i32| v > p + t;
-    let dark = |v: i32| v < p - t;
-    let nb = [n, e, s, wst].iter().filter(|&&v| bright(v)).count();
-    let nd = [n, e, s, wst].iter().filter(|&&v| dark(v)).count();
-    if nb < 2 && nd < 2 {
+    let (hi, lo) = (p + t, p - t);
+    // A 9-arc of the 16-circle contains pixel 0 or 8, and pixel 4 or 12.
+    let (n, s) = (at(0), at(8));
+    let bright_ns = n > hi || s > hi;
+    let dark_ns = n < lo || s < lo;
+    if !bright_ns && !dark_ns {
+        return false;
+    }
+    let (e, w) = (at(4), at(12));
+    let bright = bright_ns && (e > hi || w > hi);
+    let dark = dark_ns && (e < lo || w < lo);
+    if !bright && !dark {
         return false;
     }
     let mut ring = [0i32; 16];
     for (k, r) in ring.iter_mut().enumerate() {
-        *r = px(k);
+        *r = at(k);
     }
-    for test in [&bright as &dyn Fn(i32) -> bool, &dark] {
+    let arc = |test: &dyn Fn(i32) -> bool| {
         let mut run = 0;
         for k in 0..25 {
             if test(ring[k % 16]) {
@@ -73,8 +78,20 @@ pub fn is_fast_corner(img: &GrayImage, x: usize, y: usize, threshold: u8) -> boo
                 run = 0;
             }
         }
+        false
+    };
+    (bright && arc(&|v| v > hi)) || (dark && arc(&|v| v < lo))
+}
+
+/// `true` if `(x, y)` is a FAST-9 corner: 9 contiguous circle pixels all brighter than
+/// `p + threshold` or all darker than `p - threshold`. `false` within 3 pixels of the border.
+#[must_use]
+pub fn is_fast_corner(img: &GrayImage, x: usize, y: usize, threshold: u8) -> bool {
+    let (w, h) = (img.width(), img.height());
+    if x < 3 || y < 3 || x + 3 >= w || y + 3 >= h {
+        return false;
     }
-    false
+    fast_at(img.as_slice(), y * w + x, &circle_offsets(w), threshold)
 }
 
 /// The smaller eigenvalue of the structure tensor of central-difference gradients over a
@@ -188,6 +205,7 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
     if w <= 2 * b || h <= 2 * b {
         return out;
     }
+    let offsets = circle_offsets(w);
     for r in 0..grid.rows {
         for c in 0..grid.cols {
             let i = r * grid.cols + c;
@@ -202,7 +220,7 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
             let mut best: Option<Corner> = None;
             for y in y0..y1 {
                 for x in x0..x1 {
-                    if !is_fast_corner(img, x, y, settings.fast_threshold) {
+                    if !fast_at(img.as_slice(), y * w + x, &offsets, settings.fast_threshold) {
                         continue;
                     }
                     let score = shi_tomasi(img, x, y, 3);
