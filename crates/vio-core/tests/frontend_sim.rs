@@ -164,12 +164,16 @@ fn short_flight_in_the_depot() {
 #[test]
 #[ignore]
 fn sixty_second_flights_in_the_three_worlds() {
-    for (name, world) in [
+    let runs: Vec<(&str, SimRun)> = [
         ("depot", World::depot()),
         ("forest", World::forest()),
         ("bridge", World::bridge()),
-    ] {
-        let r = fly(&world, name, 60.0, 21);
+    ]
+    .iter()
+    .map(|(name, world)| (*name, fly(world, name, 60.0, 21)))
+    .collect();
+    // Every world is flown and reported before any assertion.
+    for (name, r) in &runs {
         assert!(
             r.init_s.is_some_and(|t| t <= 1.0),
             "{name}: init {:?}",
