@@ -28,7 +28,7 @@ impl Default for KltSettings {
             half_window: 5,
             max_iterations: 30,
             min_step_px: 0.01,
-            max_residual: 12.0,
+            max_residual: 20.0,
             min_eigenvalue: 2.0,
         }
     }

@@ -68,7 +68,7 @@ impl Default for FrontendSettings {
             max_depth_m: 30.0,
             max_stereo_reprojection_px: 1.0,
             min_stereo_zncc: 0.8,
-            max_forward_backward_px: 0.7,
+            max_forward_backward_px: 1.5,
             ransac_threshold_px: 2.0,
             ransac_iterations: 80,
             ransac_min_correspondences: 8,

@@ -33,9 +33,14 @@ pub struct VioSettings {
 }
 
 impl Default for VioSettings {
+    /// The estimator's defaults, but with the pixel standard deviation of KLT tracks
+    /// (0.5 px: sub-pixel tracking, measured on rendered flights) instead of 1 px.
     fn default() -> Self {
         Self {
-            estimator: EstimatorSettings::default(),
+            estimator: EstimatorSettings {
+                pixel_sigma_px: 0.5,
+                ..EstimatorSettings::default()
+            },
             frontend: FrontendSettings::default(),
             min_stereo_features: 15,
             standstill_max_motion_px: 0.5,
