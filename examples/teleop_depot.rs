@@ -8,8 +8,10 @@
 //! cargo run --release --example teleop_depot -- --table1          # the paper's Table I protocol
 //! ```
 //!
-//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`, `--state vio|ground-truth`
-//! (the VIO of `vio-core` on simulated stereo features, the default, or the true state),
+//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`,
+//! `--state vio|vio-images|ground-truth` (the VIO of `vio-core` on simulated stereo features,
+//! the default; the same VIO on rendered stereo images through its image frontend, slower;
+//! or the true state),
 //! `--filter-rate <Hz>|tick` (the paper's position model at 6 Hz, the default, or any rate
 //! dividing 60 Hz; `tick`: every controller tick with the 6-state look-ahead model), `--duration S`, `--no-filter`, `--table1`,
 //! `--operator scripted|random|<references.csv>`, `--camera-scale F` (depth image scale,
@@ -36,7 +38,7 @@ use teleop_safety::{
     Operator, PerceptionSettings, PipelineError, RandomOperator, ReplayOperator, StateEstimator,
     VioEstimator, figures, record,
 };
-use vio_core::EstimatorSettings;
+use vio_core::{EstimatorSettings, VioSettings};
 
 #[derive(Clone, Debug)]
 struct Options {
@@ -53,7 +55,7 @@ struct Options {
 }
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state vio|ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--state vio|vio-images|ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
 [--operator scripted|random|<references.csv>] [--camera-scale F] [--out DIR]";
 
 fn parse(args: &[String]) -> Result<Options, String> {
@@ -92,8 +94,10 @@ fn parse(args: &[String]) -> Result<Options, String> {
             }
             "--state" => {
                 let v = value("--state")?;
-                if v != "ground-truth" && v != "vio" {
-                    return Err(format!("--state: expected vio or ground-truth, got `{v}`"));
+                if !["vio", "vio-images", "ground-truth"].contains(&v.as_str()) {
+                    return Err(format!(
+                        "--state: expected vio, vio-images or ground-truth, got `{v}`"
+                    ));
                 }
                 o.state = v;
             }
@@ -189,11 +193,11 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
             let _ = std::io::stderr().flush();
         }
     });
-    let mut estimator: Box<dyn StateEstimator> = if o.state == "vio" {
-        let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-        Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?)
-    } else {
-        Box::new(GroundTruthState::new())
+    let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
+    let mut estimator: Box<dyn StateEstimator> = match o.state.as_str() {
+        "vio" => Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?),
+        "vio-images" => Box::new(VioEstimator::from_images(VioSettings::default(), take_off)?),
+        _ => Box::new(GroundTruthState::new()),
     };
     let report = flight.run_with(
         operator.as_mut(),

@@ -2,25 +2,36 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{ImuSample, StereoRig, Timestamp};
-use vio_core::{Estimator, EstimatorSettings, NavState, StereoObservation, lie::yaw_of};
+use sim_sensors::StereoFrame;
+use vio_core::{
+    Estimator, EstimatorSettings, NavState, StereoObservation, VioSettings, VisualInertialOdometry,
+    lie::yaw_of,
+};
 
 use crate::PipelineError;
 use crate::estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 
-/// `vio-core`'s sliding-window visual-inertial estimator, fed by IMU samples and stereo
-/// feature observations (in simulation from `vio_core::sim::SimulatedTracker`: true
-/// projections of surface landmarks with pixel noise, outliers and occlusion).
+/// `vio-core`'s visual-inertial odometry as the pipeline's state: the sliding-window estimator
+/// fed by IMU samples and either stereo feature observations ([`VioEstimator::new`]; in
+/// simulation from `vio_core::sim::SimulatedTracker`: true projections of surface landmarks
+/// with pixel noise, outliers and occlusion) or stereo images through the image frontend
+/// ([`VioEstimator::from_images`]; in simulation rendered by `sim-sensors`).
 ///
 /// The estimator initialises itself while the vehicle stands at its known take-off pose;
 /// its world frame is then anchored there (position and yaw; gravity fixes the rest), as a
 /// map frame is anchored at the take-off pad. Until it tracks, the pipeline holds the vehicle.
 pub struct VioEstimator {
-    estimator: Estimator,
+    source: Source,
     take_off_w: Isometry3<f64>,
     /// Estimator world → pipeline world, fixed at the first trusted state.
     gauge: Option<Isometry3<f64>>,
     last_imu: Option<Timestamp>,
     error: Option<String>,
+}
+
+enum Source {
+    Features(Box<Estimator>),
+    Images(Box<VisualInertialOdometry>),
 }
 
 impl VioEstimator {
@@ -33,9 +44,30 @@ impl VioEstimator {
         settings: EstimatorSettings,
         take_off_w: Isometry3<f64>,
     ) -> Result<Self, PipelineError> {
+        let estimator =
+            Estimator::new(settings).map_err(|e| PipelineError::Estimator(e.to_string()))?;
         Ok(Self {
-            estimator: Estimator::new(settings)
-                .map_err(|e| PipelineError::Estimator(e.to_string()))?,
+            source: Source::Features(Box::new(estimator)),
+            take_off_w,
+            gauge: None,
+            last_imu: None,
+            error: None,
+        })
+    }
+
+    /// The odometry of stereo images (the image frontend and the estimator), anchored at
+    /// `take_off_w`. The rig and camera pose of `settings.estimator` must be the cameras'.
+    ///
+    /// # Errors
+    /// [`PipelineError::Estimator`] for invalid settings.
+    pub fn from_images(
+        settings: VioSettings,
+        take_off_w: Isometry3<f64>,
+    ) -> Result<Self, PipelineError> {
+        let vio = VisualInertialOdometry::new(settings)
+            .map_err(|e| PipelineError::Estimator(e.to_string()))?;
+        Ok(Self {
+            source: Source::Images(Box::new(vio)),
             take_off_w,
             gauge: None,
             last_imu: None,
@@ -46,7 +78,19 @@ impl VioEstimator {
     /// The wrapped estimator.
     #[must_use]
     pub fn estimator(&self) -> &Estimator {
-        &self.estimator
+        match &self.source {
+            Source::Features(e) => e,
+            Source::Images(v) => v.estimator(),
+        }
+    }
+
+    fn after_frame(&mut self) {
+        if self.gauge.is_none()
+            && self.estimator().status().is_trusted()
+            && let Some(state) = self.estimator().newest_state()
+        {
+            self.anchor(&state);
+        }
     }
 
     fn anchor(&mut self, state: &NavState) {
@@ -63,15 +107,28 @@ impl StateEstimator for VioEstimator {
         true
     }
 
+    fn wants_stereo(&self) -> bool {
+        matches!(self.source, Source::Images(_))
+    }
+
     fn feature_camera(&self) -> Option<(StereoRig, Isometry3<f64>)> {
-        let s = self.estimator.settings();
-        Some((s.rig, s.t_b_c))
+        match &self.source {
+            Source::Features(e) => {
+                let s = e.settings();
+                Some((s.rig, s.t_b_c))
+            }
+            Source::Images(_) => None,
+        }
     }
 
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
         self.last_imu = Some(sample.timestamp);
         // A rejected sample (gap, out of order) is the estimator's health, not a crash.
-        if let Err(e) = self.estimator.push_imu(*sample) {
+        let result = match &mut self.source {
+            Source::Features(e) => e.push_imu(*sample),
+            Source::Images(v) => v.push_imu(*sample),
+        };
+        if let Err(e) = result {
             self.error = Some(e.to_string());
         }
         Ok(())
@@ -82,18 +139,26 @@ impl StateEstimator for VioEstimator {
         t: Timestamp,
         observations: &[StereoObservation],
     ) -> Result<(), PipelineError> {
-        match self.estimator.push_stereo(t, observations) {
+        let Source::Features(estimator) = &mut self.source else {
+            return Ok(());
+        };
+        match estimator.push_stereo(t, observations) {
             Ok(_) => {
                 self.error = None;
-                if self.gauge.is_none()
-                    && self.estimator.status().is_trusted()
-                    && let Some(state) = self.estimator.newest_state()
-                {
-                    self.anchor(&state);
-                }
+                self.after_frame();
             }
             Err(e) => self.error = Some(e.to_string()),
         }
+        Ok(())
+    }
+
+    fn push_stereo(&mut self, t: Timestamp, frame: &StereoFrame) -> Result<(), PipelineError> {
+        let Source::Images(vio) = &mut self.source else {
+            return Ok(());
+        };
+        let outcome = vio.push_stereo_images(t, &frame.left, &frame.right);
+        self.error = (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings));
+        self.after_frame();
         Ok(())
     }
 
@@ -107,7 +172,7 @@ impl StateEstimator for VioEstimator {
         {
             t = last;
         }
-        let state = self.estimator.state_at(t)?;
+        let state = self.estimator().state_at(t)?;
         let t_w_b = gauge * state.t_w_b;
         Some(StateEstimate {
             position_w: t_w_b.translation.vector,
@@ -123,9 +188,10 @@ impl StateEstimator for VioEstimator {
         if let Some(e) = &self.error {
             return EstimatorHealth::Untrusted(e.clone());
         }
-        match (self.gauge, self.estimator.status().is_trusted()) {
+        let status = self.estimator().status();
+        match (self.gauge, status.is_trusted()) {
             (Some(_), true) => EstimatorHealth::Trusted,
-            _ => EstimatorHealth::Untrusted(format!("{:?}", self.estimator.status())),
+            _ => EstimatorHealth::Untrusted(format!("{status:?}")),
         }
     }
 }

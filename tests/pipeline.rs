@@ -118,6 +118,24 @@ fn with_the_vio_state_the_depot_flight_stays_collision_free() {
 }
 
 #[test]
+fn with_the_vio_on_rendered_stereo_images_the_loop_closes_too() {
+    // The image frontend of vio-core on the simulated stereo camera's images.
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let (mut operator, _) =
+        through_obstacles(&world, &worlds::START_POINT, 1, &ScriptSettings::default());
+    let take_off = Isometry3::from_parts(Translation3::from(start), Default::default());
+    let mut vio = VioEstimator::from_images(vio_core::VioSettings::default(), take_off).unwrap();
+    let report = fly(&world, &mut operator, &mut vio, true, 8.0);
+    let s = &report.summary;
+    println!("vio-images: {s:?}");
+    assert_eq!(s.collision_steps, 0, "{s:?}");
+    assert!(s.distance_m > 1.0, "{s:?}");
+    assert!(s.fail_safe.estimator_untrusted < 20, "{s:?}");
+    assert!(s.position_error_rms_m < 0.05, "{s:?}");
+}
+
+#[test]
 fn in_known_free_space_the_reference_is_untouched() {
     // Slow small moves inside the free start region (within the 0.2 m step bound of the
     // vehicle): nothing to correct.
