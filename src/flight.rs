@@ -316,28 +316,7 @@ impl<'w> Flight<'w> {
                 requirement: "a whole number (>= 1) of control ticks",
             });
         }
-        for (name, value) in [
-            ("max_reference_step_m", settings.max_reference_step_m),
-            ("max_state_age_s", settings.max_state_age_s),
-            ("max_map_age_s", settings.max_map_age_s),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(PipelineError::InvalidSetting {
-                    name,
-                    value,
-                    requirement: "finite and > 0",
-                });
-            }
-        }
-        if let MarginSource::Fixed(eps) = settings.margin
-            && !(eps.is_finite() && eps >= 0.0)
-        {
-            return Err(PipelineError::InvalidSetting {
-                name: "margin",
-                value: eps,
-                requirement: "finite and >= 0",
-            });
-        }
+        // The step bound, the age limits and the margin are checked by `SafetyPipeline::new`.
         let start = QuadrotorState::hover(settings.start_w, 0.0, &settings.vehicle);
         let vehicle = ClosedLoop::new(
             settings.vehicle.clone(),
