@@ -59,42 +59,117 @@ fn the_gradient_is_the_derivative_of_the_interpolant() {
     }
 }
 
-// The samples are exact distances to a set of lattice points (the boundary voxels), so the
-// field has kinks along the Voronoi faces of those points, dense within a few voxels of a
-// surface that is not aligned with the grid; across them the trilinear interpolant's gradient
-// is an average of directions, shorter (or longer) than 1. Measured on this sphere: within
-// 10 % of 1 everywhere from 6 voxels out; nearer, within [0.3, 1.7] with a median near 1.
+/// `|grad h|` at random points inside cells, binned by the analytic signed distance `d` to the
+/// ground-truth surface (bin `k`: `k s <= d < (k + 1) s`, negative inside), for the points of
+/// `keep`.
+fn gradient_norms_by_distance(
+    field: &Tesdf,
+    seed: u64,
+    half_extent_m: f64,
+    distance: impl Fn(&Point3<f64>) -> f64,
+    keep: impl Fn(&Point3<f64>) -> bool,
+) -> std::collections::BTreeMap<i32, Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut bins = std::collections::BTreeMap::<i32, Vec<f64>>::new();
+    for _ in 0..40_000 {
+        let p = inside_a_cell(&mut rng, half_extent_m);
+        let d = distance(&p);
+        if keep(&p) && d.abs() < 0.5 - 2.0 * S {
+            let k = (d / S).floor() as i32;
+            bins.entry(k)
+                .or_default()
+                .push(field.sample(&p).gradient.norm());
+        }
+    }
+    bins
+}
+
+/// Fraction of `v` within 10 % of 1.
+fn within_10_percent(v: &[f64]) -> f64 {
+    v.iter().filter(|n| (**n - 1.0).abs() <= 0.1).count() as f64 / v.len() as f64
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The gradient criterion, as it holds for a field sampled from a voxel classification: the
+/// samples are exact distances to lattice points (the centres of the boundary voxels), so the
+/// field has kinks along their Voronoi faces, dense within a few voxels of a surface that is
+/// not aligned with the grid (the classification is a staircase there); across a kink the
+/// trilinear gradient averages directions. Measured against the analytic distance `d`:
+/// * `|d| >= 4 s` (up to the truncation): within 10 % of 1 at >= 99.5 % of the points;
+/// * `2 s <= |d| < 4 s`: at >= 80 %;
+/// * `|d| < 2 s`: median within 10 % of 1, all within [0.3, 1.7].
+fn assert_gradient_criterion(bins: &std::collections::BTreeMap<i32, Vec<f64>>, what: &str) {
+    let collect = |range: &dyn Fn(i32) -> bool| -> Vec<f64> {
+        bins.iter()
+            .filter(|(k, _)| range(**k))
+            .flat_map(|(_, v)| v.iter().copied())
+            .collect()
+    };
+    let far = collect(&|k| !(-4..4).contains(&k));
+    let mid = collect(&|k| (2..4).contains(&k) || (-4..-2).contains(&k));
+    let near = collect(&|k| (-2..2).contains(&k));
+    assert!(
+        far.len() > 1000 && mid.len() > 300 && near.len() > 300,
+        "{what}"
+    );
+    assert!(
+        within_10_percent(&far) >= 0.995,
+        "{what}: far {}",
+        within_10_percent(&far)
+    );
+    assert!(
+        within_10_percent(&mid) >= 0.8,
+        "{what}: mid {}",
+        within_10_percent(&mid)
+    );
+    assert!(
+        (median(&near) - 1.0).abs() <= 0.1,
+        "{what}: near median {}",
+        median(&near)
+    );
+    assert!(
+        near.iter().all(|n| (0.3..=1.7).contains(n)),
+        "{what}: near range"
+    );
+}
+
 #[test]
-fn the_gradient_has_unit_length_where_untruncated_and_vanishes_where_truncated() {
+fn the_gradient_has_unit_length_away_from_the_surface_and_vanishes_where_truncated() {
     let (_, field) = sphere_field();
-    let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let (mut far, mut flat) = (0, 0);
-    let mut near = Vec::new();
+    // Free side of the sphere (the inside of the obstacle is only a few voxels deep), away
+    // from the cube's faces (unknown beyond).
+    let inner = |p: &Point3<f64>| p.coords.abs().max() < 1.4 - 0.5 - 2.0 * S;
+    let bins = gradient_norms_by_distance(
+        &field,
+        2,
+        1.35,
+        |p| p.coords.norm() - 0.3,
+        |p| inner(p) && p.coords.norm() > 0.3,
+    );
+    assert_gradient_criterion(&bins, "sphere");
+
+    // Direction: always roughly away from the obstacle, never flat; truncated: flat.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut flat = 0;
     for _ in 0..6000 {
         let p = inside_a_cell(&mut rng, 1.35);
-        let s = field.sample(&p);
-        let r = p.coords.norm();
-        let d = r - 0.3;
-        // Away from the cube's faces (unknown beyond) and from the sphere's centre.
-        let inner = p.coords.abs().max() < 1.4 - 0.5 - 2.0 * S;
-        if !inner || r < 0.12 {
+        let (s, r) = (field.sample(&p), p.coords.norm());
+        if !inner(&p) || r < 0.12 {
             continue;
         }
-        let n = s.gradient.norm();
+        let d = r - 0.3;
         if d.abs() < 0.5 - 2.0 * S {
-            // Always roughly away from the obstacle, never flat.
+            let n = s.gradient.norm();
             assert!(
                 s.gradient.dot(&p.coords) > 0.2 * n * r,
                 "{p}: {}",
                 s.gradient
             );
-            assert!((0.3..=1.7).contains(&n), "{p}: |grad| = {n}");
-        }
-        if (6.0 * S..0.5 - 2.0 * S).contains(&d) {
-            assert!((n - 1.0).abs() <= 0.1, "{p}: |grad| = {n}");
-            far += 1;
-        } else if d.abs() < 6.0 * S && d.abs() >= S {
-            near.push(n);
         }
         if d > 0.5 + 2.0 * S {
             assert_eq!(s.h_m.to_bits(), 0.5f64.to_bits());
@@ -102,17 +177,37 @@ fn the_gradient_has_unit_length_where_untruncated_and_vanishes_where_truncated()
             flat += 1;
         }
     }
-    near.sort_by(f64::total_cmp);
-    let median = near[near.len() / 2];
-    assert!(
-        (median - 1.0).abs() < 0.1,
-        "median |grad| near the surface {median}"
-    );
-    assert!(
-        far > 100 && flat > 50 && near.len() > 150,
-        "{far} {flat} {}",
-        near.len()
-    );
+    assert!(flat > 50, "{flat}");
+}
+
+#[test]
+fn the_gradient_criterion_holds_on_both_sides_of_a_tilted_plane() {
+    // Occupied beyond a plane of a generic orientation through the free cube.
+    let n = Vector3::new(0.3, 0.5, 0.8).normalize();
+    let offset = 0.013;
+    let mut map = BlockMapSource::new(S);
+    classify_box(&mut map, [-28; 3], [27; 3], |c| {
+        if c.coords.dot(&n) > offset {
+            Occupancy::Occupied
+        } else {
+            Occupancy::Free
+        }
+    });
+    let mut field = Tesdf::new(TesdfSettings::default()).unwrap();
+    field.update(&map).unwrap();
+    let inner = |p: &Point3<f64>| p.coords.abs().max() < 1.4 - 0.5 - 2.0 * S;
+    let bins = gradient_norms_by_distance(&field, 4, 1.35, |p| offset - p.coords.dot(&n), inner);
+    assert_gradient_criterion(&bins, "tilted plane");
+    // The gradient points away from the plane, on both sides.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..2000 {
+        let p = inside_a_cell(&mut rng, 0.8);
+        let g = field.sample(&p).gradient;
+        let d = offset - p.coords.dot(&n);
+        if d.abs() < 0.5 - 2.0 * S && d.abs() > S {
+            assert!(-g.dot(&n) > 0.5 * g.norm(), "{p}: {g}");
+        }
+    }
 }
 
 #[test]
