@@ -126,25 +126,37 @@ fn bench(c: &mut Criterion) {
             black_box(f.update(last).unwrap())
         })
     });
-    // Incremental: the field after frame k - 1, updated with the map after frame k.
-    let mut before = Vec::new();
-    let mut f = Tesdf::new(TesdfSettings::default()).unwrap();
-    for m in &maps {
-        before.push(f.clone());
-        let stats = f.update(m).unwrap();
-        eprintln!("frame update: {stats:?}");
+    // Incremental: the field after frame k - 1, updated with the map after frame k; chunks on
+    // the rayon pool (the default) and on one thread.
+    for (name, parallel) in [
+        ("incremental/per_frame", true),
+        ("incremental/per_frame_one_thread", false),
+    ] {
+        let settings = TesdfSettings {
+            parallel,
+            ..TesdfSettings::default()
+        };
+        let mut before = Vec::new();
+        let mut f = Tesdf::new(settings).unwrap();
+        for m in &maps {
+            before.push(f.clone());
+            let stats = f.update(m).unwrap();
+            if parallel {
+                eprintln!("frame update: {stats:?}");
+            }
+        }
+        let mut k = 1;
+        u.bench_function(name, |b| {
+            b.iter_batched(
+                || {
+                    k = k % (maps.len() - 1) + 1;
+                    (before[k].clone(), k)
+                },
+                |(mut f, k)| black_box(f.update(&maps[k]).unwrap()),
+                BatchSize::LargeInput,
+            )
+        });
     }
-    let mut k = 1;
-    u.bench_function("incremental/per_frame", |b| {
-        b.iter_batched(
-            || {
-                k = k % (maps.len() - 1) + 1;
-                (before[k].clone(), k)
-            },
-            |(mut f, k)| black_box(f.update(&maps[k]).unwrap()),
-            BatchSize::LargeInput,
-        )
-    });
     u.finish();
 }
 

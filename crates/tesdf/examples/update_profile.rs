@@ -23,7 +23,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Per-frame incremental update times (ms) over the maps, with `settings`, repeated `reps`
-/// times per frame from the previous frame's field (the median of the repeats).
+/// times per frame from the previous frame's field (the best of the repeats).
 fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
     maps: &[M],
     settings: TesdfSettings,
@@ -44,7 +44,8 @@ fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
             next = f;
         }
         field = next;
-        out.push(median(times));
+        // The best of the repeats: the uncontended estimate on a shared machine.
+        out.push(times.iter().copied().fold(f64::INFINITY, f64::min));
     }
     out
 }
@@ -96,17 +97,30 @@ fn main() {
             "full (1 thread): {:.1} ms, {stats:?}",
             t.elapsed().as_secs_f64() * 1e3
         );
-        // Per-frame stats.
+        // Per-frame stats, and how many samples of the recomputed blocks really changed (what a
+        // wavefront update touching only changed voxels would have to write).
         let mut g = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
         for k in 0..frames {
+            let before = g.clone();
             let s = if run == 0 {
                 g.update(&maps[k])
             } else {
                 g.update(&log_maps[k])
             }
             .unwrap_or_else(|e| panic!("{e}"));
+            let mut changed_samples = 0usize;
+            for (b, samples) in g.blocks() {
+                changed_samples += match before.block_samples(b) {
+                    Some(old) => samples
+                        .iter()
+                        .zip(old.iter())
+                        .filter(|(x, y)| x.to_bits() != y.to_bits())
+                        .count(),
+                    None => samples.len(),
+                };
+            }
             println!(
-                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {}",
+                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {} samples that changed {changed_samples}",
                 s.reported_blocks,
                 s.class_changed_blocks,
                 s.recomputed_blocks,
@@ -115,22 +129,22 @@ fn main() {
             );
         }
         let (t1, tp) = if run == 0 {
-            (incremental_ms(&maps, one, 3), incremental_ms(&maps, par, 3))
+            (incremental_ms(&maps, one, 7), incremental_ms(&maps, par, 7))
         } else {
             (
-                incremental_ms(&log_maps, one, 3),
-                incremental_ms(&log_maps, par, 3),
+                incremental_ms(&log_maps, one, 7),
+                incremental_ms(&log_maps, par, 7),
             )
         };
         println!(
-            "incremental per frame, 1 thread: median {:.2} ms {:?}",
+            "incremental per frame (best of 7), 1 thread: median over frames {:.2} ms {:?}",
             median(t1.clone()),
             t1.iter()
                 .map(|t| (t * 10.0).round() / 10.0)
                 .collect::<Vec<_>>()
         );
         println!(
-            "incremental per frame, rayon:    median {:.2} ms {:?}",
+            "incremental per frame (best of 7), rayon:    median over frames {:.2} ms {:?}",
             median(tp.clone()),
             tp.iter()
                 .map(|t| (t * 10.0).round() / 10.0)
