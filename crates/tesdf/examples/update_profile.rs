@@ -17,6 +17,44 @@ use occmap_octree::{MapSettings, OccupancyMap};
 use sim_sensors::{DepthCamera, DepthSettings, worlds};
 use tesdf::{Tesdf, TesdfSettings};
 
+/// CPU time of this thread (user + system), seconds, from `/proc/thread-self/stat` (Linux;
+/// 10 ms ticks): unlike the wall clock, it does not count the time other processes run.
+fn thread_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// One-thread CPU milliseconds per incremental update, over `rounds` passes through the frames.
+fn cpu_ms_per_update<M: occmap_octree::OccupancySource>(
+    maps: &[M],
+    settings: TesdfSettings,
+    rounds: usize,
+) -> Option<f64> {
+    let mut fields = Vec::new();
+    let mut f = Tesdf::new(settings).ok()?;
+    for m in maps {
+        fields.push(f.clone());
+        f.update(m).ok()?;
+    }
+    let mut n = 0;
+    let mut cpu = 0.0;
+    for _ in 0..rounds {
+        for (k, m) in maps.iter().enumerate().skip(1) {
+            let mut f = fields[k].clone();
+            let t0 = thread_cpu_s()?;
+            std::hint::black_box(f.update(m).ok()?);
+            cpu += thread_cpu_s()? - t0;
+            n += 1;
+        }
+    }
+    Some(cpu * 1e3 / n as f64)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -136,6 +174,15 @@ fn main() {
                 incremental_ms(&log_maps, par, 7),
             )
         };
+        let cpu = if run == 0 {
+            cpu_ms_per_update(&maps, one, 6)
+        } else {
+            cpu_ms_per_update(&log_maps, one, 10)
+        };
+        match cpu {
+            Some(ms) => println!("incremental per frame, 1 thread, CPU time (mean): {ms:.2} ms"),
+            None => println!("no per-thread CPU clock here"),
+        }
         println!(
             "incremental per frame (best of 7), 1 thread: median over frames {:.2} ms {:?}",
             median(t1.clone()),
