@@ -320,12 +320,13 @@ impl Tesdf {
                 self.blocks.remove(&key);
                 continue;
             }
-            let mut samples = [0.0f32; APRON_SAMPLES];
-            samples.copy_from_slice(&out.samples[i * APRON_SAMPLES..(i + 1) * APRON_SAMPLES]);
+            let src = &out.samples[i * APRON_SAMPLES..(i + 1) * APRON_SAMPLES];
             match self.blocks.get_mut(&key) {
-                Some(stored) => **stored = samples,
+                Some(stored) => stored.copy_from_slice(src),
                 None => {
-                    self.blocks.insert(key, Box::new(samples));
+                    let mut samples = Box::new([0.0f32; APRON_SAMPLES]);
+                    samples.copy_from_slice(src);
+                    self.blocks.insert(key, samples);
                 }
             }
         }
