@@ -102,6 +102,39 @@ fn equals_a_brute_force_edt_with_the_paper_settings() {
 }
 
 #[test]
+fn equals_a_brute_force_edt_with_a_wide_truncation() {
+    // h_b / s = 20: squared distances up to 443 no longer fit the 8-bit lanes; the 16-bit
+    // transform runs, on one thread and on the pool.
+    let (s, hb, lo, hi) = (0.1, 2.0, -9, 30);
+    let map = random_map(11, s, lo, hi);
+    let reach = reach_voxels(s, hb);
+    let dense = Dense::new(&map, [lo - 1; 3], [hi + 1; 3]);
+    let offsets = sorted_offsets(reach);
+    for parallel in [false, true] {
+        let mut field = Tesdf::new(TesdfSettings {
+            truncation_m: hb,
+            parallel,
+        })
+        .unwrap();
+        field.update(&map).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let mut far = 0;
+        for _ in 0..600 {
+            let v: VoxelIndex = [0; 3].map(|_| rng.random_range(lo - reach..=hi + reach));
+            let want = dense.brute_force_value(v, &offsets, hb);
+            assert_eq!(
+                field.voxel_value(v).to_bits(),
+                want.to_bits(),
+                "voxel {v:?}, parallel {parallel}"
+            );
+            // Untruncated samples beyond the reach of the 8-bit lanes (15 voxels).
+            far += usize::from(want.abs() > 1.6 && want.abs() < 2.0);
+        }
+        assert!(far > 10, "{far}");
+    }
+}
+
+#[test]
 fn free_is_positive_unsafe_is_negative_and_zero_is_on_the_faces() {
     let (s, hb) = (0.1, 0.5);
     let map = random_map(3, s, -9, 14);
