@@ -17,13 +17,51 @@ use occmap_octree::{MapSettings, OccupancyMap};
 use sim_sensors::{DepthCamera, DepthSettings, worlds};
 use tesdf::{Tesdf, TesdfSettings};
 
+/// CPU time of this thread (user + system), seconds, from `/proc/thread-self/stat` (Linux;
+/// 10 ms ticks): unlike the wall clock, it does not count the time other processes run.
+fn thread_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// One-thread CPU milliseconds per incremental update, over `rounds` passes through the frames.
+fn cpu_ms_per_update<M: occmap_octree::OccupancySource>(
+    maps: &[M],
+    settings: TesdfSettings,
+    rounds: usize,
+) -> Option<f64> {
+    let mut fields = Vec::new();
+    let mut f = Tesdf::new(settings).ok()?;
+    for m in maps {
+        fields.push(f.clone());
+        f.update(m).ok()?;
+    }
+    let mut n = 0;
+    let mut cpu = 0.0;
+    for _ in 0..rounds {
+        for (k, m) in maps.iter().enumerate().skip(1) {
+            let mut f = fields[k].clone();
+            let t0 = thread_cpu_s()?;
+            std::hint::black_box(f.update(m).ok()?);
+            cpu += thread_cpu_s()? - t0;
+            n += 1;
+        }
+    }
+    Some(cpu * 1e3 / n as f64)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Per-frame incremental update times (ms) over the maps, with `settings`, repeated `reps`
-/// times per frame from the previous frame's field (the median of the repeats).
+/// times per frame from the previous frame's field (the best of the repeats).
 fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
     maps: &[M],
     settings: TesdfSettings,
@@ -44,7 +82,8 @@ fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
             next = f;
         }
         field = next;
-        out.push(median(times));
+        // The best of the repeats: the uncontended estimate on a shared machine.
+        out.push(times.iter().copied().fold(f64::INFINITY, f64::min));
     }
     out
 }
@@ -96,17 +135,30 @@ fn main() {
             "full (1 thread): {:.1} ms, {stats:?}",
             t.elapsed().as_secs_f64() * 1e3
         );
-        // Per-frame stats.
+        // Per-frame stats, and how many samples of the recomputed blocks really changed (what a
+        // wavefront update touching only changed voxels would have to write).
         let mut g = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
         for k in 0..frames {
+            let before = g.clone();
             let s = if run == 0 {
                 g.update(&maps[k])
             } else {
                 g.update(&log_maps[k])
             }
             .unwrap_or_else(|e| panic!("{e}"));
+            let mut changed_samples = 0usize;
+            for (b, samples) in g.blocks() {
+                changed_samples += match before.block_samples(b) {
+                    Some(old) => samples
+                        .iter()
+                        .zip(old.iter())
+                        .filter(|(x, y)| x.to_bits() != y.to_bits())
+                        .count(),
+                    None => samples.len(),
+                };
+            }
             println!(
-                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {}",
+                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {} samples that changed {changed_samples}",
                 s.reported_blocks,
                 s.class_changed_blocks,
                 s.recomputed_blocks,
@@ -115,22 +167,31 @@ fn main() {
             );
         }
         let (t1, tp) = if run == 0 {
-            (incremental_ms(&maps, one, 3), incremental_ms(&maps, par, 3))
+            (incremental_ms(&maps, one, 7), incremental_ms(&maps, par, 7))
         } else {
             (
-                incremental_ms(&log_maps, one, 3),
-                incremental_ms(&log_maps, par, 3),
+                incremental_ms(&log_maps, one, 7),
+                incremental_ms(&log_maps, par, 7),
             )
         };
+        let cpu = if run == 0 {
+            cpu_ms_per_update(&maps, one, 6)
+        } else {
+            cpu_ms_per_update(&log_maps, one, 10)
+        };
+        match cpu {
+            Some(ms) => println!("incremental per frame, 1 thread, CPU time (mean): {ms:.2} ms"),
+            None => println!("no per-thread CPU clock here"),
+        }
         println!(
-            "incremental per frame, 1 thread: median {:.2} ms {:?}",
+            "incremental per frame (best of 7), 1 thread: median over frames {:.2} ms {:?}",
             median(t1.clone()),
             t1.iter()
                 .map(|t| (t * 10.0).round() / 10.0)
                 .collect::<Vec<_>>()
         );
         println!(
-            "incremental per frame, rayon:    median {:.2} ms {:?}",
+            "incremental per frame (best of 7), rayon:    median over frames {:.2} ms {:?}",
             median(tp.clone()),
             tp.iter()
                 .map(|t| (t * 10.0).round() / 10.0)
