@@ -185,14 +185,20 @@ fn simulated_flight_meets_accuracy_bounds() {
         "{trusted} of {}",
         r.statuses.len()
     );
+    // The bound is 0.5 % of the distance; measured 0.19 % (8 s) and 0.013 % (60 s).
+    let (ate_fraction, rpe_m, rpe_rad) = if cfg!(debug_assertions) {
+        (0.004, 0.03, 0.01)
+    } else {
+        (0.001, 0.015, 0.004)
+    };
     assert!(
-        ate4.rmse_m < 0.005 * r.distance_m,
+        ate4.rmse_m < ate_fraction * r.distance_m,
         "ATE {} m over {} m",
         ate4.rmse_m,
         r.distance_m
     );
     assert!(
-        rpe1.translation_rmse_m < 0.06 && rpe1.rotation_rmse_rad < 0.025,
+        rpe1.translation_rmse_m < rpe_m && rpe1.rotation_rmse_rad < rpe_rad,
         "{rpe1:?}"
     );
     // The 60 Hz propagated output adds little to the drift of the optimised states.
