@@ -258,6 +258,8 @@ pub struct Flight<'w> {
     t_b_l: Isometry3<f64>,
     progress: Option<Box<dyn FnMut(f64) + 'w>>,
     tracker: Option<vio_core::sim::SimulatedTracker>,
+    /// Velocity at the last IMU sample (the next one reports the mean acceleration since).
+    imu_velocity: Vector3<f64>,
 }
 
 impl<'w> Flight<'w> {
@@ -363,6 +365,7 @@ impl<'w> Flight<'w> {
             t_b_l: sim_sensors::forward_camera_t_b_c(0.1),
             progress: None,
             tracker: None,
+            imu_velocity: Vector3::zeros(),
             settings,
         })
     }
@@ -458,7 +461,6 @@ impl<'w> Flight<'w> {
         let start_step = (self.vehicle.time_s() / dt_s).round() as u64;
         let mut step = start_step;
         let mut command = PositionReference::new(self.vehicle.state().position_w, 0.0);
-        let mut imu_velocity = self.vehicle.state().velocity_w;
         let t0 = step as f64 * dt_s;
         let ticks_per_second = self.settings.control_rate_hz.round().max(1.0) as usize;
         for tick in 0..ticks {
@@ -517,7 +519,9 @@ impl<'w> Flight<'w> {
                 }
                 clearance = clearance
                     .min(self.world.distance(&Point3::from(state.position_w)) - self.body_radius_m);
-                let k = step - start_step;
+                // Sensor times on the global step count, so that consecutive runs continue
+                // the same sampling.
+                let k = step;
                 let now = Timestamp::from_secs_f64(step as f64 * dt_s);
                 if want_imu && k.is_multiple_of(self.steps_per_imu as u64) {
                     // The mean acceleration over the IMU period integrates to the true velocity
@@ -526,10 +530,10 @@ impl<'w> Flight<'w> {
                     let truth = TrueState {
                         t_w_b,
                         velocity_m_s: state.velocity_w,
-                        accel_m_s2: (state.velocity_w - imu_velocity) / period,
+                        accel_m_s2: (state.velocity_w - self.imu_velocity) / period,
                         angular_velocity_rad_s: state.angular_velocity_b,
                     };
-                    imu_velocity = state.velocity_w;
+                    self.imu_velocity = state.velocity_w;
                     let sample = self.imu.sample(&truth, now);
                     estimator.push_imu(&sample)?;
                 }

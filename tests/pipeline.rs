@@ -188,3 +188,65 @@ fn without_a_state_estimate_the_vehicle_is_held() {
     let end = report.ticks.last().unwrap().position_w;
     assert!((end - start).norm() < 0.05, "moved to {end:?}");
 }
+
+#[test]
+fn imu_samples_keep_their_rate_across_consecutive_runs() {
+    // A flight driven one controller tick at a time (1/60 s, not a whole number of IMU
+    // periods) still samples the IMU every 5 ms, and a hovering vehicle's accelerometer reads
+    // gravity.
+    #[derive(Default)]
+    struct Recorder(Vec<sensor_types::ImuSample>);
+    impl StateEstimator for Recorder {
+        fn wants_imu(&self) -> bool {
+            true
+        }
+        fn push_imu(
+            &mut self,
+            sample: &sensor_types::ImuSample,
+        ) -> Result<(), teleop_safety::PipelineError> {
+            self.0.push(*sample);
+            Ok(())
+        }
+        fn estimate(&self, _t_s: f64) -> Option<teleop_safety::StateEstimate> {
+            None
+        }
+        fn health(&self) -> teleop_safety::EstimatorHealth {
+            teleop_safety::EstimatorHealth::Untrusted("recording".into())
+        }
+    }
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let settings = FlightSettings {
+        imu: sim_sensors::ImuSettings {
+            noise: sensor_types::ImuNoise {
+                gyro_noise_density: 0.0,
+                accel_noise_density: 0.0,
+                gyro_random_walk: 0.0,
+                accel_random_walk: 0.0,
+            },
+            ..sim_sensors::ImuSettings::default()
+        },
+        ..settings(true)
+    };
+    let mut flight = Flight::new(&world, settings).unwrap();
+    let mut barrier = teleop_safety::GroundTruthBarrier::new(&world, 0.5);
+    let mut operator = ScriptedOperator::new(vec![start], 0.0);
+    let mut recorder = Recorder::default();
+    for _ in 0..30 {
+        flight
+            .run_with(&mut operator, &mut barrier, &mut recorder, 1.0 / 60.0)
+            .unwrap();
+    }
+    let samples = &recorder.0;
+    assert_eq!(samples.len(), 100, "0.5 s at 200 Hz");
+    for pair in samples.windows(2) {
+        let dt_ns = pair[1].timestamp.as_nanos() - pair[0].timestamp.as_nanos();
+        assert!((dt_ns - 5_000_000).abs() <= 1, "{dt_ns} ns");
+    }
+    for s in samples {
+        assert!(
+            (s.accel_m_s2 - Vector3::new(0.0, 0.0, 9.81)).norm() < 0.05,
+            "{s:?}"
+        );
+    }
+}
