@@ -154,6 +154,36 @@ pub struct Estimator {
     pending: Vec<PendingFrame>,
 }
 
+/// Adds one weighted reprojection term (frame `k`, landmark `id`, weight `w`) to the pose
+/// block of the normal equations `h`, `b` and to the landmark's block, for the Schur
+/// complement over landmarks.
+fn accumulate_observation(
+    h: &mut Mat<f64>,
+    b: &mut [f64],
+    by_lm: &mut BTreeMap<u64, LandmarkBlock>,
+    k: usize,
+    id: u64,
+    r: &crate::factors::StereoResidual,
+    w: f64,
+) {
+    let jp = r.jacobian_pose;
+    let jl = r.jacobian_landmark;
+    add_block(h, 15 * k, 15 * k, &(jp.transpose() * jp * w));
+    let gp = jp.transpose() * r.residual * w;
+    for q in 0..6 {
+        b[15 * k + q] -= gp[q];
+    }
+    let blk = by_lm.entry(id).or_insert_with(|| LandmarkBlock {
+        id,
+        h_ll: Matrix3::zeros(),
+        b_l: Vector3::zeros(),
+        h_xl: Vec::new(),
+    });
+    blk.h_ll += jl.transpose() * jl * w;
+    blk.b_l -= jl.transpose() * r.residual * w;
+    blk.h_xl.push((k, jp.transpose() * jl * w));
+}
+
 fn add_block<const R: usize, const C: usize>(
     m: &mut Mat<f64>,
     r0: usize,
@@ -849,23 +879,7 @@ impl Estimator {
                 let Some((r, _, w)) = self.reprojection(&states[k], pt, f) else {
                     continue;
                 };
-                let w = w * w0;
-                let jp = r.jacobian_pose;
-                let jl = r.jacobian_landmark;
-                add_block(&mut h, 15 * k, 15 * k, &(jp.transpose() * jp * w));
-                let gp = jp.transpose() * r.residual * w;
-                for q in 0..6 {
-                    b[15 * k + q] -= gp[q];
-                }
-                let blk = by_lm.entry(*id).or_insert_with(|| LandmarkBlock {
-                    id: *id,
-                    h_ll: Matrix3::zeros(),
-                    b_l: Vector3::zeros(),
-                    h_xl: Vec::new(),
-                });
-                blk.h_ll += jl.transpose() * jl * w;
-                blk.b_l -= jl.transpose() * r.residual * w;
-                blk.h_xl.push((k, jp.transpose() * jl * w));
+                accumulate_observation(&mut h, &mut b, &mut by_lm, k, *id, &r, w * w0);
             }
         }
         let mut lms: Vec<LandmarkBlock> = by_lm.into_values().collect();
@@ -1112,23 +1126,7 @@ impl Estimator {
                 let Some((r, _, w)) = self.reprojection(&states[k], pt, f) else {
                     continue;
                 };
-                let w = w * w0;
-                let jp = r.jacobian_pose;
-                let jl = r.jacobian_landmark;
-                add_block(&mut h, 15 * k, 15 * k, &(jp.transpose() * jp * w));
-                let gp = jp.transpose() * r.residual * w;
-                for q in 0..6 {
-                    b[15 * k + q] -= gp[q];
-                }
-                let blk = by_lm.entry(*id).or_insert_with(|| LandmarkBlock {
-                    id: *id,
-                    h_ll: Matrix3::zeros(),
-                    b_l: Vector3::zeros(),
-                    h_xl: Vec::new(),
-                });
-                blk.h_ll += jl.transpose() * jl * w;
-                blk.b_l -= jl.transpose() * r.residual * w;
-                blk.h_xl.push((k, jp.transpose() * jl * w));
+                accumulate_observation(&mut h, &mut b, &mut by_lm, k, *id, &r, w * w0);
             }
         }
         for l in by_lm.values() {
