@@ -5,27 +5,11 @@
 // Tests may unwrap: a failure is a test failure.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use std::path::PathBuf;
-
-use sensor_types::{EurocDataset, GroundTruthState};
+use sensor_types::GroundTruthState;
 use vio_core::{Estimator, EstimatorSettings, NavState, Preintegration};
 
-// Tests report a skip on stdout.
-#[allow(clippy::print_stdout)]
-fn dataset() -> Option<EurocDataset> {
-    let root =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/euroc_v1_01_micro");
-    if !root.is_dir() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "EuRoC excerpt missing at {} on CI",
-            root.display()
-        );
-        println!("skipping: EuRoC excerpt not found at {}", root.display());
-        return None;
-    }
-    Some(EurocDataset::read(&root).unwrap())
-}
+mod euroc_data;
+use euroc_data::dataset;
 
 fn nav(g: &GroundTruthState) -> NavState {
     NavState {
