@@ -4,7 +4,9 @@
 
 use std::collections::VecDeque;
 
-use cbf_filter::{Barrier, FilterSettings, FilterStatus, InputBounds, LinearModel, SafetyFilter};
+use cbf_filter::{
+    Barrier, FilterSettings, FilterStatus, InputBounds, LinearModel, SafetyFilter, SettleConstraint,
+};
 use mav_model::{
     IdentifierSettings, PositionIdentifier, PositionVelocityIdentifier, QuadrotorState,
 };
@@ -79,25 +81,42 @@ pub(crate) struct Certifier {
 
 impl Certifier {
     /// `lag` is the number of `record` calls between a sample and the state it predicts;
-    /// `body_points` the envelope in the body frame (`settings.margin_m` is their offset `d`).
+    /// `body_points` the envelope in the body frame (`settings.margin_m` is their offset `d`);
+    /// `settle_margin_m` the margin of the reference itself (a position reference settles the
+    /// vehicle at it), `None` for none.
     pub(crate) fn new(
         model: FilterModel,
         settings: FilterSettings,
         margin: MarginSource,
         lag: usize,
         body_points: Vec<Vector3<f64>>,
+        settle_margin_m: Option<f64>,
     ) -> Result<Self, PipelineError> {
         let kind = match model {
-            FilterModel::Position => Kind::Position {
-                filter: Box::new(SafetyFilter::new(settings)?),
-                identifier: Box::new(PositionIdentifier::new(IdentifierSettings::default())?),
-            },
-            FilterModel::Lookahead { .. } => Kind::Lookahead {
-                filter: Box::new(SafetyFilter::new(settings)?),
-                identifier: Box::new(PositionVelocityIdentifier::new(
-                    IdentifierSettings::default(),
-                )?),
-            },
+            FilterModel::Position => {
+                let mut filter = Box::new(SafetyFilter::new(settings)?);
+                if let Some(m) = settle_margin_m {
+                    filter.set_settle_constraint(Some(SettleConstraint::identity(m)?));
+                }
+                Kind::Position {
+                    filter,
+                    identifier: Box::new(PositionIdentifier::new(IdentifierSettings::default())?),
+                }
+            }
+            FilterModel::Lookahead { .. } => {
+                let mut filter = Box::new(SafetyFilter::new(settings)?);
+                if let Some(m) = settle_margin_m {
+                    // The settled state of (position, velocity) under a held reference u: (u, 0).
+                    let s = nalgebra::SMatrix::<f64, 6, 3>::from_fn(|r, c| f64::from(r == c));
+                    filter.set_settle_constraint(Some(SettleConstraint::new(s, m)?));
+                }
+                Kind::Lookahead {
+                    filter,
+                    identifier: Box::new(PositionVelocityIdentifier::new(
+                        IdentifierSettings::default(),
+                    )?),
+                }
+            }
         };
         Ok(Self {
             kind,

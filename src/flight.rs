@@ -63,6 +63,9 @@ pub struct FlightSettings {
     pub max_state_age_s: f64,
     /// The fail-safe holds the vehicle when the map has not been updated for this long, s.
     pub max_map_age_s: f64,
+    /// The certified reference keeps `h − d ≥` this itself, m (see
+    /// [`PipelineSettings::settle_margin_m`]); `None`: the paper's filter.
+    pub settle_margin_m: Option<f64>,
     /// The simulated IMU (used when the estimator asks for IMU data).
     pub imu: ImuSettings,
     /// Stereo frames per second (rendered, or tracked as features, when the estimator asks
@@ -92,6 +95,7 @@ impl Default for FlightSettings {
             extent: VehicleExtent::default(),
             max_state_age_s: 0.1,
             max_map_age_s: 0.5,
+            settle_margin_m: Some(0.1),
             imu: ImuSettings::default(),
             stereo_rate_hz: 20.0,
             landmarks_per_m2: 32.0,
@@ -345,6 +349,7 @@ impl<'w> Flight<'w> {
             body_box_m: settings.vehicle.body_box_m,
             max_state_age_s: settings.max_state_age_s,
             max_map_age_s: settings.max_map_age_s,
+            settle_margin_m: settings.settle_margin_m,
         })?
         .with_hold(settings.start_w);
         Ok(Self {

@@ -11,8 +11,8 @@ use crate::{FailSafe, MarginSource, Perception, PipelineError, VehicleExtent};
 
 /// Settings of a [`SafetyPipeline`]. `Default`: the paper's filter (3-state model at 6 Hz,
 /// `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`) with 4 refinements, 26 envelope points on the
-/// RMF-Owl's body box, references within 0.2 m of the vehicle, a state at most 0.1 s and a
-/// map at most 0.5 s old.
+/// RMF-Owl's body box, references within 0.2 m of the vehicle and themselves 0.1 m inside the
+/// safe set, a state at most 0.1 s and a map at most 0.5 s old.
 #[derive(Clone, Debug)]
 pub struct PipelineSettings {
     /// The filter; `None` passes the operator's references through (the filter still runs in
@@ -35,6 +35,12 @@ pub struct PipelineSettings {
     pub max_state_age_s: f64,
     /// Hold when the barrier's newest data is older than this, s.
     pub max_map_age_s: f64,
+    /// The certified reference must itself be a safe place to hold: `h − d ≥` this at every
+    /// envelope point placed at the reference, m ([`cbf_filter::SettleConstraint`]). The CBF
+    /// condition alone speaks of the next state only and certifies references beyond a wall;
+    /// a vehicle that holds one (its estimator lost track, the map went stale) flies into the
+    /// wall. `None` is the paper's filter.
+    pub settle_margin_m: Option<f64>,
 }
 
 impl Default for PipelineSettings {
@@ -52,6 +58,7 @@ impl Default for PipelineSettings {
             body_box_m: Vector3::from(mav_model::RMF_OWL_BODY_BOX_M),
             max_state_age_s: 0.1,
             max_map_age_s: 0.5,
+            settle_margin_m: Some(0.1),
         }
     }
 }
@@ -117,6 +124,8 @@ pub struct SafetyPipeline {
     certifier: Certifier,
     settings: PipelineSettings,
     last_applied: Option<Vector3<f64>>,
+    /// Where a map-stale or infeasible hold started (kept until a tick is certified again).
+    hold_w: Option<Vector3<f64>>,
 }
 
 impl SafetyPipeline {
@@ -149,6 +158,15 @@ impl SafetyPipeline {
                 requirement: "finite and >= 0",
             });
         }
+        if let Some(m) = settings.settle_margin_m
+            && !(m.is_finite() && m >= 0.0)
+        {
+            return Err(PipelineError::InvalidSetting {
+                name: "settle_margin_m",
+                value: m,
+                requirement: "finite and >= 0",
+            });
+        }
         let (points, d) = settings.extent.points(&(settings.body_box_m / 2.0));
         let filter_settings = FilterSettings {
             margin_m: d,
@@ -161,9 +179,11 @@ impl SafetyPipeline {
                 settings.margin,
                 settings.identification_lag_ticks,
                 points,
+                settings.settle_margin_m,
             )?,
             settings,
             last_applied: None,
+            hold_w: None,
         })
     }
 
@@ -183,10 +203,11 @@ impl SafetyPipeline {
 
     /// Certifies the operator's reference at time `t_s`, given the newest state estimate and
     /// its health, against the barrier of `perception`. Holds the last applied reference when
-    /// the estimate is untrusted or stale; holds the vehicle where it believes it is when the
-    /// map is stale or the filter is infeasible (when that position is itself outside the safe set, the filter's
-    /// least-violating input instead, which leads back in); without any estimate it holds the last applied reference (or the one given
-    /// to [`with_hold`](Self::with_hold); the operator's reference when the filter is off).
+    /// the estimate is untrusted or stale; holds the vehicle where it believed it was when the
+    /// hold began when the map is stale; when the filter is infeasible, flies its
+    /// least-violating input if that is clearer of the unsafe set than the hold, else holds;
+    /// without any estimate it holds the last applied reference (or the one given to
+    /// [`with_hold`](Self::with_hold); the operator's reference when the filter is off).
     ///
     /// # Errors
     /// A filter or identification error on non-finite data; [`PipelineError::NothingToHold`]
@@ -239,27 +260,40 @@ impl SafetyPipeline {
         } else {
             None
         };
+        // A map-stale or infeasible hold holds where the vehicle believed it was when the hold
+        // began; re-reading the estimate every tick would chase the vehicle's own drift.
+        let hold = match reason {
+            Some(FailSafe::MapStale | FailSafe::Infeasible) => {
+                *self.hold_w.get_or_insert(estimate.position_w)
+            }
+            _ => estimate.position_w,
+        };
         let (applied, fail_safe) = match (filtering, reason) {
             (false, _) => (*reference_w, None),
-            // Infeasible outside the safe set (the map grew into the vehicle's envelope):
-            // holding there holds an unsafe position; the filter's least-violating input
-            // leads back in.
-            (true, Some(FailSafe::Infeasible))
-                if self.certifier.envelope_h(&estimate.position_w, perception) < 0.0
-                    && self.certifier.envelope_h(&verdict.input, perception)
-                        > self.certifier.envelope_h(&estimate.position_w, perception) =>
-            {
-                (verdict.input, Some(FailSafe::Infeasible))
+            // Infeasible: no reference meets every condition. The filter's least-violating one
+            // leads towards where they can be met again (out of a corner the map grew into);
+            // fly it when it is clearer of the unsafe set than the hold, else hold.
+            (true, Some(FailSafe::Infeasible)) => {
+                if self.certifier.envelope_h(&verdict.input, perception)
+                    > self.certifier.envelope_h(&hold, perception)
+                {
+                    (verdict.input, Some(FailSafe::Infeasible))
+                } else {
+                    (hold, Some(FailSafe::Infeasible))
+                }
             }
             // An estimate that cannot be trusted cannot say where to hold: keep the last
-            // reference sent (certified with a trusted estimate), as the position controller
-            // keeps flying on its own state.
+            // reference sent (certified with a trusted estimate, and itself a safe place to
+            // hold), as the position controller keeps flying on its own state.
             (true, Some(r @ (FailSafe::EstimatorUntrusted | FailSafe::StateStale))) => {
                 (self.last_applied.unwrap_or(estimate.position_w), Some(r))
             }
-            // Fail-safe: hold where the vehicle believes it is.
-            (true, Some(r)) => (estimate.position_w, Some(r)),
-            (true, None) => (verdict.input, None),
+            // Map stale: hold.
+            (true, Some(r)) => (hold, Some(r)),
+            (true, None) => {
+                self.hold_w = None;
+                (verdict.input, None)
+            }
         };
         self.certifier.record(&state, &applied)?;
         self.last_applied = Some(applied);
@@ -273,5 +307,185 @@ impl SafetyPipeline {
             teleop_violates_cbf: verdict.teleop_unsafe,
             certified: filtering && fail_safe.is_none() && verdict.status.is_certified(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cbf_filter::Barrier;
+    use nalgebra::{Isometry3, UnitQuaternion};
+
+    /// Free space is the ball of radius `r` around the origin, as a truncated distance field
+    /// sees it (`h = r − |p|` within ±0.5, flat beyond); `stale_after_s`: the map's newest
+    /// data is from time 0 and ages from then on.
+    struct Ball {
+        r: f64,
+        fresh: bool,
+    }
+
+    impl Barrier<3> for Ball {
+        fn value_and_gradient(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+            let n = p.norm();
+            let h = self.r - n;
+            if h.abs() >= 0.5 || n == 0.0 {
+                (h.clamp(-0.5, 0.5), Vector3::zeros())
+            } else {
+                (h, -p / n)
+            }
+        }
+    }
+
+    impl Perception for Ball {
+        fn sense(
+            &mut self,
+            _: f64,
+            _: &Isometry3<f64>,
+            _: Option<&Isometry3<f64>>,
+        ) -> Result<(), PipelineError> {
+            Ok(())
+        }
+        fn last_update_s(&self) -> Option<f64> {
+            Some(if self.fresh { f64::INFINITY } else { 0.0 })
+        }
+    }
+
+    fn at(p: Vector3<f64>, t_s: f64) -> StateEstimate {
+        StateEstimate {
+            position_w: p,
+            velocity_w: Vector3::zeros(),
+            q_w_b: UnitQuaternion::identity(),
+            based_on_s: t_s,
+        }
+    }
+
+    /// `min h − d` over the default envelope placed at `p`, from the analytic field.
+    fn envelope_clearance(ball: &Ball, settings: &PipelineSettings, p: &Vector3<f64>) -> f64 {
+        let (points, d) = settings.extent.points(&(settings.body_box_m / 2.0));
+        points
+            .iter()
+            .map(|o| ball.value_and_gradient(&(p + o)).0)
+            .fold(f64::INFINITY, f64::min)
+            - d
+    }
+
+    #[test]
+    fn a_certified_reference_is_a_safe_place_to_hold() {
+        let ball = Ball {
+            r: 1.2,
+            fresh: true,
+        };
+        let trusted = EstimatorHealth::Trusted;
+        let mut worst = [f64::INFINITY; 2];
+        for (k, settle) in [None, Some(0.1)].into_iter().enumerate() {
+            let settings = PipelineSettings {
+                settle_margin_m: settle,
+                max_reference_step_m: 1.0,
+                ..PipelineSettings::default()
+            };
+            let mut pipeline = SafetyPipeline::new(settings.clone()).unwrap();
+            // A slow position loop (20 % of the gap per filter period): the online
+            // identification learns it while the operator steps back and forth in the middle
+            // (60 samples replace the prior), then the operator pushes through the wall.
+            let mut p = Vector3::zeros();
+            for i in 0..160 {
+                let t = f64::from(i) / 6.0;
+                let reference = match i {
+                    0..80 if (i / 6) % 2 == 0 => Vector3::new(-0.3, -0.1, 0.05),
+                    0..80 => Vector3::new(0.3, 0.1, -0.05),
+                    _ => Vector3::new(3.0, 0.1, 0.0),
+                };
+                let d = pipeline
+                    .certify(t, &reference, Some(&at(p, t)), &trusted, &ball)
+                    .unwrap();
+                assert!(d.certified, "{d:?}");
+                let clearance = envelope_clearance(&ball, &settings, &d.applied_w);
+                assert!((clearance - d.applied_h_m).abs() < 1e-12);
+                if i >= 80 {
+                    worst[k] = worst[k].min(clearance);
+                }
+                p += 0.2 * (d.applied_w - p);
+            }
+        }
+        // The CBF alone sends references the vehicle could not hold; with the settle
+        // constraint every one keeps 0.1 m (to the refinements' tolerance).
+        assert!(worst[0] < 0.05, "{worst:?}");
+        assert!(worst[1] >= 0.1 - 2e-3, "{worst:?}");
+    }
+
+    #[test]
+    fn a_map_stale_hold_stays_where_it_began() {
+        let mut ball = Ball {
+            r: 2.0,
+            fresh: true,
+        };
+        let mut pipeline = SafetyPipeline::new(PipelineSettings::default()).unwrap();
+        let trusted = EstimatorHealth::Trusted;
+        let target = Vector3::new(0.1, 0.0, 0.0);
+        let d = pipeline
+            .certify(
+                0.0,
+                &target,
+                Some(&at(Vector3::zeros(), 0.0)),
+                &trusted,
+                &ball,
+            )
+            .unwrap();
+        assert!(d.certified && d.fail_safe.is_none());
+        // The map goes stale; the vehicle drifts 2 cm a tick: the hold stays put.
+        ball.fresh = false;
+        let start = Vector3::new(0.05, 0.0, 0.0);
+        for i in 0..5 {
+            let t = 1.0 + f64::from(i) / 6.0;
+            let p = start + Vector3::new(0.02 * f64::from(i), 0.0, 0.0);
+            let d = pipeline
+                .certify(t, &target, Some(&at(p, t)), &trusted, &ball)
+                .unwrap();
+            assert_eq!(d.fail_safe, Some(FailSafe::MapStale));
+            assert_eq!(d.applied_w, start);
+        }
+        // Fresh again: certified; a new stale spell holds where it begins.
+        ball.fresh = true;
+        let d = pipeline
+            .certify(2.0, &target, Some(&at(target, 2.0)), &trusted, &ball)
+            .unwrap();
+        assert!(d.fail_safe.is_none());
+        ball.fresh = false;
+        let p = Vector3::new(0.0, 0.3, 0.0);
+        let d = pipeline
+            .certify(3.0, &target, Some(&at(p, 3.0)), &trusted, &ball)
+            .unwrap();
+        assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p));
+    }
+
+    #[test]
+    fn an_infeasible_tick_flies_the_clearer_of_hold_and_least_violating_input() {
+        // A ball smaller than the vehicle's envelope: no reference satisfies every point.
+        let ball = Ball {
+            r: 0.3,
+            fresh: true,
+        };
+        let settings = PipelineSettings::default();
+        let mut pipeline = SafetyPipeline::new(settings.clone()).unwrap();
+        let trusted = EstimatorHealth::Trusted;
+        let x = Vector3::new(0.15, 0.0, 0.0);
+        let d = pipeline
+            .certify(
+                0.0,
+                &Vector3::new(1.0, 0.0, 0.0),
+                Some(&at(x, 0.0)),
+                &trusted,
+                &ball,
+            )
+            .unwrap();
+        assert_eq!(d.fail_safe, Some(FailSafe::Infeasible));
+        assert!(!d.certified);
+        // Off-centre: the least-violating input leads back towards the centre, clearer than
+        // holding at x.
+        assert!(d.applied_w != x);
+        assert!(
+            envelope_clearance(&ball, &settings, &d.applied_w)
+                > envelope_clearance(&ball, &settings, &x)
+        );
     }
 }

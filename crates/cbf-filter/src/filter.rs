@@ -1,11 +1,13 @@
 //! The safety filter: builds the CBF constraints of every envelope point and solves the QP.
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use crate::qp::{
     ActiveSetSolver, ClarabelSolver, QpProblem, QpSolution, QpSolver, QpStatus, all_finite,
 };
-use crate::{Barrier, FilterError, FilterSettings, InputBounds, LinearModel, SolverKind};
+use crate::{
+    Barrier, FilterError, FilterSettings, InputBounds, LinearModel, SettleConstraint, SolverKind,
+};
 
 /// What happened to the operator's input.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -74,6 +76,10 @@ pub struct Filtered<const M: usize> {
     pub nonlinear_satisfied: Option<bool>,
     /// See [`teleop_was_unsafe`](Self::teleop_was_unsafe).
     pub teleop_unsafe: bool,
+    /// With a [`SettleConstraint`]: the smallest `h − d` over the envelope placed at the state
+    /// the certified input settles at (`≥` the constraint's margin when it holds); `None`
+    /// without one.
+    pub settled_min_h: Option<f64>,
 }
 
 impl<const M: usize> Default for Filtered<M> {
@@ -88,6 +94,7 @@ impl<const M: usize> Default for Filtered<M> {
             refinements: 0,
             nonlinear_satisfied: None,
             teleop_unsafe: false,
+            settled_min_h: None,
         }
     }
 }
@@ -127,6 +134,9 @@ pub struct SafetyFilter<const N: usize, const M: usize> {
     settings: FilterSettings,
     envelope: Vec<SVector<f64, N>>,
     bounds: Option<InputBounds<M>>,
+    settle: Option<SettleConstraint<N, M>>,
+    /// Scratch: the settle constraint's rows, built with the envelope's.
+    settle_rows: Vec<(SVector<f64, M>, f64)>,
     rows: Vec<SVector<f64, M>>,
     rhs: Vec<f64>,
     active_set: ActiveSetSolver<M>,
@@ -146,6 +156,8 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
             settings,
             envelope: vec![SVector::zeros()],
             bounds: None,
+            settle: None,
+            settle_rows: Vec::new(),
             rows: Vec::new(),
             rhs: Vec::new(),
             active_set: ActiveSetSolver::new(),
@@ -187,6 +199,17 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     /// [`InputBounds::around`] the current position to cap the reference step.
     pub fn set_input_bounds(&mut self, bounds: Option<InputBounds<M>>) {
         self.bounds = bounds;
+    }
+
+    /// Sets (or, with `None`, removes) the [`SettleConstraint`]: the state the vehicle settles
+    /// at while it holds the certified input must itself lie in the safe set, with a margin.
+    pub fn set_settle_constraint(&mut self, settle: Option<SettleConstraint<N, M>>) {
+        self.settle = settle;
+    }
+
+    /// The settle constraint, if set.
+    pub fn settle_constraint(&self) -> Option<&SettleConstraint<N, M>> {
+        self.settle.as_ref()
     }
 
     /// The settings.
@@ -253,6 +276,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         let drift = x - model.a * x;
         self.rows.clear();
         self.rhs.clear();
+        self.settle_rows.clear();
         out.constraints.clear();
         for (point, offset) in self.envelope.iter().enumerate() {
             let (h, gradient) = barrier.value_and_gradient(&(x + offset));
@@ -264,6 +288,13 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
             self.rows.push(model.b.tr_mul(&gradient));
             self.rhs
                 .push(gradient.dot(&drift) + required_change + gradient_norm * model.eps);
+            if let Some(settle) = &self.settle {
+                // h(S u + oᵢ) ≈ hᵢ + gᵢᵀ (S u − x) ≥ d + margin.
+                self.settle_rows.push((
+                    settle.settle.tr_mul(&gradient),
+                    gradient.dot(x) - h + self.settings.margin_m + settle.margin_m,
+                ));
+            }
             out.constraints.push(ConstraintReport {
                 h,
                 gradient_norm,
@@ -273,6 +304,11 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 multiplier: 0.0,
                 active: false,
             });
+        }
+
+        for (row, rhs) in &self.settle_rows {
+            self.rows.push(*row);
+            self.rhs.push(*rhs);
         }
 
         self.solve(u_teleop)?;
@@ -307,7 +343,30 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         out.bounds_active = solution.lower_multipliers.iter().any(|m| *m > 0.0)
             || solution.upper_multipliers.iter().any(|m| *m > 0.0);
         out.correction_norm = (solution.u - u_teleop).norm();
+        out.settled_min_h = match &self.settle {
+            Some(settle) => Some(self.settled_min_h(barrier, &settle.settle, &solution.u)?),
+            None => None,
+        };
         Ok(())
+    }
+
+    /// `min h − d` over the envelope placed at the settled state `S u`.
+    fn settled_min_h<B: Barrier<N> + ?Sized>(
+        &self,
+        barrier: &B,
+        settle: &SMatrix<f64, N, M>,
+        u: &SVector<f64, M>,
+    ) -> Result<f64, FilterError> {
+        let settled = settle * u;
+        let mut min = f64::INFINITY;
+        for (point, offset) in self.envelope.iter().enumerate() {
+            let h = barrier.value_and_gradient(&(settled + offset)).0;
+            if !h.is_finite() {
+                return Err(FilterError::NonFiniteBarrier { point });
+            }
+            min = min.min(h);
+        }
+        Ok(min - self.settings.margin_m)
     }
 
     /// The least change of `h̃ = h − d` that the CBF condition demands at a point with value `h`.
@@ -396,6 +455,34 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                     );
                     self.rows.push(row);
                     out.refinements += 1;
+                }
+            }
+            if let Some(settle) = self.settle {
+                let settled = settle.settle * u;
+                let floor = self.settings.margin_m + settle.margin_m;
+                for point in 0..points {
+                    let z = settled + self.envelope[point];
+                    let (h_s, gradient) = barrier.value_and_gradient(&z);
+                    if !h_s.is_finite() || !all_finite(&gradient) {
+                        return Err(FilterError::NonFiniteBarrier { point });
+                    }
+                    if h_s >= floor - 1e-9 * (1.0 + floor.abs()) {
+                        continue;
+                    }
+                    violated = true;
+                    if round < self.settings.max_refinements {
+                        let (z_cut, h_cut, g_cut) = if gradient.norm() < FLAT_GRADIENT {
+                            flat_edge(barrier, &(x + self.envelope[point]), &z, point)?
+                                .unwrap_or((z, h_s, gradient))
+                        } else {
+                            (z, h_s, gradient)
+                        };
+                        // h(S u' + oᵢ) ≈ h(z_c) + ∇h(z_c)ᵀ (S u' + oᵢ − z_c) ≥ d + margin.
+                        self.rows.push(settle.settle.tr_mul(&g_cut));
+                        self.rhs
+                            .push(floor - h_cut + g_cut.dot(&(z_cut - self.envelope[point])));
+                        out.refinements += 1;
+                    }
                 }
             }
             if !violated {
@@ -730,6 +817,102 @@ mod tests {
         assert_eq!(out.status, FilterStatus::Unchanged);
         assert_eq!(out.input, safe);
         assert_eq!(out.nonlinear_satisfied, Some(true));
+    }
+
+    #[test]
+    fn the_settled_reference_keeps_its_margin_where_the_cbf_alone_passes_the_wall() {
+        // A slow loop (10 % per period) in front of a wall at x = 1 with offset d = 0.1: the CBF
+        // alone certifies a reference beyond the wall; held, it would fly the vehicle into it.
+        let model =
+            LinearModel::new(Matrix3::identity() * 0.9, Matrix3::identity() * 0.1, 0.05).unwrap();
+        let settings = FilterSettings {
+            margin_m: 0.1,
+            ..FilterSettings::default()
+        };
+        let x = Vector3::new(0.3, 0.0, 1.0);
+        let teleop = Vector3::new(5.0, 0.5, 1.0);
+        let mut filter = SafetyFilter::new(settings).unwrap();
+        let cbf_only = filter.filter(&x, &teleop, &wall, &model).unwrap();
+        assert!(wall(&cbf_only.input).0 < 0.0, "{:?}", cbf_only.input);
+        assert_eq!(cbf_only.settled_min_h, None);
+
+        filter.set_settle_constraint(Some(SettleConstraint::identity(0.15).unwrap()));
+        let out = filter.filter(&x, &teleop, &wall, &model).unwrap();
+        assert_eq!(out.status, FilterStatus::Corrected);
+        // Analytic: 1 − u_x − d ≥ 0.15 => u_x ≤ 0.75; y and z untouched.
+        assert!((out.input.x - 0.75).abs() < 1e-12, "{:?}", out.input);
+        assert_eq!((out.input.y, out.input.z), (0.5, 1.0));
+        let settled = out.settled_min_h.unwrap();
+        assert!((settled - 0.15).abs() < 1e-12, "{settled}");
+        // The CBF condition still holds at the next state.
+        let next = model.predict(&x, &out.input);
+        assert!(wall(&next).0 - 0.1 - model.eps >= 0.55 * (wall(&x).0 - 0.1) - 1e-12);
+    }
+
+    #[test]
+    fn the_settle_constraint_is_refined_on_a_curved_barrier() {
+        // Inside a room of radius 2: a tangential reference 0.5 m from the wall is fine to first
+        // order at x and far outside in truth. Checked against the true barrier at S u.
+        let room = |p: &Vector3<f64>| (2.0 - p.norm(), -p / p.norm());
+        let model =
+            LinearModel::new(Matrix3::identity() * 0.9, Matrix3::identity() * 0.1, 0.0).unwrap();
+        let x = Vector3::new(1.5, 0.0, 0.0);
+        let teleop = Vector3::new(1.5, 2.0, 0.0);
+        let margin = 0.2;
+        let mut linear = SafetyFilter::new(FilterSettings::default()).unwrap();
+        linear.set_settle_constraint(Some(SettleConstraint::identity(margin).unwrap()));
+        let out = linear.filter(&x, &teleop, &room, &model).unwrap();
+        assert!(out.settled_min_h.unwrap() < margin - 0.05, "{:?}", out);
+
+        let settings = FilterSettings {
+            max_refinements: 8,
+            ..FilterSettings::default()
+        };
+        let mut refined = SafetyFilter::new(settings).unwrap();
+        refined.set_settle_constraint(Some(SettleConstraint::identity(margin).unwrap()));
+        let out = refined.filter(&x, &teleop, &room, &model).unwrap();
+        assert!(out.status.is_certified());
+        let h_settled = room(&out.input).0;
+        assert!(h_settled >= margin - 1e-3, "h(u) = {h_settled}");
+        assert_eq!(out.settled_min_h, Some(h_settled));
+        // It still moves the way the operator asked.
+        assert!(out.input.y > 0.5, "{:?}", out.input);
+    }
+
+    #[test]
+    fn a_position_velocity_state_settles_at_the_reference() {
+        // 6-state (position, velocity) with S = [I; 0]: the settled state is (u, 0).
+        let model = LinearModel::<6, 3>::new(
+            nalgebra::SMatrix::<f64, 6, 6>::identity() * 0.95,
+            nalgebra::SMatrix::<f64, 6, 3>::from_fn(|r, c| if r == c { 0.05 } else { 0.0 }),
+            0.0,
+        )
+        .unwrap();
+        let wall6 = |p: &SVector<f64, 6>| {
+            (
+                1.0 - p[0],
+                SVector::<f64, 6>::new(-1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            )
+        };
+        let settle = SettleConstraint::new(
+            nalgebra::SMatrix::<f64, 6, 3>::from_fn(|r, c| if r == c { 1.0 } else { 0.0 }),
+            0.3,
+        )
+        .unwrap();
+        let mut filter = SafetyFilter::<6, 3>::new(FilterSettings::default()).unwrap();
+        filter.set_settle_constraint(Some(settle));
+        let x = SVector::<f64, 6>::new(0.0, 0.0, 1.0, 0.5, 0.0, 0.0);
+        let out = filter
+            .filter(&x, &Vector3::new(3.0, 0.0, 1.0), &wall6, &model)
+            .unwrap();
+        assert!((out.input.x - 0.7).abs() < 1e-12, "{:?}", out.input);
+    }
+
+    #[test]
+    fn a_bad_settle_constraint_is_an_error() {
+        assert!(SettleConstraint::<3, 3>::identity(-0.1).is_err());
+        assert!(SettleConstraint::<3, 3>::identity(f64::NAN).is_err());
+        assert!(SettleConstraint::<3, 3>::new(Matrix3::identity() * f64::INFINITY, 0.1).is_err());
     }
 
     #[test]

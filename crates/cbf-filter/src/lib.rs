@@ -12,4 +12,4 @@ pub use barrier::Barrier;
 pub use error::FilterError;
 pub use filter::{ConstraintReport, FilterStatus, Filtered, SafetyFilter};
 pub use model::LinearModel;
-pub use settings::{FilterSettings, InputBounds, SolverKind};
+pub use settings::{FilterSettings, InputBounds, SettleConstraint, SolverKind};

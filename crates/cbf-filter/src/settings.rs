@@ -1,6 +1,6 @@
 //! Settings of the filter and box bounds on its input.
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use crate::FilterError;
 
@@ -165,5 +165,75 @@ impl<const M: usize> InputBounds<M> {
     /// `true` when `u` lies in the box.
     pub fn contains(&self, u: &SVector<f64, M>) -> bool {
         (0..M).all(|i| self.lower[i] <= u[i] && u[i] <= self.upper[i])
+    }
+}
+
+/// A constraint on where the vehicle comes to rest if the certified input is held: the settled
+/// state `x∞ = S u` (e.g. `S = I` for a position reference and a position state) must have
+/// `h − d ≥ margin_m` at every envelope point.
+///
+/// The CBF condition alone speaks of the next state only: a position reference may lie beyond
+/// a wall as long as the vehicle, one step later, is still clear of it. A vehicle that then
+/// holds that reference (e.g. because its estimator stopped being trusted) flies into the wall.
+/// With this constraint every certified reference is also a safe place to hold. It is linearised
+/// like the CBF rows and refined at `S u` like them ([`FilterSettings::max_refinements`]).
+///
+/// ```
+/// use cbf_filter::{FilterSettings, LinearModel, SafetyFilter, SettleConstraint};
+/// use nalgebra::{Matrix3, Vector3};
+///
+/// let wall = |p: &Vector3<f64>| (1.0 - p.x, Vector3::new(-1.0, 0.0, 0.0));
+/// // A slow position loop: 10 % of the gap to the reference closed per filter period.
+/// let model = LinearModel::new(Matrix3::identity() * 0.9, Matrix3::identity() * 0.1, 0.1)?;
+/// let mut filter = SafetyFilter::new(FilterSettings::default())?;
+/// let x = Vector3::new(0.5, 0.0, 1.0);
+/// let far = Vector3::new(4.0, 0.0, 1.0);
+/// // The CBF alone lets the reference pass the wall (the next state stays clear: u_x = 1.75)...
+/// assert!((filter.filter(&x, &far, &wall, &model)?.input.x - 1.75).abs() < 1e-12);
+/// // ...the settle constraint keeps the reference itself 0.1 m in front of it.
+/// filter.set_settle_constraint(Some(SettleConstraint::identity(0.1)?));
+/// let out = filter.filter(&x, &far, &wall, &model)?;
+/// assert!((out.input.x - 0.9).abs() < 1e-12);
+/// assert!(out.settled_min_h.is_some_and(|h| h >= 0.1 - 1e-12));
+/// # Ok::<(), cbf_filter::FilterError>(())
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SettleConstraint<const N: usize, const M: usize> {
+    /// The settled state as a linear function of the held input, `x∞ = S u`.
+    pub settle: SMatrix<f64, N, M>,
+    /// Smallest `h − d` required at the settled state, in the units of `h` (m), `≥ 0`.
+    pub margin_m: f64,
+}
+
+impl<const N: usize, const M: usize> SettleConstraint<N, M> {
+    /// A validated constraint.
+    ///
+    /// # Errors
+    /// [`FilterError::NonFinite`] for a non-finite `S`, [`FilterError::InvalidSetting`] for a
+    /// negative or non-finite margin.
+    pub fn new(settle: SMatrix<f64, N, M>, margin_m: f64) -> Result<Self, FilterError> {
+        if !settle.iter().all(|v| v.is_finite()) {
+            return Err(FilterError::NonFinite {
+                what: "settle map S",
+            });
+        }
+        if !(margin_m.is_finite() && margin_m >= 0.0) {
+            return Err(FilterError::InvalidSetting {
+                name: "settle margin_m",
+                value: margin_m,
+                requirement: "finite and >= 0",
+            });
+        }
+        Ok(Self { settle, margin_m })
+    }
+}
+
+impl<const N: usize> SettleConstraint<N, N> {
+    /// `S = I`: the input is the state the vehicle settles at (a position reference).
+    ///
+    /// # Errors
+    /// As [`new`](Self::new), for the margin.
+    pub fn identity(margin_m: f64) -> Result<Self, FilterError> {
+        Self::new(SMatrix::identity(), margin_m)
     }
 }
