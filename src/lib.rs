@@ -35,6 +35,7 @@ mod estimation;
 mod extent;
 pub mod figures;
 mod flight;
+mod keyboard;
 mod operator;
 mod oracle;
 mod perception;
@@ -52,6 +53,12 @@ pub use flight::{
     FailSafe, FailSafeCounts, Flight, FlightReport, FlightSettings, FlightSummary, MarginSource,
     TickRecord,
 };
+pub use keyboard::{
+    KeyCommand, KeyInput, KeyKind, KeySource, KeyboardCarrot, KeyboardError, KeyboardLink,
+    KeyboardOperator, KeyboardSettings, KeyboardStatus, ScriptedKeys, fly_live, live_run_s,
+};
+#[cfg(feature = "keyboard")]
+pub use keyboard::{TerminalKeys, key_input};
 pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, ScriptedOperator};
 pub use oracle::GroundTruthBarrier;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
