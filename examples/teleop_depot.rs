@@ -6,6 +6,7 @@
 //! cargo run --release --example teleop_depot -- --world forest --seed 2 --out out/forest
 //! cargo run --release --example teleop_depot -- --no-filter       # the raw teleop input
 //! cargo run --release --example teleop_depot -- --table1          # the paper's Table I protocol
+//! cargo run --release --example teleop_depot -- --operator keyboard  # fly it yourself
 //! ```
 //!
 //! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`,
@@ -14,7 +15,9 @@
 //! or the true state),
 //! `--filter-rate <Hz>|tick` (the paper's position model at 6 Hz, the default, or any rate
 //! dividing 60 Hz; `tick`: every controller tick with the 6-state look-ahead model), `--duration S`, `--no-filter`, `--table1`,
-//! `--operator scripted|random|<references.csv>`, `--camera-scale F` (depth image scale,
+//! `--operator scripted|random|keyboard|<references.csv>` (`keyboard`: a person flies it
+//! from the terminal, paced to the wall clock, until Esc or for at most `--duration`, default
+//! 10 minutes; the keys are in the README), `--camera-scale F` (depth image scale,
 //! 1 = 640 x 480), `--out DIR` (default `teleop_out`).
 //!
 //! Writes to the out folder: `ticks.csv` (every filter tick), `summary.json`, `fig6_h_du.png`
@@ -34,9 +37,9 @@ use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
 use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
-    FilterModel, Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception,
-    Operator, PerceptionSettings, PipelineError, RandomOperator, ReplayOperator, StateEstimator,
-    VioEstimator, figures, record,
+    FilterModel, Flight, FlightReport, FlightSettings, GroundTruthState, KeyboardLink,
+    MappedPerception, Operator, PerceptionSettings, PipelineError, RandomOperator, ReplayOperator,
+    StateEstimator, VioEstimator, figures, record,
 };
 use vio_core::{EstimatorSettings, VioSettings};
 
@@ -56,7 +59,32 @@ struct Options {
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
 [--state vio|vio-images|ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
-[--operator scripted|random|<references.csv>] [--camera-scale F] [--out DIR]";
+[--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
+
+/// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
+#[cfg(feature = "keyboard")]
+const KEYBOARD_MAX_S: f64 = 600.0;
+
+/// The live keyboard operator on this terminal, and the key table.
+#[cfg(feature = "keyboard")]
+fn keyboard_operator(
+    start: &nalgebra::Point3<f64>,
+) -> Result<
+    teleop_safety::KeyboardOperator<teleop_safety::TerminalKeys>,
+    teleop_safety::KeyboardError,
+> {
+    let keys = teleop_safety::TerminalKeys::open()?;
+    // Raw mode from here: lines end in "\r\n".
+    eprint!(
+        "keyboard: arrows or W/A/S/D move, R/F or PgUp/PgDn climb and sink, Q/E turn, \
+         space holds, +/- change the speed, Esc (or Ctrl-C, X) ends the flight\r\n"
+    );
+    let start = teleop_safety::Reference {
+        position_w: start.coords,
+        yaw_rad: 0.0,
+    };
+    teleop_safety::KeyboardOperator::new(teleop_safety::KeyboardSettings::default(), start, keys)
+}
 
 fn parse(args: &[String]) -> Result<Options, String> {
     let mut o = Options {
@@ -164,6 +192,9 @@ struct Trial {
 
 fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::error::Error>> {
     let start = worlds::START_POINT;
+    // With the keyboard operator: its link to the flight (quit, status line).
+    #[cfg_attr(not(feature = "keyboard"), allow(unused_mut))]
+    let mut link: Option<KeyboardLink> = None;
     let (mut operator, script_s): (Box<dyn Operator>, f64) = match o.operator.as_str() {
         "scripted" => {
             let (op, t) = through_obstacles(world, &start, o.seed, &ScriptSettings::default());
@@ -171,6 +202,14 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
             (Box::new(op), (2.0 * t + 5.0).min(60.0))
         }
         "random" => (Box::new(RandomOperator::new(o.seed, 3.0, 2.0)), 30.0),
+        #[cfg(feature = "keyboard")]
+        "keyboard" => {
+            let op = keyboard_operator(&start)?;
+            link = Some(op.link());
+            (Box::new(op), KEYBOARD_MAX_S)
+        }
+        #[cfg(not(feature = "keyboard"))]
+        "keyboard" => return Err("built without the `keyboard` feature".into()),
         path => {
             let op = ReplayOperator::from_file(path)?;
             let t = op.duration_s() + 3.0;
@@ -184,9 +223,11 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     let mut perception = MappedPerception::new(world, &start.coords, perception_settings)?;
     let mut last_percent = None;
     let label = label.to_string();
+    // A person flying sees the operator's status line instead of the progress bar.
+    let live = link.is_some();
     let mut flight = Flight::new(world, flight_settings(o))?.with_progress(move |f| {
         let percent = (f * 100.0).round() as usize;
-        if last_percent != Some(percent) {
+        if last_percent != Some(percent) && !live {
             last_percent = Some(percent);
             let bar = "#".repeat(percent / 5) + &".".repeat(20 - percent / 5);
             eprint!("\r{label} [{bar}] {percent:3}%");
@@ -199,12 +240,25 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         "vio-images" => Box::new(VioEstimator::from_images(VioSettings::default(), take_off)?),
         _ => Box::new(GroundTruthState::new()),
     };
-    let report = flight.run_with(
-        operator.as_mut(),
-        &mut perception,
-        estimator.as_mut(),
-        duration,
-    )?;
+    let report = match &link {
+        Some(link) => teleop_safety::fly_live(
+            &mut flight,
+            operator.as_mut(),
+            link,
+            &mut perception,
+            estimator.as_mut(),
+            duration,
+            teleop_safety::live_run_s(&flight_settings(o)),
+        )?,
+        None => flight.run_with(
+            operator.as_mut(),
+            &mut perception,
+            estimator.as_mut(),
+            duration,
+        )?,
+    };
+    // The terminal back to normal (a keyboard operator leaves raw mode) before printing.
+    drop(operator);
     eprintln!("\r{:<60}", "");
     write_outputs(&o.out, &report, &perception)?;
     Ok(Trial {

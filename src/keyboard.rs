@@ -844,11 +844,13 @@ pub use terminal::{TerminalKeys, key_input};
 
 #[cfg(feature = "keyboard")]
 mod terminal {
-    //! The terminal part: raw mode, key events, pacing, the status line.
+    //! The terminal part: raw mode, the key reader thread, pacing, the status line.
 
     use std::io::{IsTerminal, Write};
-    use std::sync::Once;
     use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+    use std::sync::{Arc, Once};
+    use std::thread::JoinHandle;
     use std::time::{Duration, Instant};
 
     use crossterm::event::{
@@ -925,37 +927,96 @@ mod terminal {
         Some(KeyInput { command, kind })
     }
 
+    /// Puts the terminal back when dropped (raw mode on from its creation).
+    #[derive(Debug)]
+    struct RawModeGuard;
+
+    impl Drop for RawModeGuard {
+        fn drop(&mut self) {
+            restore_terminal();
+        }
+    }
+
+    /// What the reader thread hands over.
+    #[derive(Debug)]
+    enum Arrival {
+        /// One of the operator's keys, when it arrived.
+        Key(Instant, KeyInput),
+        /// The terminal could not be read; the thread has ended.
+        Failed(String),
+    }
+
     /// The terminal as a [`KeySource`]: raw mode from [`open`](Self::open) until it is
     /// dropped (also on an error or a panic: a panic hook puts the terminal back before the
-    /// message is printed), key events read without blocking the flight, the flight paced so
-    /// that simulated time keeps up with, and never runs ahead of, the wall clock, and a
-    /// status line on the standard error.
+    /// message is printed); a thread reads the key events as they arrive and stamps them with
+    /// the wall clock, so the flight never blocks on the keyboard; the flight is paced so that
+    /// simulated time keeps up with, and never runs ahead of, the wall clock; a status line
+    /// goes to the standard error (when it is a terminal).
     ///
     /// Where the terminal speaks the kitty keyboard protocol (kitty, foot, WezTerm, Ghostty,
     /// recent Alacritty), key releases are reported and a key stops the moment it is let go;
     /// elsewhere it stops after [`KeyboardSettings`](super::KeyboardSettings)' timeouts.
     #[derive(Debug)]
     pub struct TerminalKeys {
-        /// Wall instant and simulated time that correspond.
+        arrivals: Receiver<Arrival>,
+        stop: Arc<AtomicBool>,
+        reader: Option<JoinHandle<()>>,
+        /// Wall instant and simulated time that correspond, for the pacing.
         anchor: Option<(Instant, f64)>,
+        /// Wall instant and simulated time of the end of the last call: the keys read in a
+        /// call are placed in simulated time between it and this call's.
+        previous: Option<(Instant, f64)>,
         pacing: bool,
-        last_t_s: f64,
         status_line: bool,
+        last_draw: Option<Instant>,
         releases: bool,
         /// Simulated seconds the flight fell behind the wall clock.
         behind_s: f64,
+        /// Last field: dropped after the reader has stopped.
+        _raw: RawModeGuard,
     }
 
     /// How far the simulation may lag the wall clock before the pacing gives up catching up
     /// (the simulation is slower than real time): the clocks are matched again, s.
     const MAX_LAG_S: f64 = 0.25;
 
+    /// How often the reader thread looks whether it should stop.
+    const READER_POLL: Duration = Duration::from_millis(20);
+
+    /// Smallest interval between two status lines.
+    const DRAW_INTERVAL: Duration = Duration::from_millis(100);
+
+    fn read_keys(sender: &Sender<Arrival>, stop: &AtomicBool) {
+        while !stop.load(Ordering::SeqCst) {
+            let event = match event::poll(READER_POLL) {
+                Ok(false) => continue,
+                Ok(true) => event::read(),
+                Err(e) => Err(e),
+            };
+            let arrival = match event {
+                Ok(Event::Key(key)) => match key_input(&key) {
+                    Some(input) => Arrival::Key(Instant::now(), input),
+                    None => continue,
+                },
+                Ok(_) => continue,
+                Err(e) => {
+                    let _ = sender.send(Arrival::Failed(e.to_string()));
+                    return;
+                }
+            };
+            if sender.send(arrival).is_err() {
+                return;
+            }
+        }
+    }
+
     impl TerminalKeys {
-        /// Raw mode on, the kitty keyboard protocol on where the terminal has it.
+        /// Raw mode on, the kitty keyboard protocol on where the terminal has it, the reader
+        /// thread started.
         ///
         /// # Errors
         /// [`KeyboardError::NotATerminal`] when the standard input is not a terminal,
-        /// [`KeyboardError::Terminal`] when raw mode cannot be set.
+        /// [`KeyboardError::Terminal`] when raw mode cannot be set or the thread not started.
         pub fn open() -> Result<Self, KeyboardError> {
             if !std::io::stdin().is_terminal() {
                 return Err(KeyboardError::NotATerminal);
@@ -968,15 +1029,9 @@ mod terminal {
                 }));
             });
             terminal::enable_raw_mode().map_err(|e| KeyboardError::Terminal(e.to_string()))?;
-            // From here on `Drop` restores the terminal, whatever happens.
-            let mut keys = Self {
-                anchor: None,
-                pacing: true,
-                last_t_s: f64::NEG_INFINITY,
-                status_line: std::io::stderr().is_terminal(),
-                releases: false,
-                behind_s: 0.0,
-            };
+            // From here on the guard restores the terminal, whatever happens.
+            let raw = RawModeGuard;
+            let mut releases = false;
             if std::io::stdout().is_terminal()
                 && matches!(terminal::supports_keyboard_enhancement(), Ok(true))
             {
@@ -986,10 +1041,29 @@ mod terminal {
                 let mut out = std::io::stdout();
                 if crossterm::execute!(out, PushKeyboardEnhancementFlags(flags)).is_ok() {
                     ENHANCED.store(true, Ordering::SeqCst);
-                    keys.releases = true;
+                    releases = true;
                 }
             }
-            Ok(keys)
+            let (sender, arrivals) = mpsc::channel();
+            let stop = Arc::new(AtomicBool::new(false));
+            let reader_stop = Arc::clone(&stop);
+            let reader = std::thread::Builder::new()
+                .name("keyboard".into())
+                .spawn(move || read_keys(&sender, &reader_stop))
+                .map_err(|e| KeyboardError::Terminal(e.to_string()))?;
+            Ok(Self {
+                arrivals,
+                stop,
+                reader: Some(reader),
+                anchor: None,
+                previous: None,
+                pacing: true,
+                status_line: std::io::stderr().is_terminal(),
+                last_draw: None,
+                releases,
+                behind_s: 0.0,
+                _raw: raw,
+            })
         }
 
         /// Whether the terminal reports key releases.
@@ -998,70 +1072,103 @@ mod terminal {
             self.releases
         }
 
-        fn draw(&self, status: &KeyboardStatus) {
-            if !self.status_line {
+        fn draw(&mut self, status: &KeyboardStatus) {
+            if !self.status_line || self.last_draw.is_some_and(|t| t.elapsed() < DRAW_INTERVAL) {
                 return;
             }
-            let p = status.position_w;
-            let mut line = format!(
-                "t {:6.1} s  pos {:6.2} {:6.2} {:5.2} m  yaw {:4.0}°  speed {:.2} m/s",
-                status.t_s,
-                p.x,
-                p.y,
-                p.z,
-                status.reference.yaw_rad.to_degrees(),
-                status.speed_m_s,
-            );
-            if let Some(tick) = &status.last_tick {
-                line.push_str(&format!(
-                    "  h {:5.2} m  |du| {:4.2} m",
-                    tick.h_m, tick.correction_m
-                ));
-                if let Some(reason) = tick.fail_safe {
-                    line.push_str(&format!("  HOLD ({reason:?})"));
-                }
-            }
-            if self.behind_s > 0.5 {
-                line.push_str(&format!("  (sim {:.1} s behind)", self.behind_s));
-            }
+            self.last_draw = Some(Instant::now());
             let mut err = std::io::stderr();
             let _ = queue!(
                 err,
                 cursor::MoveToColumn(0),
                 terminal::Clear(terminal::ClearType::CurrentLine)
             );
-            let _ = err.write_all(line.as_bytes());
+            let _ = err.write_all(status_line(status, self.behind_s).as_bytes());
             let _ = err.flush();
         }
 
-        /// Reads the events waiting, or arriving before `deadline`.
-        fn read_until(
+        /// The keys that arrive until `deadline` (none waited for when not pacing), and
+        /// those already waiting.
+        fn collect(
             &mut self,
             deadline: Instant,
-            t_s: f64,
-            keys: &mut Vec<(f64, KeyInput)>,
-        ) -> Result<(), KeyboardError> {
-            let io = |e: std::io::Error| KeyboardError::Terminal(e.to_string());
+        ) -> Result<Vec<(Instant, KeyInput)>, KeyboardError> {
+            let stopped = || KeyboardError::Terminal("the key reader stopped".into());
+            let mut keys = Vec::new();
             loop {
-                let wait = deadline.saturating_duration_since(Instant::now());
-                if !event::poll(wait).map_err(io)? {
-                    return Ok(());
-                }
-                if let Event::Key(key) = event::read().map_err(io)?
-                    && let Some(input) = key_input(&key)
-                {
-                    let at = match self.anchor {
-                        Some((wall, sim)) => sim + wall.elapsed().as_secs_f64(),
-                        None => t_s,
-                    };
-                    let at = at.clamp(self.last_t_s.min(t_s), t_s);
-                    keys.push((at, input));
-                    if input.command == KeyCommand::Quit {
-                        return Ok(());
+                let wait = if self.pacing {
+                    deadline.saturating_duration_since(Instant::now())
+                } else {
+                    Duration::ZERO
+                };
+                let arrival = if wait.is_zero() {
+                    match self.arrivals.try_recv() {
+                        Ok(a) => a,
+                        Err(TryRecvError::Empty) => return Ok(keys),
+                        Err(TryRecvError::Disconnected) => return Err(stopped()),
                     }
+                } else {
+                    match self.arrivals.recv_timeout(wait) {
+                        Ok(a) => a,
+                        Err(RecvTimeoutError::Timeout) => continue,
+                        Err(RecvTimeoutError::Disconnected) => return Err(stopped()),
+                    }
+                };
+                match arrival {
+                    Arrival::Key(at, input) => {
+                        if input.command == KeyCommand::Quit {
+                            // The rest of the flight need not wait for the clock.
+                            self.pacing = false;
+                        }
+                        keys.push((at, input));
+                    }
+                    Arrival::Failed(reason) => return Err(KeyboardError::Terminal(reason)),
                 }
             }
         }
+    }
+
+    /// The status line's text.
+    fn status_line(status: &KeyboardStatus, behind_s: f64) -> String {
+        let p = status.position_w;
+        let mut line = format!(
+            "t {:6.1} s  pos {:6.2} {:6.2} {:5.2} m  yaw {:4.0}°  speed {:.2} m/s",
+            status.t_s,
+            p.x,
+            p.y,
+            p.z,
+            status.reference.yaw_rad.to_degrees(),
+            status.speed_m_s,
+        );
+        if let Some(tick) = &status.last_tick {
+            line.push_str(&format!(
+                "  h {:5.2} m  |du| {:4.2} m",
+                tick.h_m, tick.correction_m
+            ));
+            if let Some(reason) = tick.fail_safe {
+                line.push_str(&format!("  HOLD ({reason:?})"));
+            }
+        }
+        if behind_s > 0.5 {
+            line.push_str(&format!("  (sim {behind_s:.1} s behind)"));
+        }
+        line
+    }
+
+    /// Simulated time of a key that arrived at wall instant `at`, between the last call (wall
+    /// `from.0`, simulated `from.1`) and this one (`to`, `t_s`): linear in between, which is
+    /// the pacing's one-to-one map when the flight keeps up with the clock and stretches
+    /// when it is slower.
+    fn sim_time(at: Instant, from: Option<(Instant, f64)>, to: Instant, t_s: f64) -> f64 {
+        let Some((wall, sim)) = from else {
+            return t_s;
+        };
+        let span = to.saturating_duration_since(wall).as_secs_f64();
+        if span <= 0.0 || sim >= t_s {
+            return t_s;
+        }
+        let f = (at.saturating_duration_since(wall).as_secs_f64() / span).clamp(0.0, 1.0);
+        sim + f * (t_s - sim)
     }
 
     impl KeySource for TerminalKeys {
@@ -1081,13 +1188,14 @@ mod terminal {
                 self.behind_s += lag_s;
                 self.anchor = Some((now, t_s));
             }
-            let deadline = if self.pacing { target.max(now) } else { now };
-            let mut keys = Vec::new();
-            self.read_until(deadline, t_s, &mut keys)?;
-            if keys.iter().any(|(_, k)| k.command == KeyCommand::Quit) {
-                self.pacing = false;
-            }
-            self.last_t_s = t_s;
+            let arrived = self.collect(target.max(now))?;
+            let end = Instant::now();
+            let from = self.previous;
+            let keys = arrived
+                .into_iter()
+                .map(|(at, input)| (sim_time(at, from, end, t_s), input))
+                .collect();
+            self.previous = Some((end, t_s));
             Ok(keys)
         }
 
@@ -1098,10 +1206,14 @@ mod terminal {
 
     impl Drop for TerminalKeys {
         fn drop(&mut self) {
-            restore_terminal();
+            self.stop.store(true, Ordering::SeqCst);
+            if let Some(reader) = self.reader.take() {
+                let _ = reader.join();
+            }
+            // `_raw` restores the terminal after this.
             if self.status_line {
-                // Leave the status line.
-                let _ = writeln!(std::io::stderr());
+                // Leave the status line ("\r\n": raw mode is still on).
+                let _ = std::io::stderr().write_all(b"\r\n");
             }
         }
     }
@@ -1172,6 +1284,74 @@ mod terminal {
                 (KeyCode::Char('d'), KeyModifiers::CONTROL),
             ] {
                 assert_eq!(key_input(&key(code, modifiers, press)), None, "{code:?}");
+            }
+        }
+
+        #[test]
+        fn keys_are_placed_linearly_between_the_calls() {
+            let w0 = Instant::now();
+            let w1 = w0 + Duration::from_millis(400);
+            let at = |ms: u64| w0 + Duration::from_millis(ms);
+            // First call: everything at its time.
+            assert!((sim_time(at(100), None, w1, 5.0) - 5.0).abs() < 1e-12);
+            // Keeping up with the clock: 0.4 s of wall, 0.4 s of simulation.
+            let from = Some((w0, 4.6));
+            assert!((sim_time(at(100), from, w1, 5.0) - 4.7).abs() < 1e-9);
+            assert!((sim_time(at(400), from, w1, 5.0) - 5.0).abs() < 1e-9);
+            // Half as fast as the clock: the wall interval maps onto 0.2 s.
+            let slow = Some((w0, 4.8));
+            assert!((sim_time(at(200), slow, w1, 5.0) - 4.9).abs() < 1e-9);
+            // Outside the interval: clamped to it.
+            assert!((sim_time(w0, Some((w1, 4.8)), w1, 5.0) - 5.0).abs() < 1e-12);
+            assert!((sim_time(at(900), from, w1, 5.0) - 5.0).abs() < 1e-9);
+            assert!((sim_time(w0 - Duration::from_millis(5), from, w1, 5.0) - 4.6).abs() < 1e-9);
+        }
+
+        #[test]
+        fn the_status_line_shows_position_barrier_and_holds() {
+            let mut status = KeyboardStatus {
+                t_s: 12.34,
+                position_w: nalgebra::Vector3::new(1.5, -2.25, 1.0),
+                reference: crate::Reference {
+                    position_w: nalgebra::Vector3::zeros(),
+                    yaw_rad: std::f64::consts::FRAC_PI_2,
+                },
+                speed_m_s: 1.25,
+                last_tick: None,
+            };
+            let line = status_line(&status, 0.0);
+            for part in [
+                "t   12.3 s",
+                "1.50  -2.25  1.00 m",
+                "yaw   90°",
+                "speed 1.25",
+            ] {
+                assert!(line.contains(part), "{line} lacks {part}");
+            }
+            assert!(!line.contains("h ") && !line.contains("behind"), "{line}");
+            status.last_tick = Some(crate::TickRecord {
+                t_s: 12.0,
+                position_w: status.position_w,
+                estimated_w: None,
+                teleop_w: status.position_w,
+                applied_w: status.position_w,
+                h_m: 0.42,
+                teleop_h_m: 0.1,
+                applied_h_m: 0.4,
+                correction_m: 0.07,
+                status: None,
+                fail_safe: Some(crate::FailSafe::EstimatorUntrusted),
+                clearance_m: 1.0,
+                collided: false,
+            });
+            let line = status_line(&status, 2.0);
+            for part in [
+                "h  0.42 m",
+                "|du| 0.07 m",
+                "HOLD (EstimatorUntrusted)",
+                "2.0 s behind",
+            ] {
+                assert!(line.contains(part), "{line} lacks {part}");
             }
         }
 
@@ -1376,6 +1556,111 @@ mod tests {
         }
         let r2 = c2.reference(10.0, &Vector3::zeros());
         assert!(near(&r.position_w, &r2.position_w, 1e-9));
+    }
+
+    #[test]
+    fn repeats_reported_as_presses_count_as_repeats() {
+        // Without the kitty protocol crossterm reports the auto-repeat as presses.
+        let s = settings();
+        let (v, repeat) = (s.speed_m_s, s.repeat_timeout_s);
+        let mut c = KeyboardCarrot::new(s, start(0.0));
+        c.key(0.0, KeyInput::press(KeyCommand::Forward));
+        let mut t = 0.5;
+        while t <= 2.0 + 1e-9 {
+            c.key(t, KeyInput::press(KeyCommand::Forward));
+            t += 0.04;
+        }
+        let last = t - 0.04;
+        let r = c.reference(10.0, &Vector3::zeros());
+        assert!(
+            (r.position_w.x - (1.0 + v * (last + repeat))).abs() < 1e-9,
+            "{r:?}"
+        );
+    }
+
+    fn tick(t_s: f64, error_m: f64, correction_m: f64) -> TickRecord {
+        let position_w = Vector3::new(t_s, 0.0, 1.0);
+        TickRecord {
+            t_s,
+            position_w,
+            estimated_w: Some(position_w + Vector3::new(0.0, error_m, 0.0)),
+            teleop_w: position_w,
+            applied_w: position_w,
+            h_m: 0.3 - t_s / 100.0,
+            teleop_h_m: 0.3,
+            applied_h_m: 0.3,
+            correction_m,
+            status: None,
+            fail_safe: None,
+            clearance_m: 1.0 - t_s / 10.0,
+            collided: false,
+        }
+    }
+
+    /// A report over `ticks` with its metrics computed from them (as `Flight` does).
+    fn report(ticks: Vec<TickRecord>, collisions: usize) -> FlightReport {
+        let n = ticks.len() as f64;
+        let errors: Vec<f64> = ticks
+            .iter()
+            .map(|t| (t.estimated_w.unwrap() - t.position_w).norm())
+            .collect();
+        let summary = crate::FlightSummary {
+            distance_m: n * 0.5,
+            unsafe_teleop_references: ticks.len(),
+            unsafe_applied_references: 0,
+            unsafe_teleop_ticks: 2 * ticks.len(),
+            unsafe_applied_ticks: 1,
+            h_min_m: ticks.iter().map(|t| t.h_m).fold(f64::INFINITY, f64::min),
+            mean_correction_m: ticks.iter().map(|t| t.correction_m).sum::<f64>() / n,
+            fail_safe_ticks: 1,
+            fail_safe: crate::FailSafeCounts {
+                infeasible: 1,
+                ..Default::default()
+            },
+            collision_steps: collisions,
+            min_clearance_bound_m: ticks
+                .iter()
+                .map(|t| t.clearance_m)
+                .fold(f64::INFINITY, f64::min),
+            position_error_rms_m: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+            position_error_max_m: errors.iter().copied().fold(0.0, f64::max),
+        };
+        FlightReport {
+            ticks,
+            summary,
+            sim_time_s: n * 0.1,
+            wall_time_s: n * 0.05,
+        }
+    }
+
+    #[test]
+    fn appending_runs_gives_the_metrics_of_the_whole_flight() {
+        let all: Vec<TickRecord> = (0..7)
+            .map(|k| {
+                let k = f64::from(k);
+                tick(k, 0.01 * (k + 1.0), 0.1 * k * k)
+            })
+            .collect();
+        let whole = report(all.clone(), 5);
+        let mut merged = report(all[..3].to_vec(), 2);
+        append(&mut merged, report(all[3..].to_vec(), 3));
+        assert_eq!(merged.ticks, whole.ticks);
+        let (a, b) = (&merged.summary, &whole.summary);
+        assert!((a.distance_m - b.distance_m).abs() < 1e-12);
+        assert!((a.mean_correction_m - b.mean_correction_m).abs() < 1e-12);
+        assert!((a.position_error_rms_m - b.position_error_rms_m).abs() < 1e-12);
+        assert!((a.position_error_max_m - b.position_error_max_m).abs() < 1e-12);
+        assert!((a.h_min_m - b.h_min_m).abs() < 1e-12);
+        assert!((a.min_clearance_bound_m - b.min_clearance_bound_m).abs() < 1e-12);
+        assert_eq!(a.unsafe_teleop_references, b.unsafe_teleop_references);
+        assert_eq!(a.unsafe_teleop_ticks, b.unsafe_teleop_ticks);
+        assert_eq!(a.collision_steps, b.collision_steps);
+        // Counted once a run.
+        assert_eq!(a.unsafe_applied_ticks, 2);
+        assert_eq!(a.fail_safe_ticks, 2);
+        assert_eq!(a.fail_safe.infeasible, 2);
+        assert!((merged.sim_time_s - whole.sim_time_s).abs() < 1e-12);
+        assert!((merged.wall_time_s - whole.wall_time_s).abs() < 1e-12);
     }
 
     #[test]
