@@ -460,7 +460,12 @@ impl<'w> Flight<'w> {
         }
         let start_step = (self.vehicle.time_s() / dt_s).round() as u64;
         let mut step = start_step;
-        let mut command = PositionReference::new(self.vehicle.state().position_w, 0.0);
+        // Until the first filter tick; a hold there keeps the vehicle's heading (a run that
+        // continues a flight starts turned).
+        let mut command = PositionReference::new(
+            self.vehicle.state().position_w,
+            self.vehicle.state().q_w_b.euler_angles().2,
+        );
         let t0 = step as f64 * dt_s;
         let ticks_per_second = self.settings.control_rate_hz.round().max(1.0) as usize;
         for tick in 0..ticks {

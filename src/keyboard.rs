@@ -156,9 +156,12 @@ impl KeyInput {
     }
 }
 
-/// Settings of the keyboard operator. `Default`: 1 m/s horizontally, 0.5 m/s vertically,
+/// Settings of the keyboard operator. `Default`: 0.5 m/s horizontally, 0.3 m/s vertically,
 /// 45 °/s of yaw, a 1 m leash, and key timeouts that suit the usual auto-repeat (a first
-/// repeat after 250-660 ms, then 25-33 repeats a second).
+/// repeat after 250-660 ms, then 25-33 repeats a second). The speed is a little above what
+/// the vehicle makes under `FlightSettings::default()`'s 0.2 m bound on the reference step
+/// (0.32 m/s measured with the 6 Hz position model, 0.36 m/s with the look-ahead model at
+/// every tick): faster, the carrot only runs ahead to the end of its leash.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KeyboardSettings {
     /// Horizontal speed of the carrot at the start, m/s (diagonals too: forward and left
@@ -188,8 +191,8 @@ pub struct KeyboardSettings {
 impl Default for KeyboardSettings {
     fn default() -> Self {
         Self {
-            speed_m_s: 1.0,
-            climb_rate_m_s: 0.5,
+            speed_m_s: 0.5,
+            climb_rate_m_s: 0.3,
             yaw_rate_rad_s: std::f64::consts::FRAC_PI_4,
             speed_factor: 1.25,
             min_speed_m_s: 0.1,
@@ -1752,7 +1755,7 @@ mod tests {
     #[test]
     fn the_reference_never_leads_the_vehicle_by_more_than_the_leash() {
         let s = KeyboardSettings::default();
-        let lead = s.max_lead_m;
+        let (lead, v) = (s.max_lead_m, s.speed_m_s);
         let mut c = KeyboardCarrot::new(s, start(0.0));
         let vehicle = start(0.0).position_w;
         c.key(0.0, KeyInput::press(KeyCommand::Forward));
@@ -1765,11 +1768,13 @@ mod tests {
                 (r.position_w - vehicle).norm() <= lead + 1e-12,
                 "{t}: {r:?}"
             );
-            if t > 1.0 {
+            if t < lead / v {
+                assert!((r.position_w.x - (vehicle.x + v * t)).abs() < 1e-12);
+            } else {
                 assert!(((r.position_w - vehicle).norm() - lead).abs() < 1e-12);
             }
         }
-        // Stopping now: the carrot is 1 m ahead, not 4 m.
+        // Stopping now: the carrot is 1 m ahead, not 2 m.
         c.key(4.0, KeyInput::release(KeyCommand::Forward));
         let r = c.reference(4.0, &vehicle);
         assert!((r.position_w.x - (vehicle.x + lead)).abs() < 1e-9, "{r:?}");

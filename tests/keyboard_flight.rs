@@ -235,3 +235,134 @@ fn flying_in_runs_is_the_same_flight_as_one_run() {
     }
     assert!((live.sim_time_s - once.sim_time_s).abs() < 1e-9);
 }
+
+#[test]
+fn in_the_depot_the_mapped_filter_stops_a_person_at_the_wall_they_turned_to() {
+    // The paper's pipeline (depth camera -> map -> TESDF) with the true state: the person
+    // turns round (4 s of Q, 180°: the camera looks at the hall's end wall, 5 m behind the
+    // start) and flies at it for 16 s (the vehicle makes about 0.3 m/s under the 0.2 m step
+    // bound at 6 Hz; the carrot waits on its leash). Ground truth judges.
+    use sim_sensors::worlds;
+    use teleop_safety::{MappedPerception, PerceptionSettings};
+    let world = worlds::depot();
+    let keyboard = KeyboardSettings::default();
+    let turn_s = std::f64::consts::PI / keyboard.yaw_rate_rad_s;
+    let keys = || {
+        let k = held(
+            ScriptedKeys::default(),
+            KeyCommand::YawLeft,
+            0.5,
+            0.5 + turn_s,
+        );
+        held(k, KeyCommand::Forward, 1.0 + turn_s, 17.0 + turn_s)
+    };
+    let fly = |filtered: bool| {
+        let mut operator = KeyboardOperator::new(keyboard.clone(), start(), keys()).unwrap();
+        let link = operator.link();
+        let base = PerceptionSettings::default();
+        let perception_settings = PerceptionSettings {
+            camera: base.camera.scaled(0.5),
+            depth_rate_hz: 10.0,
+            ..base
+        };
+        let mut perception = MappedPerception::new(&world, &START, perception_settings).unwrap();
+        let flight_settings = settings(filtered);
+        let run_s = live_run_s(&flight_settings);
+        let mut flight = Flight::new(&world, flight_settings).unwrap();
+        let report = fly_live(
+            &mut flight,
+            &mut operator,
+            &link,
+            &mut perception,
+            &mut GroundTruthState::new(),
+            18.0 + turn_s,
+            run_s,
+        )
+        .unwrap();
+        let yaw = flight.state().q_w_b.euler_angles().2;
+        (report, flight.state().position_w, yaw)
+    };
+    let (report, position, yaw) = fly(true);
+    let s = &report.summary;
+    println!("filtered: {s:?}, at {position:?}, yaw {yaw}");
+    // Turned round and flew towards the wall (x = -5) ...
+    assert!(yaw.abs() > 3.0, "yaw {yaw}");
+    assert!(position.x < -3.5, "{position:?}");
+    // (the filter may slide it along the wall a little)
+    assert!(position.y.abs() < 1.0, "{position:?}");
+    // ... without touching it.
+    assert_eq!(s.collision_steps, 0, "{s:?}");
+    assert!(s.min_clearance_bound_m >= 0.0, "{s:?}");
+    assert!(position.x > -5.0 + 0.3, "{position:?}");
+    assert!(
+        s.unsafe_teleop_references > 0,
+        "the carrot went into the wall: {s:?}"
+    );
+    assert_eq!(s.unsafe_applied_references, 0, "{s:?}");
+
+    let (report, position, _) = fly(false);
+    let s = &report.summary;
+    println!("raw: {s:?}, at {position:?}");
+    assert!(s.collision_steps > 0, "{s:?}");
+}
+
+#[test]
+fn a_fail_safe_hold_across_runs_keeps_the_heading() {
+    // The person turns to 90°; then the estimator is untrusted for a while (the fail-safe
+    // holds) across several of fly_live's runs. The hold keeps the heading the vehicle has.
+    struct Flaky {
+        truth: GroundTruthState,
+        t_s: f64,
+    }
+    impl teleop_safety::StateEstimator for Flaky {
+        fn push_truth(&mut self, t_s: f64, truth: &mav_model::QuadrotorState) {
+            self.t_s = t_s;
+            self.truth.push_truth(t_s, truth);
+        }
+        fn estimate(&self, t_s: f64) -> Option<teleop_safety::StateEstimate> {
+            self.truth.estimate(t_s)
+        }
+        fn health(&self) -> teleop_safety::EstimatorHealth {
+            if self.t_s >= 4.0 {
+                teleop_safety::EstimatorHealth::Untrusted("test".into())
+            } else {
+                teleop_safety::EstimatorHealth::Trusted
+            }
+        }
+    }
+    let world = open_world();
+    let keyboard = KeyboardSettings::default();
+    let turn_s = std::f64::consts::FRAC_PI_2 / keyboard.yaw_rate_rad_s;
+    let keys = held(
+        ScriptedKeys::default(),
+        KeyCommand::YawLeft,
+        0.5,
+        0.5 + turn_s,
+    );
+    let mut operator = KeyboardOperator::new(keyboard, start(), keys).unwrap();
+    let link = operator.link();
+    let mut barrier = GroundTruthBarrier::new(&world, 0.5);
+    let flight_settings = settings(true);
+    let run_s = live_run_s(&flight_settings);
+    let mut flight = Flight::new(&world, flight_settings).unwrap();
+    let mut estimator = Flaky {
+        truth: GroundTruthState::new(),
+        t_s: 0.0,
+    };
+    let report = fly_live(
+        &mut flight,
+        &mut operator,
+        &link,
+        &mut barrier,
+        &mut estimator,
+        6.0,
+        run_s,
+    )
+    .unwrap();
+    assert!(report.summary.fail_safe.estimator_untrusted >= 10);
+    let yaw = flight.state().q_w_b.euler_angles().2;
+    assert!(
+        (yaw - std::f64::consts::FRAC_PI_2).abs() < 0.02,
+        "yaw {yaw} after the hold"
+    );
+}
