@@ -13,8 +13,10 @@
 //! `--state vio|vio-images|ground-truth` (the VIO of `vio-core` on simulated stereo features,
 //! the default; the same VIO on rendered stereo images through its image frontend, slower;
 //! or the true state),
-//! `--filter-rate <Hz>|tick` (the paper's position model at 6 Hz, the default, or any rate
-//! dividing 60 Hz; `tick`: every controller tick with the 6-state look-ahead model), `--duration S`, `--no-filter`, `--table1`,
+//! `--filter-rate tick|<Hz>` (`tick`, the default: every controller tick with the 6-state
+//! look-ahead model; `<Hz>`: the paper's position model at that rate, any rate dividing 60 Hz;
+//! `--table1` flies the paper's 6 Hz unless told otherwise), `--duration S`, `--no-filter`,
+//! `--table1`,
 //! `--operator scripted|random|keyboard|<references.csv>` (`keyboard`: a person flies it
 //! from the terminal, paced to the wall clock, until Esc or for at most `--duration`, default
 //! 10 minutes; the keys are in the README), `--camera-scale F` (depth image scale,
@@ -48,7 +50,9 @@ struct Options {
     world: String,
     seed: u64,
     state: String,
-    filter_rate: Option<f64>,
+    /// `None`: every controller tick, or the paper's 6 Hz under `--table1`; `Some(None)`:
+    /// every tick (`tick`); `Some(Some(hz))`: the paper's position model at `hz`.
+    filter_rate: Option<Option<f64>>,
     duration_s: Option<f64>,
     filter: bool,
     table1: bool,
@@ -91,7 +95,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         world: "depot".into(),
         seed: 1,
         state: "vio".into(),
-        filter_rate: Some(6.0),
+        filter_rate: None,
         duration_s: None,
         filter: true,
         table1: false,
@@ -131,11 +135,11 @@ fn parse(args: &[String]) -> Result<Options, String> {
             }
             "--filter-rate" => {
                 let v = value("--filter-rate")?;
-                o.filter_rate = if v == "tick" {
+                o.filter_rate = Some(if v == "tick" {
                     None
                 } else {
                     Some(number("--filter-rate", v)?)
-                };
+                });
             }
             "--duration" => o.duration_s = Some(number("--duration", value("--duration")?)?),
             "--camera-scale" => {
@@ -164,11 +168,14 @@ fn load_world(name: &str) -> Result<World, String> {
     }
 }
 
-/// The flight settings for the options: the look-ahead model at every controller tick, or the
-/// paper's position model at the given rate.
+/// The flight settings for the options: the look-ahead model at every controller tick (the
+/// default), or the paper's position model at the given rate (6 Hz under `--table1`).
 fn flight_settings(o: &Options) -> FlightSettings {
     let base = FlightSettings::default();
-    let (filter_model, filter_rate_hz) = match o.filter_rate {
+    let rate = o
+        .filter_rate
+        .unwrap_or(if o.table1 { Some(6.0) } else { None });
+    let (filter_model, filter_rate_hz) = match rate {
         None => (
             FilterModel::Lookahead { horizon_s: 0.5 },
             base.filter_rate_hz,

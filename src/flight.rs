@@ -26,9 +26,11 @@ pub enum MarginSource {
 }
 
 /// Settings of a [`Flight`]. `Default` is the paper's simulation (an RMF-Owl, position loop at
-/// 60 Hz, the filter with the 3-state model of eq. 1 at 6 Hz, `ε = 0.1 m`, `p₁ = 0.45`,
-/// `p₂ = 10⁻³`) plus what this workspace adds: up to 4 sequential-QP refinements and a 0.2 m
-/// bound on the reference step.
+/// 60 Hz, `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`) with the filter at every controller tick on
+/// the 6-state look-ahead model (0.5 s; the paper's 3-state model at 6 Hz is
+/// `filter_model: FilterModel::Position` with `filter_rate_hz: 6.0`), plus what this
+/// workspace adds: up to 4 sequential-QP refinements, a 0.2 m bound on the reference step and
+/// references that keep 0.1 m themselves.
 #[derive(Clone, Debug)]
 pub struct FlightSettings {
     /// The vehicle.
@@ -83,7 +85,7 @@ impl Default for FlightSettings {
             vehicle: VehicleParams::rmf_owl(),
             control_rate_hz: 60.0,
             filter_rate_hz: 6.0,
-            filter_model: FilterModel::Position,
+            filter_model: FilterModel::Lookahead { horizon_s: 0.5 },
             max_reference_step_m: 0.2,
             dynamics_rate_hz: 1200.0,
             filter: Some(FilterSettings {

@@ -1892,7 +1892,10 @@ mod tests {
 
     #[test]
     fn run_lengths_are_whole_filter_periods() {
-        let mut s = FlightSettings::default();
+        let mut s = FlightSettings {
+            filter_model: crate::FilterModel::Position,
+            ..FlightSettings::default()
+        };
         // 6 Hz at 60 Hz: 10 ticks a period, 15 wanted -> 2 periods, 1/3 s.
         assert!((live_run_s(&s) - 1.0 / 3.0).abs() < 1e-12);
         s.filter_rate_hz = 7.5;

@@ -110,9 +110,10 @@ fn with_the_vio_state_the_depot_flight_stays_collision_free() {
     assert!(s.min_clearance_bound_m >= 0.0, "{s:?}");
     assert_eq!(s.unsafe_applied_references, 0, "{s:?}");
     assert!(s.distance_m > 2.0, "{s:?}");
-    // The VIO initialises at the take-off (the vehicle is held meanwhile) and then tracks.
+    // The VIO initialises at the take-off (the vehicle is held meanwhile) and then tracks:
+    // untrusted for less than 1 s of filter ticks (60 Hz).
     assert!(s.fail_safe.estimator_untrusted > 0, "{s:?}");
-    assert!(s.fail_safe.estimator_untrusted < 20, "{s:?}");
+    assert!(s.fail_safe.estimator_untrusted < 60, "{s:?}");
     assert!(s.position_error_rms_m < 0.05, "{s:?}");
     assert!(s.position_error_max_m < 0.15, "{s:?}");
 }
@@ -131,7 +132,8 @@ fn with_the_vio_on_rendered_stereo_images_the_loop_closes_too() {
     println!("vio-images: {s:?}");
     assert_eq!(s.collision_steps, 0, "{s:?}");
     assert!(s.distance_m > 1.0, "{s:?}");
-    assert!(s.fail_safe.estimator_untrusted < 20, "{s:?}");
+    // Untrusted for less than 1 s of filter ticks (60 Hz).
+    assert!(s.fail_safe.estimator_untrusted < 60, "{s:?}");
     assert!(s.position_error_rms_m < 0.05, "{s:?}");
 }
 
