@@ -291,15 +291,13 @@ impl Frame {
             return 0.0;
         }
         let inv_z = 1.0 / z;
-        let u = (self.fx * p_c.x * inv_z + self.cx + 0.5).floor();
-        let w = (self.fy * p_c.y * inv_z + self.cy + 0.5).floor();
-        if u.is_nan()
-            || w.is_nan()
-            || u < 0.0
-            || w < 0.0
-            || u >= self.width as f32
-            || w >= self.height as f32
-        {
+        // The pixel is `floor(·)` of these. For values in `[0, width)` truncation is the floor,
+        // and `floor(v) < 0 ⇔ v < 0`, `floor(v) ≥ width ⇔ v ≥ width` (an integer): the same
+        // test without `floorf`, a libm call on baseline x86-64 (no SSE4.1 `roundss`). NaN
+        // fails `v >= 0`.
+        let u = self.fx * p_c.x * inv_z + self.cx + 0.5;
+        let w = self.fy * p_c.y * inv_z + self.cy + 0.5;
+        if !(u >= 0.0 && w >= 0.0 && u < self.width as f32 && w < self.height as f32) {
             return 0.0;
         }
         let d = self
