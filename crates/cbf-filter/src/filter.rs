@@ -436,15 +436,12 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 };
                 violated = true;
                 if round < self.settings.max_refinements {
-                    // Where the field is flat (a truncated, e.g. unknown, region) a cut at `z`
-                    // would be `0 ≥ deficit`: cut instead at the edge of the flat region on
-                    // the way from the current point, where the field still has a slope.
-                    let (z_cut, h_cut, g_cut) = if gradient.norm() < FLAT_GRADIENT {
-                        flat_edge(barrier, &(x + self.envelope[point]), &z, point)?
-                            .unwrap_or((z, h_next, gradient))
-                    } else {
-                        (z, h_next, gradient)
-                    };
+                    let (z_cut, h_cut, g_cut) = cut_point(
+                        barrier,
+                        &(x + self.envelope[point]),
+                        (z, h_next, gradient),
+                        point,
+                    )?;
                     // h(A x + B u' + oᵢ) ≈ h(z_c) + ∇h(z_c)ᵀ (z + B (u' − u) − z_c).
                     let row = model.b.tr_mul(&g_cut);
                     self.rhs.push(
@@ -471,12 +468,12 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                     }
                     violated = true;
                     if round < self.settings.max_refinements {
-                        let (z_cut, h_cut, g_cut) = if gradient.norm() < FLAT_GRADIENT {
-                            flat_edge(barrier, &(x + self.envelope[point]), &z, point)?
-                                .unwrap_or((z, h_s, gradient))
-                        } else {
-                            (z, h_s, gradient)
-                        };
+                        let (z_cut, h_cut, g_cut) = cut_point(
+                            barrier,
+                            &(x + self.envelope[point]),
+                            (z, h_s, gradient),
+                            point,
+                        )?;
                         // h(S u' + oᵢ) ≈ h(z_c) + ∇h(z_c)ᵀ (S u' + oᵢ − z_c) ≥ d + margin.
                         self.rows.push(settle.settle.tr_mul(&g_cut));
                         self.rhs
@@ -502,6 +499,24 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
 
 /// A gradient below this norm is taken as a flat (truncated) field.
 const FLAT_GRADIENT: f64 = 1e-12;
+
+/// Where to linearise a cut for the point `z` (with its value and gradient), reached from
+/// `start`: at `z` itself, or, where the field is flat there (a truncated, e.g. unknown,
+/// region; a cut at `z` would read `0 ≥ deficit`), at the edge of the flat region on the way
+/// from `start`, where the field still has a slope.
+#[allow(clippy::type_complexity)]
+fn cut_point<const N: usize, B: Barrier<N> + ?Sized>(
+    barrier: &B,
+    start: &SVector<f64, N>,
+    at_z: (SVector<f64, N>, f64, SVector<f64, N>),
+    point: usize,
+) -> Result<(SVector<f64, N>, f64, SVector<f64, N>), FilterError> {
+    if at_z.2.norm() < FLAT_GRADIENT {
+        Ok(flat_edge(barrier, start, &at_z.0, point)?.unwrap_or(at_z))
+    } else {
+        Ok(at_z)
+    }
+}
 
 /// The last point with a slope on the segment from `start` (where the field has a slope) to
 /// `end` (where it is flat), by bisection: its position, value and gradient. `None` if the
