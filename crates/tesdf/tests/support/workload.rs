@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 
 use nalgebra::{Isometry3, Point3, Vector3};
-use occmap_octree::{BlockMapSource, OccupancySource};
+use occmap_octree::{BlockMapSource, MapSettings, OccupancyMap, OccupancySource};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim_sensors::{DepthCamera, DepthSettings, look_at, worlds};
@@ -16,14 +16,63 @@ pub const S: f64 = 0.05;
 
 /// Camera poses of a slow flight through the depot start area, 15 cm a frame.
 pub fn poses(frames: usize) -> Vec<Isometry3<f64>> {
+    path_poses(frames, 0.15)
+}
+
+/// Metres a frame of the closed loop: 640 x 480 depth at 15 Hz (`depth_rate_hz` of the
+/// integration crate's perception) at the scenarios' 1 m/s.
+pub const PIPELINE_STEP_M: f64 = 1.0 / 15.0;
+
+/// The flight path of [`poses`] (the same path, parametrised by distance flown), one frame
+/// every `step_m` metres.
+pub fn path_poses(frames: usize, step_m: f64) -> Vec<Isometry3<f64>> {
     (0..frames)
         .map(|k| {
-            let t = k as f64 * 0.15;
+            let t = k as f64 * step_m;
             let eye = Point3::new(t, 0.4 * (0.5 * t).sin(), 1.2);
             let yaw = 0.35 * (0.7 * t).sin();
             look_at(&eye, &(eye + Vector3::new(yaw.cos(), yaw.sin(), -0.1)))
         })
         .collect()
+}
+
+/// The flight of [`maps`] (15 cm a frame, 6 m depth range) integrated by `occmap-octree`'s
+/// log-odds map with its default settings on one thread: the map after each frame.
+pub fn log_odds_maps(frames: usize) -> Vec<OccupancyMap> {
+    integrate_log_odds(&poses(frames), DepthSettings::default())
+}
+
+/// The pipeline's workload: the same path at the closed loop's motion ([`PIPELINE_STEP_M`] a
+/// frame), the camera with the integration crate's settings (D455-like 640 x 480, 40 m depth
+/// range), integrated by `occmap-octree`'s log-odds map with its default settings (0.05 m,
+/// 5 m integration range, carving beyond it) on one thread. The map after each frame.
+pub fn pipeline_maps(frames: usize) -> Vec<OccupancyMap> {
+    integrate_log_odds(
+        &path_poses(frames, PIPELINE_STEP_M),
+        DepthSettings {
+            max_range_m: 40.0,
+            ..DepthSettings::default()
+        },
+    )
+}
+
+/// Frames from `poses` integrated by the log-odds map (default settings, one thread).
+fn integrate_log_odds(poses: &[Isometry3<f64>], depth: DepthSettings) -> Vec<OccupancyMap> {
+    let world = worlds::depot();
+    let mut cam = DepthCamera::new(sensor_types::PinholeCamera::d455_like(), depth).unwrap();
+    let mut map = OccupancyMap::new(MapSettings {
+        parallel: false,
+        ..MapSettings::default()
+    })
+    .unwrap();
+    assert!((map.settings().resolution_m - S).abs() < 1e-12);
+    let mut out = Vec::new();
+    for t_w_c in poses {
+        let depth = cam.render(&world, t_w_c);
+        map.integrate(&depth, cam.camera(), t_w_c).unwrap();
+        out.push(map.clone());
+    }
+    out
 }
 
 /// The map after each frame (integrating every 2nd pixel per axis; at 5 m that is still one
