@@ -127,10 +127,16 @@ fn bench(c: &mut Criterion) {
         })
     });
     // Incremental: the field after frame k - 1, updated with the map after frame k; chunks on
-    // the rayon pool (the default) and on one thread.
-    for (name, parallel) in [
-        ("incremental/per_frame", true),
-        ("incremental/per_frame_one_thread", false),
+    // the rayon pool (the default) and on one thread. First the bench map above (15 cm a
+    // frame, "last frame wins"), then the pipeline's workload: the same path at the closed
+    // loop's 1 m/s with depth at 15 Hz (6.7 cm a frame), 40 m depth range, integrated by
+    // `occmap-octree`'s log-odds map with its default settings.
+    let pipeline = workload::pipeline_maps(FRAMES);
+    for (name, parallel, pipe) in [
+        ("incremental/per_frame", true, false),
+        ("incremental/per_frame_one_thread", false, false),
+        ("pipeline_1m_s_15hz/per_frame", true, true),
+        ("pipeline_1m_s_15hz/per_frame_one_thread", false, true),
     ] {
         let settings = TesdfSettings {
             parallel,
@@ -138,21 +144,33 @@ fn bench(c: &mut Criterion) {
         };
         let mut before = Vec::new();
         let mut f = Tesdf::new(settings).unwrap();
-        for m in &maps {
+        let n = maps.len();
+        for k in 0..n {
             before.push(f.clone());
-            let stats = f.update(m).unwrap();
+            let stats = if pipe {
+                f.update(&pipeline[k])
+            } else {
+                f.update(&maps[k])
+            }
+            .unwrap();
             if parallel {
-                eprintln!("frame update: {stats:?}");
+                eprintln!("{name} frame update: {stats:?}");
             }
         }
         let mut k = 1;
         u.bench_function(name, |b| {
             b.iter_batched(
                 || {
-                    k = k % (maps.len() - 1) + 1;
+                    k = k % (n - 1) + 1;
                     (before[k].clone(), k)
                 },
-                |(mut f, k)| black_box(f.update(&maps[k]).unwrap()),
+                |(mut f, k)| {
+                    black_box(if pipe {
+                        f.update(&pipeline[k]).unwrap()
+                    } else {
+                        f.update(&maps[k]).unwrap()
+                    })
+                },
                 BatchSize::LargeInput,
             )
         });

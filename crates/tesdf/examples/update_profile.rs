@@ -1,7 +1,8 @@
 //! Times the field's updates on the map of `benches/tesdf_query.rs` (the depot, 12 frames of a
-//! slow flight of a 640 x 480 depth camera at 0.05 m): per frame the incremental update, one
-//! thread and on the rayon pool, and a full computation; then the same flight integrated by
-//! `occmap-octree`'s log-odds map (the map the pipeline really uses).
+//! slow flight of a 640 x 480 depth camera at 0.05 m, 15 cm a frame): per frame the incremental
+//! update, one thread and on the rayon pool, and a full computation; then the same flight
+//! integrated by `occmap-octree`'s log-odds map (the map the pipeline really uses), and the
+//! pipeline's motion (the same path at 1 m/s with depth at 15 Hz, 40 m depth range).
 //!
 //! ```text
 //! cargo run --release -p tesdf --example update_profile [-- <frames>]
@@ -13,8 +14,6 @@ mod support;
 
 use std::time::Instant;
 
-use occmap_octree::{MapSettings, OccupancyMap};
-use sim_sensors::{DepthCamera, DepthSettings, worlds};
 use tesdf::{Tesdf, TesdfSettings};
 
 /// CPU time of this thread (user + system), seconds, from `/proc/thread-self/stat` (Linux;
@@ -88,114 +87,89 @@ fn incremental_ms<M: occmap_octree::OccupancySource + Clone>(
     out
 }
 
-fn main() {
-    let frames: usize = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(12);
-    let world = worlds::depot();
-    let mut cam = DepthCamera::new(
-        sensor_types::PinholeCamera::d455_like(),
-        DepthSettings::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let maps = support::workload::maps(frames);
-    let mut log_odds = OccupancyMap::new(MapSettings {
-        parallel: false,
-        ..MapSettings::default()
-    })
-    .unwrap_or_else(|e| panic!("{e}"));
-    let mut log_maps = Vec::new();
-    for t_w_c in support::workload::poses(frames) {
-        let depth = cam.render(&world, &t_w_c);
-        log_odds
-            .integrate(&depth, cam.camera(), &t_w_c)
-            .unwrap_or_else(|e| panic!("{e}"));
-        log_maps.push(log_odds.clone());
-    }
+/// The per-frame figures of one workload.
+fn profile<M: occmap_octree::OccupancySource + Clone>(name: &str, maps: &[M], cpu_rounds: usize) {
+    println!("== {name}");
     let one = TesdfSettings {
         parallel: false,
         ..TesdfSettings::default()
     };
     let par = TesdfSettings::default();
-    for (name, run) in [
-        ("bench map (last frame wins)", 0),
-        ("occmap-octree log-odds map", 1),
-    ] {
-        println!("== {name}");
-        let mut f = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
-        let t = Instant::now();
-        let stats = if run == 0 {
-            f.update(maps.last().unwrap_or_else(|| panic!("no frames")))
-        } else {
-            f.update(log_maps.last().unwrap_or_else(|| panic!("no frames")))
-        }
+    let frames = maps.len();
+    let mut f = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
+    let t = Instant::now();
+    let stats = f
+        .update(maps.last().unwrap_or_else(|| panic!("no frames")))
         .unwrap_or_else(|e| panic!("{e}"));
-        println!(
-            "full (1 thread): {:.1} ms, {stats:?}",
-            t.elapsed().as_secs_f64() * 1e3
-        );
-        // Per-frame stats, and how many samples of the recomputed blocks really changed (what a
-        // wavefront update touching only changed voxels would have to write).
-        let mut g = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
-        for k in 0..frames {
-            let before = g.clone();
-            let s = if run == 0 {
-                g.update(&maps[k])
-            } else {
-                g.update(&log_maps[k])
-            }
-            .unwrap_or_else(|e| panic!("{e}"));
-            let mut changed_samples = 0usize;
-            for (b, samples) in g.blocks() {
-                changed_samples += match before.block_samples(b) {
-                    Some(old) => samples
-                        .iter()
-                        .zip(old.iter())
-                        .filter(|(x, y)| x.to_bits() != y.to_bits())
-                        .count(),
-                    None => samples.len(),
-                };
-            }
-            println!(
-                "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {} samples that changed {changed_samples}",
-                s.reported_blocks,
-                s.class_changed_blocks,
-                s.recomputed_blocks,
-                s.regions,
-                s.region_voxels
-            );
-        }
-        let (t1, tp) = if run == 0 {
-            (incremental_ms(&maps, one, 7), incremental_ms(&maps, par, 7))
-        } else {
-            (
-                incremental_ms(&log_maps, one, 7),
-                incremental_ms(&log_maps, par, 7),
-            )
-        };
-        let cpu = if run == 0 {
-            cpu_ms_per_update(&maps, one, 6)
-        } else {
-            cpu_ms_per_update(&log_maps, one, 10)
-        };
-        match cpu {
-            Some(ms) => println!("incremental per frame, 1 thread, CPU time (mean): {ms:.2} ms"),
-            None => println!("no per-thread CPU clock here"),
+    println!(
+        "full (1 thread): {:.1} ms, {stats:?}",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    // Per-frame stats, and how many samples of the recomputed blocks really changed (what a
+    // wavefront update touching only changed voxels would have to write).
+    let mut g = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
+    for (k, map) in maps.iter().enumerate().take(frames) {
+        let before = g.clone();
+        let s = g.update(map).unwrap_or_else(|e| panic!("{e}"));
+        let mut changed_samples = 0usize;
+        for (b, samples) in g.blocks() {
+            changed_samples += match before.block_samples(b) {
+                Some(old) => samples
+                    .iter()
+                    .zip(old.iter())
+                    .filter(|(x, y)| x.to_bits() != y.to_bits())
+                    .count(),
+                None => samples.len(),
+            };
         }
         println!(
-            "incremental per frame (best of 7), 1 thread: median over frames {:.2} ms {:?}",
-            median(t1.clone()),
-            t1.iter()
-                .map(|t| (t * 10.0).round() / 10.0)
-                .collect::<Vec<_>>()
-        );
-        println!(
-            "incremental per frame (best of 7), rayon:    median over frames {:.2} ms {:?}",
-            median(tp.clone()),
-            tp.iter()
-                .map(|t| (t * 10.0).round() / 10.0)
-                .collect::<Vec<_>>()
+            "frame {k}: changed {} class-changed {} recomputed {} regions {} voxels {} samples that changed {changed_samples}",
+            s.reported_blocks,
+            s.class_changed_blocks,
+            s.recomputed_blocks,
+            s.regions,
+            s.region_voxels
         );
     }
+    let (t1, tp) = (incremental_ms(maps, one, 7), incremental_ms(maps, par, 7));
+    match cpu_ms_per_update(maps, one, cpu_rounds) {
+        Some(ms) => println!("incremental per frame, 1 thread, CPU time (mean): {ms:.2} ms"),
+        None => println!("no per-thread CPU clock here"),
+    }
+    println!(
+        "incremental per frame (best of 7), 1 thread: median over frames {:.2} ms {:?}",
+        median(t1.clone()),
+        t1.iter()
+            .map(|t| (t * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+    println!(
+        "incremental per frame (best of 7), rayon:    median over frames {:.2} ms {:?}",
+        median(tp.clone()),
+        tp.iter()
+            .map(|t| (t * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+}
+
+fn main() {
+    let frames: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(12);
+    profile(
+        "bench map (last frame wins, 15 cm a frame)",
+        &support::workload::maps(frames),
+        6,
+    );
+    profile(
+        "occmap-octree log-odds map (15 cm a frame, 6 m depth)",
+        &support::workload::log_odds_maps(frames),
+        10,
+    );
+    profile(
+        "pipeline: log-odds map, 1 m/s at 15 Hz (6.7 cm a frame), 40 m depth",
+        &support::workload::pipeline_maps(frames),
+        10,
+    );
 }
