@@ -12,7 +12,12 @@ use sim_sensors::{
     ImuSettings, ImuSimulator, LissajousTrajectory, StereoCamera, StereoSettings, Trajectory,
     World, forward_camera_t_b_c,
 };
+use std::collections::BTreeMap;
+
+use nalgebra::Point2;
+use sensor_types::DepthImage;
 use vio_core::eval::{Alignment, ate};
+use vio_core::frontend::{Frontend, MotionPrior};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
 pub struct SimRun {
@@ -142,6 +147,87 @@ pub fn fly(world: &World, name: &str, duration_s: f64, seed: u64) -> SimRun {
         res.median_frame_ms
     );
     res
+}
+
+/// Depth at a sub-pixel position (bilinear in inverse depth, exact on a plane); `None` at a
+/// depth edge (neighbours more than 3 % apart) or where nothing is hit.
+fn true_depth(depth: &DepthImage, p: &Point2<f64>) -> Option<f64> {
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    if x0 < 0.0 || y0 < 0.0 {
+        return None;
+    }
+    let (ix, iy) = (x0 as usize, y0 as usize);
+    let d = [
+        *depth.get(ix, iy)?,
+        *depth.get(ix + 1, iy)?,
+        *depth.get(ix, iy + 1)?,
+        *depth.get(ix + 1, iy + 1)?,
+    ];
+    let lo = d.iter().copied().fold(f32::MAX, f32::min);
+    let hi = d.iter().copied().fold(0.0f32, f32::max);
+    if lo <= 0.0 || hi > 1.03 * lo {
+        return None;
+    }
+    let (ax, ay) = (p.x - x0, p.y - y0);
+    let inv = |v: f32| 1.0 / f64::from(v);
+    let top = inv(d[0]) * (1.0 - ax) + inv(d[1]) * ax;
+    let bottom = inv(d[2]) * (1.0 - ax) + inv(d[3]) * ax;
+    Some(1.0 / (top * (1.0 - ay) + bottom * ay))
+}
+
+/// Temporal tracks against the renderer's ground truth: each track's pixel is compared with
+/// the projection of the world point it was detected on (exact depth), over a 3 s flight.
+/// Frame-to-frame KLT alone lets the error grow as a random walk (p90 3-6 px after 50
+/// frames on this texture), a shift-only alignment with the anchor patch still drifts on
+/// the slanted floor (p50 0.9, p90 3.3 px here); the affine alignment with the anchor gives
+/// p50 0.35, p90 1.7 px (the tail: corners on occluding edges, which are not world points).
+#[test]
+fn tracks_stay_on_their_world_points() {
+    let traj = trajectory();
+    let t_b_c = forward_camera_t_b_c(0.1);
+    let mut stereo = StereoCamera::new(
+        PinholeCamera::d455_like(),
+        StereoSettings {
+            seed: 5,
+            ..StereoSettings::default()
+        },
+    )
+    .unwrap();
+    let rig = *stereo.rig();
+    let mut frontend = Frontend::new(rig, VioSettings::default().frontend);
+    let world = World::depot();
+    let mut first: BTreeMap<u64, Option<Point3<f64>>> = BTreeMap::new();
+    let mut previous: Option<nalgebra::Isometry3<f64>> = None;
+    let mut old_errors = Vec::new();
+    // From 1.5 s (moving) to 4.5 s: 60 frames.
+    for k in 0..=60 {
+        let t_w_c = traj.state_at(1.5 + 0.05 * f64::from(k)).t_w_b * t_b_c;
+        let frame = stereo.render(&world, &t_w_c);
+        let prior = previous.map_or(MotionPrior::identity(), |p| MotionPrior {
+            t_c1_c0: t_w_c.inverse() * p,
+            translation_known: true,
+        });
+        previous = Some(t_w_c);
+        let out = frontend.process(&frame.left, &frame.right, &prior).unwrap();
+        for f in &out.features {
+            let p_w = *first.entry(f.id).or_insert_with(|| {
+                true_depth(&frame.depth, &f.left_px)
+                    .and_then(|z| rig.left.unproject_depth(&f.left_px, z))
+                    .map(|p| t_w_c * p)
+            });
+            if f.age >= 20
+                && let Some(q) = p_w.and_then(|p| rig.left.project(&(t_w_c.inverse() * p)))
+            {
+                old_errors.push((q - f.left_px).norm());
+            }
+        }
+    }
+    old_errors.sort_by(f64::total_cmp);
+    let n = old_errors.len();
+    assert!(n > 500, "only {n} observations of tracks 20 frames old");
+    let (p50, p90) = (old_errors[n / 2], old_errors[n * 9 / 10]);
+    println!("tracks >= 20 frames old: {n} observations, error p50 {p50:.2} px, p90 {p90:.2} px");
+    assert!(p50 < 0.5 && p90 < 2.5, "p50 {p50} px, p90 {p90} px");
 }
 
 #[test]

@@ -1,7 +1,10 @@
 //! Pyramidal Lucas-Kanade tracking (inverse compositional, translation with a brightness
-//! offset: patches are compared after removing their means).
+//! offset: patches are compared after removing their means), and the affine alignment of a
+//! track with its anchor patch ([`Template::track_affine`]).
 
-use super::pyramid::{Pyramid, to_level};
+use nalgebra::{Matrix2, Matrix6, Vector6};
+
+use super::pyramid::{FloatImage, Pyramid, to_level};
 
 /// Largest supported `half_window`.
 pub const MAX_HALF: usize = 15;
@@ -45,6 +48,252 @@ pub struct KltResult {
     pub residual: f32,
 }
 
+/// A patch to track at one pyramid level: its values, gradients and inverse structure
+/// tensor (the inverse-compositional Gauss-Newton reuses them at every iteration).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Template {
+    half: usize,
+    values: Vec<f32>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    mean: f32,
+    /// Inverse of the structure tensor: `(i00, i01, i11)`.
+    inv: (f32, f32, f32),
+}
+
+/// The result of [`Template::track_affine`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AffineResult {
+    /// Position of the template's centre in the target image, pixels.
+    pub x: f32,
+    /// See `x`.
+    pub y: f32,
+    /// The linear part of the warp, template offsets to target offsets.
+    pub a: Matrix2<f64>,
+    /// Final mean absolute residual, gray levels (patch means removed).
+    pub residual: f32,
+}
+
+/// Why [`Template::align`] gave up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum AlignFailure {
+    /// The window left the image.
+    Outside,
+    /// The iteration diverged (non-finite).
+    Diverged,
+}
+
+impl Template {
+    /// The `(2 half + 1)^2` patch of `image` centred at `(x, y)` (pixel coordinates of that
+    /// image); `None` near the border or when the smaller eigenvalue of the structure tensor
+    /// (per pixel) is below `min_eigenvalue`.
+    #[must_use]
+    pub fn new(
+        image: &FloatImage,
+        x: f32,
+        y: f32,
+        half: usize,
+        min_eigenvalue: f32,
+    ) -> Option<Self> {
+        let half = half.clamp(1, MAX_HALF);
+        if !(x.is_finite() && y.is_finite() && image.window_inside(x, y, half as f32 + 1.0)) {
+            return None;
+        }
+        let side = 2 * half + 1;
+        let n = side * side;
+        // Gradients by central differences on a patch one pixel larger.
+        let big = half + 1;
+        let bside = 2 * big + 1;
+        let mut ext = [0.0f32; (2 * MAX_HALF + 3) * (2 * MAX_HALF + 3)];
+        if !image.patch(x, y, big, &mut ext[..bside * bside]) {
+            return None;
+        }
+        let (mut values, mut gx, mut gy) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        let (mut sxx, mut sxy, mut syy, mut mean) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+        for v in 1..=side {
+            for u in 1..=side {
+                let c = ext[v * bside + u];
+                let gxv = 0.5 * (ext[v * bside + u + 1] - ext[v * bside + u - 1]);
+                let gyv = 0.5 * (ext[(v + 1) * bside + u] - ext[(v - 1) * bside + u]);
+                values.push(c);
+                gx.push(gxv);
+                gy.push(gyv);
+                mean += c;
+                sxx += gxv * gxv;
+                sxy += gxv * gyv;
+                syy += gyv * gyv;
+            }
+        }
+        mean /= n as f32;
+        let det = sxx * syy - sxy * sxy;
+        let min_eig = 0.5 * (sxx + syy - ((sxx - syy).powi(2) + 4.0 * sxy * sxy).sqrt());
+        if min_eig / (n as f32) < min_eigenvalue || det <= 0.0 {
+            return None;
+        }
+        Some(Self {
+            half,
+            values,
+            gx,
+            gy,
+            mean,
+            inv: (syy / det, -sxy / det, sxx / det),
+        })
+    }
+
+    /// Aligns the template with `target` starting at `(cx, cy)` (that image's pixels);
+    /// returns the position and the final mean absolute residual (gray levels, patch means
+    /// removed).
+    fn align(
+        &self,
+        target: &FloatImage,
+        mut cx: f32,
+        mut cy: f32,
+        s: &KltSettings,
+    ) -> Result<(f32, f32, f32), AlignFailure> {
+        let n = self.values.len();
+        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
+        let (i00, i01, i11) = self.inv;
+        let mut residual = f32::INFINITY;
+        for _ in 0..s.max_iterations {
+            if !target.window_inside(cx, cy, self.half as f32)
+                || !target.patch(cx, cy, self.half, &mut patch[..n])
+            {
+                return Err(AlignFailure::Outside);
+            }
+            let mean_i = patch[..n].iter().sum::<f32>() / n as f32;
+            let (mut bx, mut by, mut abs_sum) = (0.0f32, 0.0f32, 0.0f32);
+            for (((&p, &v), &gx), &gy) in patch[..n]
+                .iter()
+                .zip(&self.values)
+                .zip(&self.gx)
+                .zip(&self.gy)
+            {
+                let e = (p - mean_i) - (v - self.mean);
+                bx += gx * e;
+                by += gy * e;
+                abs_sum += e.abs();
+            }
+            residual = abs_sum / n as f32;
+            let (sx, sy) = (i00 * bx + i01 * by, i01 * bx + i11 * by);
+            cx -= sx;
+            cy -= sy;
+            if !(cx.is_finite() && cy.is_finite()) {
+                return Err(AlignFailure::Diverged);
+            }
+            if sx * sx + sy * sy < s.min_step_px * s.min_step_px {
+                break;
+            }
+        }
+        Ok((cx, cy, residual))
+    }
+
+    /// Aligns the template with `target` under an affine warp (the template's offset `u`
+    /// lands at `(x, y) + a u`), from the guess `(gx, gy)` and `a`: inverse compositional
+    /// Gauss-Newton on the six parameters, patch means removed. An affine warp models how a
+    /// patch of a slanted surface shears and scales as the camera moves, which a shift alone
+    /// cannot follow without a bias. `None` when the window leaves the image, the template's
+    /// affine system is singular, or the iteration diverges.
+    #[must_use]
+    pub fn track_affine(
+        &self,
+        target: &FloatImage,
+        gx: f32,
+        gy: f32,
+        a: &Matrix2<f64>,
+        s: &KltSettings,
+    ) -> Option<AffineResult> {
+        let half = self.half as i32;
+        let side = 2 * self.half + 1;
+        let n = side * side;
+        // Offsets scaled to [-1, 1] for conditioning.
+        let scale = 1.0 / f64::from(half.max(1));
+        let mut h = Matrix6::<f64>::zeros();
+        let mut sd = Vec::with_capacity(n);
+        for k in 0..n {
+            let u = f64::from((k % side) as i32 - half) * scale;
+            let v = f64::from((k / side) as i32 - half) * scale;
+            let (gx, gy) = (f64::from(self.gx[k]), f64::from(self.gy[k]));
+            let j = Vector6::new(gx * u, gx * v, gy * u, gy * v, gx, gy);
+            h += j * j.transpose();
+            sd.push(j);
+        }
+        let h_inv = h.try_inverse()?;
+        let (mut cx, mut cy) = (f64::from(gx), f64::from(gy));
+        let mut a = *a;
+        let mut residual = f32::INFINITY;
+        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
+        for _ in 0..s.max_iterations {
+            if !(cx.is_finite() && cy.is_finite() && a.iter().all(|v| v.is_finite())) {
+                return None;
+            }
+            // The warped window must stay inside the image.
+            let reach = f64::from(half) * (a.row(0).abs().sum().max(a.row(1).abs().sum()));
+            if !target.window_inside(cx as f32, cy as f32, reach as f32 + 1.0) {
+                return None;
+            }
+            let mut sum = 0.0f32;
+            for (k, p) in patch[..n].iter_mut().enumerate() {
+                let u = f64::from((k % side) as i32 - half);
+                let v = f64::from((k / side) as i32 - half);
+                let x = cx + a[(0, 0)] * u + a[(0, 1)] * v;
+                let y = cy + a[(1, 0)] * u + a[(1, 1)] * v;
+                *p = target.bilinear(x as f32, y as f32);
+                sum += *p;
+            }
+            let mean_i = sum / n as f32;
+            let mut b = Vector6::<f64>::zeros();
+            let mut abs_sum = 0.0f32;
+            for ((&p, &v), j) in patch[..n].iter().zip(&self.values).zip(&sd) {
+                let e = (p - mean_i) - (v - self.mean);
+                b += j * f64::from(e);
+                abs_sum += e.abs();
+            }
+            residual = abs_sum / n as f32;
+            let d = h_inv * b;
+            // Compose with the inverse of the increment (offsets were scaled by `scale`).
+            let dm = Matrix2::new(d[0], d[1], d[2], d[3]) * scale;
+            let inv = (Matrix2::identity() + dm).try_inverse()?;
+            a *= inv;
+            let dt = a * nalgebra::Vector2::new(d[4], d[5]);
+            cx -= dt.x;
+            cy -= dt.y;
+            if dt.norm_squared() < f64::from(s.min_step_px * s.min_step_px) && dm.norm() < 1e-3 {
+                break;
+            }
+        }
+        (cx.is_finite() && cy.is_finite()).then_some(AffineResult {
+            x: cx as f32,
+            y: cy as f32,
+            a,
+            residual,
+        })
+    }
+
+    /// Tracks this (level-0) template into the level-0 image `target` from the guess
+    /// `(gx, gy)`, without a pyramid (the guess must be within about a pixel). Returns the
+    /// result whatever its residual (the caller decides); `None` when the window leaves the
+    /// image or the iteration diverges.
+    #[must_use]
+    pub fn track(
+        &self,
+        target: &FloatImage,
+        gx: f32,
+        gy: f32,
+        s: &KltSettings,
+    ) -> Option<KltResult> {
+        if !(gx.is_finite() && gy.is_finite()) {
+            return None;
+        }
+        self.align(target, gx, gy, s)
+            .ok()
+            .map(|(x, y, residual)| KltResult { x, y, residual })
+    }
+}
+
 /// Tracks the point `(x, y)` of `reference` into `target`, starting from the guess
 /// `(gx, gy)`, over the pyramid levels `0..levels` (coarsest first). `None` when the point
 /// leaves the image, the patch has no texture, or the residual stays too large.
@@ -67,14 +316,6 @@ pub fn track(
         .min(reference.levels().len())
         .min(target.levels().len())
         .max(1);
-    let half = s.half_window.clamp(1, MAX_HALF) as i32;
-    let side = (2 * half + 1) as usize;
-    let n = side * side;
-    let mut tmpl = vec![0.0f32; n];
-    let mut tgx = vec![0.0f32; n];
-    let mut tgy = vec![0.0f32; n];
-    let mut ext = [0.0f32; (2 * MAX_HALF + 3) * (2 * MAX_HALF + 3)];
-    let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
     // The current estimate as an offset from the reference point, in level-0 pixels.
     let (mut dx, mut dy) = (gx - x, gy - y);
     let mut residual = f32::INFINITY;
@@ -83,83 +324,22 @@ pub fn track(
         let t_img = &target.levels()[level];
         let scale = (1u32 << level) as f32;
         let (rx, ry) = (to_level(x, level), to_level(y, level));
-        if !r_img.window_inside(rx, ry, half as f32 + 1.0) {
+        let Some(template) = Template::new(r_img, rx, ry, s.half_window, s.min_eigenvalue) else {
             if level == 0 {
                 return None;
             }
             continue;
+        };
+        match template.align(t_img, rx + dx / scale, ry + dy / scale, s) {
+            Ok((cx, cy, r)) => {
+                dx = (cx - rx) * scale;
+                dy = (cy - ry) * scale;
+                residual = r;
+            }
+            // Too close to the border at this coarse level: go on at the finer ones.
+            Err(AlignFailure::Outside) if level > 0 => {}
+            Err(_) => return None,
         }
-        // Template and its gradients (central differences on a patch one pixel larger).
-        let big = half as usize + 1;
-        let bside = 2 * big + 1;
-        if !r_img.patch(rx, ry, big, &mut ext[..bside * bside]) {
-            if level == 0 {
-                return None;
-            }
-            continue;
-        }
-        let (mut sxx, mut sxy, mut syy) = (0.0f32, 0.0f32, 0.0f32);
-        let mut mean_t = 0.0f32;
-        let mut k = 0;
-        for v in 1..=side {
-            for u in 1..=side {
-                let c = ext[v * bside + u];
-                let gxv = 0.5 * (ext[v * bside + u + 1] - ext[v * bside + u - 1]);
-                let gyv = 0.5 * (ext[(v + 1) * bside + u] - ext[(v - 1) * bside + u]);
-                tmpl[k] = c;
-                tgx[k] = gxv;
-                tgy[k] = gyv;
-                mean_t += c;
-                sxx += gxv * gxv;
-                sxy += gxv * gyv;
-                syy += gyv * gyv;
-                k += 1;
-            }
-        }
-        mean_t /= n as f32;
-        let det = sxx * syy - sxy * sxy;
-        let min_eig = 0.5 * (sxx + syy - ((sxx - syy).powi(2) + 4.0 * sxy * sxy).sqrt());
-        if min_eig / (n as f32) < s.min_eigenvalue || det <= 0.0 {
-            if level == 0 {
-                return None;
-            }
-            continue;
-        }
-        let (i00, i01, i11) = (syy / det, -sxy / det, sxx / det);
-        let (mut ox, mut oy) = (dx / scale, dy / scale);
-        for _ in 0..s.max_iterations {
-            let (cx, cy) = (rx + ox, ry + oy);
-            if !t_img.window_inside(cx, cy, half as f32) {
-                if level == 0 {
-                    return None;
-                }
-                // Too close to the border at this coarse level: go on at the finer ones.
-                break;
-            }
-            if !t_img.patch(cx, cy, half as usize, &mut patch[..n]) {
-                return None;
-            }
-            let mean_i = patch[..n].iter().sum::<f32>() / n as f32;
-            let (mut bx, mut by, mut abs_sum) = (0.0f32, 0.0f32, 0.0f32);
-            for k in 0..n {
-                let e = (patch[k] - mean_i) - (tmpl[k] - mean_t);
-                bx += tgx[k] * e;
-                by += tgy[k] * e;
-                abs_sum += e.abs();
-            }
-            residual = abs_sum / n as f32;
-            let (sx, sy) = (i00 * bx + i01 * by, i01 * bx + i11 * by);
-            ox -= sx;
-            oy -= sy;
-            if !(ox.is_finite() && oy.is_finite()) {
-                return None;
-            }
-            if sx * sx + sy * sy < s.min_step_px * s.min_step_px {
-                break;
-            }
-        }
-        dx = ox * scale;
-        dy = oy * scale;
     }
     (residual <= s.max_residual).then_some(KltResult {
         x: x + dx,
@@ -171,11 +351,15 @@ pub fn track(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frontend::pyramid::FloatImage;
 
     /// A smooth, non-periodic, multi-scale texture of Gaussian blobs (2 - 20 px) sampled at `(x - sx, y - sy)`: the
     /// same scene shifted by `(sx, sy)` pixels.
     fn texture(w: usize, h: usize, sx: f32, sy: f32) -> FloatImage {
+        texture_mapped(w, h, |x, y| (x - sx, y - sy))
+    }
+
+    /// The texture of [`texture`] sampled at `map(x, y)` for pixel `(x, y)`.
+    fn texture_mapped(w: usize, h: usize, map: impl Fn(f32, f32) -> (f32, f32)) -> FloatImage {
         let mut rng = crate::frontend::geometry::SplitMix64::new(3);
         let mut u = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         let blobs: Vec<(f32, f32, f32, f32)> = (0..(w * h / 60))
@@ -199,7 +383,10 @@ mod tests {
             v
         };
         let data = (0..w * h)
-            .map(|i| f((i % w) as f32 - sx, (i / w) as f32 - sy))
+            .map(|i| {
+                let (x, y) = map((i % w) as f32, (i / w) as f32);
+                f(x, y)
+            })
             .collect();
         FloatImage::from_vec(w, h, data).unwrap()
     }
@@ -239,6 +426,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn affine_alignment_recovers_a_known_warp() {
+        // Target pixel p shows the reference at c0 + a^-1 (p - c1).
+        let a = Matrix2::new(1.08, 0.12, -0.05, 0.93);
+        let a_inv = a.try_inverse().unwrap();
+        let (c0, c1) = ((100.0f64, 80.0f64), (101.3f64, 79.4f64));
+        let reference = texture(200, 160, 0.0, 0.0);
+        let target = texture_mapped(200, 160, |x, y| {
+            let q = a_inv * nalgebra::Vector2::new(f64::from(x) - c1.0, f64::from(y) - c1.1);
+            ((c0.0 + q.x) as f32, (c0.1 + q.y) as f32)
+        });
+        let s = KltSettings::default();
+        let t = Template::new(&reference, c0.0 as f32, c0.1 as f32, 7, s.min_eigenvalue).unwrap();
+        let r = t
+            .track_affine(&target, 101.7, 79.0, &Matrix2::identity(), &s)
+            .unwrap();
+        assert!(
+            (f64::from(r.x) - c1.0).abs() < 0.03 && (f64::from(r.y) - c1.1).abs() < 0.03,
+            "{r:?}"
+        );
+        assert!((r.a - a).abs().max() < 0.01, "{:?} vs {a:?}", r.a);
+        // A shift alone is biased by the same warp, or fails.
+        let shift = t.track(&target, 101.7, 79.0, &s);
+        assert!(shift.is_none_or(|r| {
+            r.residual
+                > 2.0
+                    * t.track_affine(&target, 101.7, 79.0, &Matrix2::identity(), &s)
+                        .unwrap()
+                        .residual
+        }));
     }
 
     #[test]

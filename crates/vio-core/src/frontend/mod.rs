@@ -14,14 +14,15 @@ pub mod pyramid;
 
 pub use odometry::{FrameOutcome, FrameWarning, VioSettings, VisualInertialOdometry};
 
-use nalgebra::{Isometry3, Point2, Point3};
+use nalgebra::{Isometry3, Matrix2, Point2, Point3};
 use sensor_types::{GrayImage, StereoRig};
 
 use crate::estimator::StereoObservation;
 use detect::{DetectorSettings, Grid};
 use geometry::{Correspondence, ransac_rigid, triangulate};
-use klt::KltSettings;
+use klt::{KltSettings, Template};
 use pyramid::Pyramid;
+use std::sync::Arc;
 
 /// Settings of the [`Frontend`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -46,6 +47,15 @@ pub struct FrontendSettings {
     pub min_stereo_zncc: f32,
     /// A temporal track must come back within this when tracked backwards, px.
     pub max_forward_backward_px: f64,
+    /// Anchored tracks: each track keeps the patch of the frame where it was detected (its
+    /// anchor) and, after the frame-to-frame step, is aligned with it, so that the
+    /// frame-to-frame errors do not add up (a random walk of a few pixels over a hundred
+    /// frames otherwise). A track whose aligned position differs from the frame-to-frame one
+    /// by more than this has slid (an edge, an occlusion) and is dropped, px.
+    pub max_anchor_correction_px: f64,
+    /// When the mean absolute residual against the anchor exceeds this (the view changed),
+    /// the current patch becomes the anchor, gray levels.
+    pub reanchor_residual: f32,
     /// RANSAC inlier threshold on the reprojection error, px.
     pub ransac_threshold_px: f64,
     /// RANSAC hypotheses per frame.
@@ -69,6 +79,8 @@ impl Default for FrontendSettings {
             max_stereo_reprojection_px: 1.0,
             min_stereo_zncc: 0.8,
             max_forward_backward_px: 1.5,
+            max_anchor_correction_px: 1.0,
+            reanchor_residual: 30.0,
             ransac_threshold_px: 2.0,
             ransac_iterations: 80,
             ransac_min_correspondences: 8,
@@ -139,8 +151,10 @@ pub struct Feature {
 pub struct FrontendStats {
     /// Tracks carried over from the previous frame by KLT.
     pub tracked: usize,
-    /// Tracks lost by KLT (out of view, residual, forward-backward check).
+    /// Tracks lost by KLT (out of view, residual, forward-backward check, anchor check).
     pub lost: usize,
+    /// Tracks whose anchor patch was replaced by the current one.
+    pub reanchored: usize,
     /// Tracks removed by RANSAC.
     pub rejected: usize,
     /// RANSAC inliers (`None` when RANSAC did not run).
@@ -179,13 +193,17 @@ impl FrontendFrame {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 struct Track {
     id: u64,
     left: Point2<f64>,
     right: Option<Point2<f64>>,
     point_c: Option<Point3<f64>>,
     age: usize,
+    /// The level-0 patch the track is aligned with (`None` when none could be taken).
+    anchor: Option<Arc<Template>>,
+    /// The linear part of the affine warp from the anchor patch to the current image.
+    warp: Matrix2<f64>,
 }
 
 /// The stereo frontend (see the module docs).
@@ -292,28 +310,65 @@ impl Frontend {
         let mut tracks = Vec::with_capacity(self.tracks.len());
         let mut previous_tracks = Vec::with_capacity(self.tracks.len());
         if let Some(prev) = &self.previous {
+            let base = left_pyr.base();
             for t in &self.tracks {
                 let guess = self.predict(t, prior);
                 let (x0, y0) = f32p(&t.left);
                 let fwd = klt::track(prev, &left_pyr, x0, y0, guess.0, guess.1, levels, &s.klt);
                 let back =
                     fwd.and_then(|f| klt::track(&left_pyr, prev, f.x, f.y, x0, y0, levels, &s.klt));
-                match (fwd, back) {
+                let f = match (fwd, back) {
                     (Some(f), Some(b))
                         if (f64::from(b.x - x0).powi(2) + f64::from(b.y - y0).powi(2)).sqrt()
                             <= s.max_forward_backward_px =>
                     {
-                        previous_tracks.push(*t);
-                        tracks.push(Track {
-                            id: t.id,
-                            left: Point2::new(f64::from(f.x), f64::from(f.y)),
-                            right: None,
-                            point_c: None,
-                            age: t.age + 1,
-                        });
+                        f
                     }
-                    _ => stats.lost += 1,
+                    _ => {
+                        stats.lost += 1;
+                        continue;
+                    }
+                };
+                // Align with the anchor patch (affine); re-anchor when the view has changed.
+                let (mut x, mut y) = (f.x, f.y);
+                let mut anchor = t.anchor.clone();
+                let mut warp = t.warp;
+                let mut reanchor = anchor.is_none();
+                if let Some(a) = &t.anchor {
+                    match a.track_affine(base, f.x, f.y, &t.warp, &s.klt) {
+                        Some(r)
+                            if f64::from(r.x - f.x).hypot(f64::from(r.y - f.y))
+                                > s.max_anchor_correction_px =>
+                        {
+                            stats.lost += 1;
+                            continue;
+                        }
+                        Some(r) => {
+                            (x, y, warp) = (r.x, r.y, r.a);
+                            let det = warp.determinant();
+                            reanchor = r.residual > s.reanchor_residual
+                                || !(0.4..=2.5).contains(&det)
+                                || warp.iter().any(|v| v.abs() > 2.0);
+                        }
+                        None => reanchor = true,
+                    }
                 }
+                if reanchor {
+                    anchor = Template::new(base, x, y, s.klt.half_window, s.klt.min_eigenvalue)
+                        .map(Arc::new);
+                    warp = Matrix2::identity();
+                    stats.reanchored += 1;
+                }
+                previous_tracks.push(t.clone());
+                tracks.push(Track {
+                    id: t.id,
+                    left: Point2::new(f64::from(x), f64::from(y)),
+                    right: None,
+                    point_c: None,
+                    age: t.age + 1,
+                    anchor,
+                    warp,
+                });
             }
         }
         stats.tracked = tracks.len();
@@ -410,12 +465,22 @@ impl Frontend {
                     Some((r, p)) => (Some(r), Some(p)),
                     None => (None, None),
                 };
+                let anchor = Template::new(
+                    left_pyr.base(),
+                    px.x as f32,
+                    px.y as f32,
+                    s.klt.half_window,
+                    s.klt.min_eigenvalue,
+                )
+                .map(Arc::new);
                 tracks.push(Track {
                     id: self.next_id,
                     left: px,
                     right: right_px,
                     point_c,
                     age: 1,
+                    anchor,
+                    warp: Matrix2::identity(),
                 });
                 self.next_id += 1;
                 stats.detected += 1;
