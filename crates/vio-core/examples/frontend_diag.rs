@@ -112,6 +112,9 @@ fn main() {
     if let Some(v) = env("CORR") {
         settings.frontend.max_anchor_correction_px = v;
     }
+    if let Some(v) = env("HINTCHK") {
+        settings.frontend.check_hinted_stereo = v > 0.0;
+    }
     if let Some(v) = env("SIGMA") {
         settings.estimator.pixel_sigma_px = v;
     }

@@ -238,7 +238,7 @@ fn short_flight_in_the_depot() {
     assert_eq!(r.untrusted_after_init, 0);
     assert!(r.distance_m > 1.5, "distance {}", r.distance_m);
     assert!(
-        r.ate_rmse_m < 0.01 * r.distance_m,
+        r.ate_rmse_m < 0.005 * r.distance_m,
         "ATE {} m over {} m",
         r.ate_rmse_m,
         r.distance_m

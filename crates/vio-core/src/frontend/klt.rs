@@ -59,6 +59,16 @@ pub struct Template {
     mean: f32,
     /// Inverse of the structure tensor: `(i00, i01, i11)`.
     inv: (f32, f32, f32),
+    /// The affine system of [`Self::track_affine`], when made by [`Self::anchor`].
+    affine: Option<Box<AffineSystem>>,
+}
+
+/// The steepest-descent images (offsets scaled to [-1, 1]) and the inverse Hessian of the
+/// six-parameter affine alignment of one template.
+#[derive(Clone, Debug, PartialEq)]
+struct AffineSystem {
+    sd: Vec<[f32; 6]>,
+    h_inv: Matrix6<f64>,
 }
 
 /// The result of [`Template::track_affine`].
@@ -141,6 +151,43 @@ impl Template {
             gy,
             mean,
             inv: (syy / det, -sxy / det, sxx / det),
+            affine: None,
+        })
+    }
+
+    /// As [`Self::new`], with the affine system of [`Self::track_affine`] computed once (a
+    /// track's anchor is aligned with every later frame).
+    #[must_use]
+    pub fn anchor(
+        image: &FloatImage,
+        x: f32,
+        y: f32,
+        half: usize,
+        min_eigenvalue: f32,
+    ) -> Option<Self> {
+        let mut t = Self::new(image, x, y, half, min_eigenvalue)?;
+        t.affine = Some(Box::new(t.affine_system()?));
+        Some(t)
+    }
+
+    fn affine_system(&self) -> Option<AffineSystem> {
+        let half = self.half as i32;
+        let side = 2 * self.half + 1;
+        let scale = 1.0 / half.max(1) as f32;
+        let mut h = Matrix6::<f64>::zeros();
+        let mut sd = Vec::with_capacity(self.values.len());
+        for k in 0..self.values.len() {
+            let u = ((k % side) as i32 - half) as f32 * scale;
+            let v = ((k / side) as i32 - half) as f32 * scale;
+            let (gx, gy) = (self.gx[k], self.gy[k]);
+            let j = [gx * u, gx * v, gy * u, gy * v, gx, gy];
+            let jd = Vector6::from_fn(|i, _| f64::from(j[i]));
+            h += jd * jd.transpose();
+            sd.push(j);
+        }
+        Some(AffineSystem {
+            sd,
+            h_inv: h.try_inverse()?,
         })
     }
 
@@ -206,26 +253,21 @@ impl Template {
         a: &Matrix2<f64>,
         s: &KltSettings,
     ) -> Option<AffineResult> {
+        let computed;
+        let sys = match &self.affine {
+            Some(sys) => sys.as_ref(),
+            None => {
+                computed = self.affine_system()?;
+                &computed
+            }
+        };
         let half = self.half as i32;
         let side = 2 * self.half + 1;
         let n = side * side;
-        // Offsets scaled to [-1, 1] for conditioning.
         let scale = 1.0 / f64::from(half.max(1));
-        let mut h = Matrix6::<f64>::zeros();
-        let mut sd = Vec::with_capacity(n);
-        for k in 0..n {
-            let u = f64::from((k % side) as i32 - half) * scale;
-            let v = f64::from((k / side) as i32 - half) * scale;
-            let (gx, gy) = (f64::from(self.gx[k]), f64::from(self.gy[k]));
-            let j = Vector6::new(gx * u, gx * v, gy * u, gy * v, gx, gy);
-            h += j * j.transpose();
-            sd.push(j);
-        }
-        let h_inv = h.try_inverse()?;
         let (mut cx, mut cy) = (f64::from(gx), f64::from(gy));
         let mut a = *a;
         let mut residual = f32::INFINITY;
-        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
         for _ in 0..s.max_iterations {
             if !(cx.is_finite() && cy.is_finite() && a.iter().all(|v| v.is_finite())) {
                 return None;
@@ -235,25 +277,33 @@ impl Template {
             if !target.window_inside(cx as f32, cy as f32, reach as f32 + 1.0) {
                 return None;
             }
+            let (fx, fy) = (cx as f32, cy as f32);
+            let (a00, a01, a10, a11) = (
+                a[(0, 0)] as f32,
+                a[(0, 1)] as f32,
+                a[(1, 0)] as f32,
+                a[(1, 1)] as f32,
+            );
+            let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
             let mut sum = 0.0f32;
             for (k, p) in patch[..n].iter_mut().enumerate() {
-                let u = f64::from((k % side) as i32 - half);
-                let v = f64::from((k / side) as i32 - half);
-                let x = cx + a[(0, 0)] * u + a[(0, 1)] * v;
-                let y = cy + a[(1, 0)] * u + a[(1, 1)] * v;
-                *p = target.bilinear(x as f32, y as f32);
+                let u = ((k % side) as i32 - half) as f32;
+                let v = ((k / side) as i32 - half) as f32;
+                *p = target.bilinear(fx + a00 * u + a01 * v, fy + a10 * u + a11 * v);
                 sum += *p;
             }
             let mean_i = sum / n as f32;
-            let mut b = Vector6::<f64>::zeros();
+            let mut b = [0.0f32; 6];
             let mut abs_sum = 0.0f32;
-            for ((&p, &v), j) in patch[..n].iter().zip(&self.values).zip(&sd) {
+            for ((&p, &v), j) in patch[..n].iter().zip(&self.values).zip(&sys.sd) {
                 let e = (p - mean_i) - (v - self.mean);
-                b += j * f64::from(e);
+                for (bi, ji) in b.iter_mut().zip(j) {
+                    *bi += ji * e;
+                }
                 abs_sum += e.abs();
             }
             residual = abs_sum / n as f32;
-            let d = h_inv * b;
+            let d = sys.h_inv * Vector6::from_fn(|i, _| f64::from(b[i]));
             // Compose with the inverse of the increment (offsets were scaled by `scale`).
             let dm = Matrix2::new(d[0], d[1], d[2], d[3]) * scale;
             let inv = (Matrix2::identity() + dm).try_inverse()?;

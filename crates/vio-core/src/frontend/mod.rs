@@ -56,6 +56,9 @@ pub struct FrontendSettings {
     /// When the mean absolute residual against the anchor exceeds this (the view changed),
     /// the current patch becomes the anchor, gray levels.
     pub reanchor_residual: f32,
+    /// Check stereo matches found from a depth hint (tracked features) by tracking the right
+    /// patch back to the left image too, as the epipolar search's matches are.
+    pub check_hinted_stereo: bool,
     /// RANSAC inlier threshold on the reprojection error, px.
     pub ransac_threshold_px: f64,
     /// RANSAC hypotheses per frame.
@@ -81,6 +84,7 @@ impl Default for FrontendSettings {
             max_forward_backward_px: 1.5,
             max_anchor_correction_px: 1.0,
             reanchor_residual: 30.0,
+            check_hinted_stereo: true,
             ransac_threshold_px: 2.0,
             ransac_iterations: 80,
             ransac_min_correspondences: 8,
@@ -354,7 +358,7 @@ impl Frontend {
                     }
                 }
                 if reanchor {
-                    anchor = Template::new(base, x, y, s.klt.half_window, s.klt.min_eigenvalue)
+                    anchor = Template::anchor(base, x, y, s.klt.half_window, s.klt.min_eigenvalue)
                         .map(Arc::new);
                     warp = Matrix2::identity();
                     stats.reanchored += 1;
@@ -465,7 +469,7 @@ impl Frontend {
                     Some((r, p)) => (Some(r), Some(p)),
                     None => (None, None),
                 };
-                let anchor = Template::new(
+                let anchor = Template::anchor(
                     left_pyr.base(),
                     px.x as f32,
                     px.y as f32,
@@ -555,9 +559,21 @@ impl Frontend {
             )?;
             Some((rp, p))
         };
+        // Left-right consistency: the right patch tracked back lands on the left pixel.
+        let consistent = |(rp, p): (Point2<f64>, Point3<f64>)| {
+            let back = klt::track(right, left, rp.x as f32, rp.y as f32, lx, ly, 1, &s.klt)?;
+            let d = (f64::from(back.x) - px.x).hypot(f64::from(back.y) - px.y);
+            (d <= s.max_forward_backward_px).then_some((rp, p))
+        };
         if let Some(z) = depth_hint.filter(|z| z.is_finite() && *z > 0.0)
             && let Some(g) = project_at(z.clamp(s.min_depth_m, s.max_depth_m))
-            && let Some(m) = refine(g, 2)
+            && let Some(m) = refine(g, 2).and_then(|m| {
+                if s.check_hinted_stereo {
+                    consistent(m)
+                } else {
+                    Some(m)
+                }
+            })
         {
             return Some(m);
         }
@@ -598,10 +614,6 @@ impl Frontend {
         if score < s.min_stereo_zncc {
             return None;
         }
-        let (rp, p) = refine(g, 2)?;
-        // Left-right consistency: the right patch tracked back lands on the left pixel.
-        let back = klt::track(right, left, rp.x as f32, rp.y as f32, lx, ly, 1, &s.klt)?;
-        let d = (f64::from(back.x) - px.x).hypot(f64::from(back.y) - px.y);
-        (d <= s.max_forward_backward_px).then_some((rp, p))
+        refine(g, 2).and_then(consistent)
     }
 }
