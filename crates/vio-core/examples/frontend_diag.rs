@@ -52,6 +52,12 @@ fn true_depth(depth: &DepthImage, p: &Point2<f64>) -> Option<f64> {
     Some(1.0 / (top * (1.0 - ay) + bottom * ay))
 }
 
+/// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`).
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
 fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -115,6 +121,12 @@ fn main() {
     if let Some(v) = env("HINTCHK") {
         settings.frontend.check_hinted_stereo = v > 0.0;
     }
+    if let Some(v) = env("AFFIT") {
+        settings.frontend.anchor_max_iterations = v as usize;
+    }
+    if let Some(v) = env("FB") {
+        settings.frontend.max_forward_backward_px = v;
+    }
     if let Some(v) = env("SIGMA") {
         settings.estimator.pixel_sigma_px = v;
     }
@@ -137,6 +149,7 @@ fn main() {
     let mut previous_t_w_c: Option<Isometry3<f64>> = None;
     let (mut estimate, mut truth) = (Vec::new(), Vec::new());
     let mut worst = (0.0f64, 0.0f64);
+    let mut fe_times: Vec<f64> = Vec::new();
     println!(
         "   t     err_m  feat stereo trk lost rej det ranc used | drift px p50 p90 max  >1px >2px edge | disp err p50 p90 max >0.5 >1 | new-lm depth err p90 max"
     );
@@ -186,7 +199,12 @@ fn main() {
             }
             out.frontend.unwrap()
         } else {
-            frontend.process(&frame.left, &frame.right, &prior).unwrap()
+            let c0 = thread_cpu_ns();
+            let ff = frontend.process(&frame.left, &frame.right, &prior).unwrap();
+            if let (Some(a), Some(b)) = (c0, thread_cpu_ns()) {
+                fe_times.push(b.saturating_sub(a) as f64 * 1e-6);
+            }
+            ff
         };
         let t_c_w = t_w_c.inverse();
         let (mut drift, mut disp, mut depth_err_new) = (Vec::new(), Vec::new(), Vec::new());
@@ -325,11 +343,12 @@ fn main() {
         .sum();
     if let Ok(a) = ate(&estimate, &truth, Alignment::PositionYaw, 1_000_000) {
         println!(
-            "{name} {duration_s} s seed {seed} mode {mode}: distance {distance:.2} m, ATE {:.4} m = {:.3} %, worst error {:.3} m at {:.2} s",
+            "{name} {duration_s} s seed {seed} mode {mode}: distance {distance:.2} m, ATE {:.4} m = {:.3} %, worst error {:.3} m at {:.2} s, frontend median {:.1} ms on-CPU",
             a.rmse_m,
             100.0 * a.rmse_m / distance,
             worst.0,
-            worst.1
+            worst.1,
+            percentile(&mut fe_times, 0.5)
         );
     }
 }

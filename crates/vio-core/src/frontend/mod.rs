@@ -53,6 +53,9 @@ pub struct FrontendSettings {
     /// frames otherwise). A track whose aligned position differs from the frame-to-frame one
     /// by more than this has slid (an edge, an occlusion) and is dropped, px.
     pub max_anchor_correction_px: f64,
+    /// Most Gauss-Newton iterations of the affine alignment with the anchor (it starts
+    /// within a fraction of a pixel).
+    pub anchor_max_iterations: usize,
     /// When the mean absolute residual against the anchor exceeds this (the view changed),
     /// the current patch becomes the anchor, gray levels.
     pub reanchor_residual: f32,
@@ -83,6 +86,7 @@ impl Default for FrontendSettings {
             min_stereo_zncc: 0.8,
             max_forward_backward_px: 1.5,
             max_anchor_correction_px: 1.0,
+            anchor_max_iterations: 30,
             reanchor_residual: 30.0,
             check_hinted_stereo: true,
             ransac_threshold_px: 2.0,
@@ -319,19 +323,14 @@ impl Frontend {
                 let guess = self.predict(t, prior);
                 let (x0, y0) = f32p(&t.left);
                 let fwd = klt::track(prev, &left_pyr, x0, y0, guess.0, guess.1, levels, &s.klt);
-                let back =
-                    fwd.and_then(|f| klt::track(&left_pyr, prev, f.x, f.y, x0, y0, levels, &s.klt));
-                let f = match (fwd, back) {
-                    (Some(f), Some(b))
-                        if (f64::from(b.x - x0).powi(2) + f64::from(b.y - y0).powi(2)).sqrt()
-                            <= s.max_forward_backward_px =>
-                    {
-                        f
-                    }
-                    _ => {
-                        stats.lost += 1;
-                        continue;
-                    }
+                let checked = fwd.filter(|f| {
+                    klt::track(&left_pyr, prev, f.x, f.y, x0, y0, levels, &s.klt).is_some_and(|b| {
+                        f64::from(b.x - x0).hypot(f64::from(b.y - y0)) <= s.max_forward_backward_px
+                    })
+                });
+                let Some(f) = checked else {
+                    stats.lost += 1;
+                    continue;
                 };
                 // Align with the anchor patch (affine); re-anchor when the view has changed.
                 let (mut x, mut y) = (f.x, f.y);
@@ -339,7 +338,11 @@ impl Frontend {
                 let mut warp = t.warp;
                 let mut reanchor = anchor.is_none();
                 if let Some(a) = &t.anchor {
-                    match a.track_affine(base, f.x, f.y, &t.warp, &s.klt) {
+                    let affine_klt = KltSettings {
+                        max_iterations: s.anchor_max_iterations.max(1),
+                        ..s.klt
+                    };
+                    match a.track_affine(base, f.x, f.y, &t.warp, &affine_klt) {
                         Some(r)
                             if f64::from(r.x - f.x).hypot(f64::from(r.y - f.y))
                                 > s.max_anchor_correction_px =>
