@@ -343,7 +343,7 @@ fn main() {
         .sum();
     if let Ok(a) = ate(&estimate, &truth, Alignment::PositionYaw, 1_000_000) {
         println!(
-            "{name} {duration_s} s seed {seed} mode {mode}: distance {distance:.2} m, ATE {:.4} m = {:.3} %, worst error {:.3} m at {:.2} s, frontend median {:.1} ms on-CPU",
+            "{name} {duration_s} s seed {seed} mode {mode}: distance {distance:.2} m, ATE {:.4} m = {:.3} %, worst error {:.3} m at {:.2} s, frontend median {:.1} ms on-CPU (raw and truth modes)",
             a.rmse_m,
             100.0 * a.rmse_m / distance,
             worst.0,

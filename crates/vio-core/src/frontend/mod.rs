@@ -1,7 +1,9 @@
 //! The stereo image frontend: FAST corners bucketed on a grid, pyramidal KLT tracking over
-//! time guided by the predicted motion, stereo matching along the epipolar curve of the
-//! calibrated (distorted, unrectified) rig, triangulation with depth and reprojection checks,
-//! and RANSAC of the frame-to-frame motion that removes tracks which jumped.
+//! time guided by the predicted motion and then aligned (affine) with each track's anchor
+//! patch so that frame-to-frame errors do not add up, stereo matching along the epipolar
+//! curve of the calibrated (distorted, unrectified) rig, triangulation with depth and
+//! reprojection checks, and RANSAC of the frame-to-frame motion that removes tracks which
+//! jumped.
 //!
 //! [`Frontend`] turns stereo images into [`StereoObservation`]s for the
 //! [`crate::Estimator`]; [`VisualInertialOdometry`] owns both and takes images and IMU.
