@@ -38,8 +38,10 @@ pub struct PipelineSettings {
     /// The certified reference must itself be a safe place to hold: `h − d ≥` this at every
     /// envelope point placed at the reference, m ([`cbf_filter::SettleConstraint`]). The CBF
     /// condition alone speaks of the next state only and certifies references beyond a wall;
-    /// a vehicle that holds one (its estimator lost track, the map went stale) flies into the
-    /// wall. `None` is the paper's filter.
+    /// a vehicle that holds one (its estimator lost track or went stale) flies into the wall.
+    /// The margin yields to the CBF condition where both cannot hold (a gap narrower than the
+    /// envelope plus twice the margin), down to 0: a certified reference is always in the
+    /// safe set. `None` is the paper's filter.
     pub settle_margin_m: Option<f64>,
 }
 
@@ -277,15 +279,20 @@ impl SafetyPipeline {
                 if self.certifier.envelope_h(&verdict.input, perception)
                     > self.certifier.envelope_h(&hold, perception)
                 {
+                    // The hold moves with it: a later hold holds the last reference flown,
+                    // not a point the vehicle has left.
+                    self.hold_w = Some(verdict.input);
                     (verdict.input, Some(FailSafe::Infeasible))
                 } else {
                     (hold, Some(FailSafe::Infeasible))
                 }
             }
             // An estimate that cannot be trusted cannot say where to hold: keep the last
-            // reference sent (certified with a trusted estimate, and itself a safe place to
-            // hold), as the position controller keeps flying on its own state.
+            // reference sent (certified with a trusted estimate, or the hold or recovery that
+            // followed it), as the position controller keeps flying on its own state. A later
+            // hold latches anew (the estimate may have jumped meanwhile).
             (true, Some(r @ (FailSafe::EstimatorUntrusted | FailSafe::StateStale))) => {
+                self.hold_w = None;
                 (self.last_applied.unwrap_or(estimate.position_w), Some(r))
             }
             // Map stale: hold.
@@ -456,6 +463,44 @@ mod tests {
             .certify(3.0, &target, Some(&at(p, 3.0)), &trusted, &ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p));
+    }
+
+    #[test]
+    fn an_untrusted_spell_ends_a_latched_hold() {
+        let mut ball = Ball {
+            r: 2.0,
+            fresh: false,
+        };
+        let mut pipeline = SafetyPipeline::new(PipelineSettings::default()).unwrap();
+        let trusted = EstimatorHealth::Trusted;
+        let lost = EstimatorHealth::Untrusted("lost".into());
+        let target = Vector3::new(0.1, 0.0, 0.0);
+        let p0 = Vector3::new(0.05, 0.0, 0.0);
+        let d = pipeline
+            .certify(1.0, &target, Some(&at(p0, 1.0)), &trusted, &ball)
+            .unwrap();
+        assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p0));
+        // Untrusted: the last reference is held...
+        let d = pipeline
+            .certify(1.2, &target, Some(&at(p0, 1.2)), &lost, &ball)
+            .unwrap();
+        assert_eq!(
+            (d.fail_safe, d.applied_w),
+            (Some(FailSafe::EstimatorUntrusted), p0)
+        );
+        // ...and the next map-stale hold latches where the (re-initialised) estimate is.
+        let p1 = Vector3::new(-0.2, 0.1, 0.0);
+        let d = pipeline
+            .certify(1.4, &target, Some(&at(p1, 1.4)), &trusted, &ball)
+            .unwrap();
+        assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p1));
+        ball.fresh = true;
+        assert!(
+            pipeline
+                .certify(1.6, &target, Some(&at(p1, 1.6)), &trusted, &ball)
+                .unwrap()
+                .certified
+        );
     }
 
     #[test]

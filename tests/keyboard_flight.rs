@@ -241,7 +241,7 @@ fn in_the_depot_the_mapped_filter_stops_a_person_at_the_wall_they_turned_to() {
     // The paper's pipeline (depth camera -> map -> TESDF) with the true state: the person
     // turns round (4 s of Q, 180°: the camera looks at the hall's end wall, 5 m behind the
     // start) and flies at it for 16 s (the vehicle makes about 0.3 m/s under the 0.2 m step
-    // bound at 6 Hz; the carrot waits on its leash). Ground truth judges.
+    // bound; the carrot waits on its leash). Ground truth judges.
     use sim_sensors::worlds;
     use teleop_safety::{MappedPerception, PerceptionSettings};
     let world = worlds::depot();

@@ -72,14 +72,19 @@ pub struct Filtered<const M: usize> {
     /// Refinement cuts added (see [`FilterSettings::max_refinements`]).
     pub refinements: usize,
     /// With refinement on: whether the *nonlinear* condition holds at every predicted envelope
-    /// point (`None` when refinement is off or the problem is infeasible).
+    /// point, and, with a [`SettleConstraint`] in force, at every settled one (`None` when
+    /// refinement is off or the problem is infeasible).
     pub nonlinear_satisfied: Option<bool>,
     /// See [`teleop_was_unsafe`](Self::teleop_was_unsafe).
     pub teleop_unsafe: bool,
     /// With a [`SettleConstraint`]: the smallest `h − d` over the envelope placed at the state
-    /// the certified input settles at (`≥` the constraint's margin when it holds); `None`
-    /// without one.
+    /// the certified input settles at (`≥` the constraint's margin when it holds, up to what
+    /// the refinements reach); `None` without one.
     pub settled_min_h: Option<f64>,
+    /// `true` when the [`SettleConstraint`]'s margin could not be met together with the CBF
+    /// condition and was lowered to 0 for this tick: the settled state need only stay in the
+    /// safe set (`settled_min_h` says how much margin it has).
+    pub settle_relaxed: bool,
 }
 
 impl<const M: usize> Default for Filtered<M> {
@@ -95,6 +100,7 @@ impl<const M: usize> Default for Filtered<M> {
             nonlinear_satisfied: None,
             teleop_unsafe: false,
             settled_min_h: None,
+            settle_relaxed: false,
         }
     }
 }
@@ -111,7 +117,7 @@ impl<const M: usize> Filtered<M> {
 
     /// `true` when the operator's input violated some envelope point's CBF condition: the
     /// linearised one, or, with refinement on, the true one at the predicted next state (as
-    /// opposed to being changed only by the input bounds).
+    /// opposed to being changed only by the input bounds or the [`SettleConstraint`]).
     pub fn teleop_was_unsafe(&self) -> bool {
         self.teleop_unsafe
     }
@@ -254,6 +260,34 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     /// # Errors
     /// As [`filter`](Self::filter); `out` is left unspecified on error.
     pub fn filter_into<B: Barrier<N> + ?Sized>(
+        &mut self,
+        x: &SVector<f64, N>,
+        u_teleop: &SVector<f64, M>,
+        barrier: &B,
+        model: &LinearModel<N, M>,
+        out: &mut Filtered<M>,
+    ) -> Result<(), FilterError> {
+        self.filter_once(x, u_teleop, barrier, model, out)?;
+        out.settle_relaxed = false;
+        // The settle margin yields to the CBF condition, down to 0: where both cannot hold
+        // together, the settled state need only stay in the safe set.
+        if matches!(out.status, FilterStatus::Infeasible { .. })
+            && let Some(settle) = self.settle
+            && settle.margin_m > 0.0
+        {
+            self.settle = Some(SettleConstraint {
+                margin_m: 0.0,
+                ..settle
+            });
+            let again = self.filter_once(x, u_teleop, barrier, model, out);
+            self.settle = Some(settle);
+            again?;
+            out.settle_relaxed = true;
+        }
+        Ok(())
+    }
+
+    fn filter_once<B: Barrier<N> + ?Sized>(
         &mut self,
         x: &SVector<f64, N>,
         u_teleop: &SVector<f64, M>,
@@ -896,10 +930,15 @@ mod tests {
 
     #[test]
     fn a_position_velocity_state_settles_at_the_reference() {
-        // 6-state (position, velocity) with S = [I; 0]: the settled state is (u, 0).
+        // 6-state (position, velocity) with S = [I; 0]: the settled state is (u, 0), whatever
+        // the state and a model that couples position and velocity.
+        let mut a = nalgebra::SMatrix::<f64, 6, 6>::identity() * 0.9;
+        for k in 0..3 {
+            a[(k, k + 3)] = 0.05;
+        }
         let model = LinearModel::<6, 3>::new(
-            nalgebra::SMatrix::<f64, 6, 6>::identity() * 0.95,
-            nalgebra::SMatrix::<f64, 6, 3>::from_fn(|r, c| if r == c { 0.05 } else { 0.0 }),
+            a,
+            nalgebra::SMatrix::<f64, 6, 3>::from_fn(|r, c| if r == c { 0.1 } else { 0.0 }),
             0.0,
         )
         .unwrap();
@@ -916,11 +955,53 @@ mod tests {
         .unwrap();
         let mut filter = SafetyFilter::<6, 3>::new(FilterSettings::default()).unwrap();
         filter.set_settle_constraint(Some(settle));
-        let x = SVector::<f64, 6>::new(0.0, 0.0, 1.0, 0.5, 0.0, 0.0);
+        let x = SVector::<f64, 6>::new(0.2, 0.0, 1.0, 0.5, 0.0, 0.0);
         let out = filter
             .filter(&x, &Vector3::new(3.0, 0.0, 1.0), &wall6, &model)
             .unwrap();
+        // 1 − u_x ≥ 0.3.
         assert!((out.input.x - 0.7).abs() < 1e-12, "{:?}", out.input);
+        assert!(!out.settle_relaxed);
+        // The CBF condition at the next state holds too.
+        let next = model.predict(&x, &out.input);
+        assert!(wall6(&next).0 >= 0.55 * wall6(&x).0 - 1e-12);
+    }
+
+    #[test]
+    fn the_settle_margin_yields_to_the_cbf_condition_down_to_zero() {
+        // A corridor |y| < 0.2, the envelope ±0.05 across it: no reference keeps 0.2 m, but the
+        // CBF condition is met by staying near the middle, where the settled state is still
+        // inside the corridor.
+        let corridor = |p: &Vector3<f64>| {
+            let h = 0.2 - p.y.abs();
+            (h, Vector3::new(0.0, -p.y.signum(), 0.0))
+        };
+        let model = LinearModel::perfect_tracking(0.0).unwrap();
+        let envelope = [Vector3::new(0.0, 0.05, 0.0), Vector3::new(0.0, -0.05, 0.0)];
+        let x = Vector3::new(0.0, 0.01, 1.0);
+        let teleop = Vector3::new(0.5, 0.5, 1.0);
+        let mut plain = SafetyFilter::new(FilterSettings::default())
+            .unwrap()
+            .with_envelope(&envelope)
+            .unwrap();
+        let cbf_only = plain.filter(&x, &teleop, &corridor, &model).unwrap();
+        assert!(cbf_only.status.is_certified());
+        let mut filter = plain.clone();
+        filter.set_settle_constraint(Some(SettleConstraint::identity(0.2).unwrap()));
+        let out = filter.filter(&x, &teleop, &corridor, &model).unwrap();
+        assert!(out.settle_relaxed);
+        // Here the CBF rows are the tighter ones: the same answer as without the constraint.
+        assert_eq!((out.status, out.input), (cbf_only.status, cbf_only.input));
+        let settled = out.settled_min_h.unwrap();
+        assert!((0.0..0.2).contains(&settled), "{settled}");
+        // A wide corridor needs no relaxing.
+        let wide = |p: &Vector3<f64>| {
+            let h = 1.0 - p.y.abs();
+            (h, Vector3::new(0.0, -p.y.signum(), 0.0))
+        };
+        let out = filter.filter(&x, &teleop, &wide, &model).unwrap();
+        assert!(!out.settle_relaxed);
+        assert!(out.settled_min_h.unwrap() >= 0.2 - 1e-12);
     }
 
     #[test]
