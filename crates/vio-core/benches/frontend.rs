@@ -19,11 +19,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::{Point3, Vector3};
 use sensor_types::{EurocDataset, GrayImage, PinholeCamera, Timestamp};
 use sim_sensors::{
-    ImuSettings, ImuSimulator, LissajousTrajectory, StereoCamera, StereoSettings, Trajectory,
-    World, forward_camera_t_b_c,
+    ImuSettings, ImuSimulator, StereoCamera, StereoSettings, Trajectory, World,
+    forward_camera_t_b_c,
 };
 use vio_core::frontend::{Frontend, MotionPrior};
 use vio_core::{VioSettings, VisualInertialOdometry};
@@ -75,18 +74,7 @@ fn euroc() -> Option<Snapshots> {
 }
 
 fn depot() -> Snapshots {
-    let traj = common::RestThenFly {
-        inner: LissajousTrajectory {
-            center_m: Point3::new(0.0, 0.0, 1.2),
-            amplitude_m: Vector3::new(1.0, 0.8, 0.3),
-            omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
-            phase_rad: Vector3::zeros(),
-            euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
-            euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
-        },
-        rest_s: 1.0,
-        ramp_s: 1.0,
-    };
+    let traj = vio_core::sim::RestThenFly::gentle();
     let t_b_c = forward_camera_t_b_c(0.1);
     let mut stereo =
         StereoCamera::new(PinholeCamera::d455_like(), StereoSettings::default()).unwrap();

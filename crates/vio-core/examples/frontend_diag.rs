@@ -17,8 +17,8 @@ use std::collections::BTreeMap;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
 use sensor_types::{DepthImage, PinholeCamera, StampedPose, Timestamp};
 use sim_sensors::{
-    ImuSettings, ImuSimulator, LissajousTrajectory, StereoCamera, StereoSettings, Trajectory,
-    World, forward_camera_t_b_c,
+    ImuSettings, ImuSimulator, StereoCamera, StereoSettings, Trajectory, World,
+    forward_camera_t_b_c,
 };
 use vio_core::eval::{Alignment, ate};
 use vio_core::frontend::{Frontend, MotionPrior};
@@ -78,18 +78,7 @@ fn main() {
         "bridge" => World::bridge(),
         _ => World::depot(),
     };
-    let traj = RestThenFly {
-        inner: LissajousTrajectory {
-            center_m: Point3::new(0.0, 0.0, 1.2),
-            amplitude_m: Vector3::new(1.0, 0.8, 0.3),
-            omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
-            phase_rad: Vector3::zeros(),
-            euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
-            euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
-        },
-        rest_s: 1.0,
-        ramp_s: 1.0,
-    };
+    let traj = RestThenFly::gentle();
     let t_b_c = forward_camera_t_b_c(0.1);
     let mut stereo = StereoCamera::new(
         PinholeCamera::d455_like(),

@@ -520,6 +520,27 @@ impl<T: Trajectory> Trajectory for RestThenFly<T> {
     }
 }
 
+impl RestThenFly<LissajousTrajectory> {
+    /// The gentle flight around the start point (centre `(0, 0, 1.2)` m) that the image
+    /// frontend's tests, bench and diagnostics fly: at rest for 1 s (standstill
+    /// initialisation), then ramping up over 1 s into a Lissajous figure (amplitudes 1.0 /
+    /// 0.8 / 0.3 m) with ±0.5 rad of yaw.
+    pub fn gentle() -> Self {
+        Self {
+            inner: LissajousTrajectory {
+                center_m: Point3::new(0.0, 0.0, 1.2),
+                amplitude_m: Vector3::new(1.0, 0.8, 0.3),
+                omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
+                phase_rad: Vector3::zeros(),
+                euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
+                euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
+            },
+            rest_s: 1.0,
+            ramp_s: 1.0,
+        }
+    }
+}
+
 /// A world with a collision-free flight through it (a Lissajous figure that keeps at least
 /// [`WorldFlight::min_clearance_m`] from every object, checked in the tests).
 #[derive(Clone, Debug)]

@@ -37,19 +37,8 @@ fn thread_cpu_ns() -> Option<u64> {
 
 /// A gentle flight around the start point: at rest for 1 s (standstill initialisation), then
 /// ramping up into a Lissajous figure with yaw.
-fn trajectory() -> common::RestThenFly {
-    common::RestThenFly {
-        inner: LissajousTrajectory {
-            center_m: Point3::new(0.0, 0.0, 1.2),
-            amplitude_m: Vector3::new(1.0, 0.8, 0.3),
-            omega_rad_s: Vector3::new(0.5, 0.7, 0.9),
-            phase_rad: Vector3::zeros(),
-            euler_amplitude_rad: Vector3::new(0.1, 0.1, 0.5),
-            euler_omega_rad_s: Vector3::new(1.1, 0.9, 0.4),
-        },
-        rest_s: 1.0,
-        ramp_s: 1.0,
-    }
+fn trajectory() -> vio_core::sim::RestThenFly<LissajousTrajectory> {
+    vio_core::sim::RestThenFly::gentle()
 }
 
 #[allow(clippy::print_stdout)]
