@@ -16,50 +16,11 @@ use nalgebra::{Isometry3, Point2, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sensor_types::{ImuSample, StereoRig, Timestamp};
-use sim_sensors::{ImuSettings, ImuSimulator, LissajousTrajectory, Trajectory, TrueState};
+use sim_sensors::{ImuSettings, ImuSimulator, LissajousTrajectory, Trajectory};
 use vio_core::StereoObservation;
 
 /// The default Lissajous flight, at rest for `rest_s`, then ramping its speed up over `ramp_s`.
-#[derive(Clone, Copy, Debug)]
-pub struct RestThenFly {
-    pub inner: LissajousTrajectory,
-    pub rest_s: f64,
-    pub ramp_s: f64,
-}
-
-impl RestThenFly {
-    /// Trajectory time `s(t)` and its first two derivatives.
-    fn warp(&self, t: f64) -> (f64, f64, f64) {
-        let u = (t - self.rest_s) / self.ramp_s;
-        if u <= 0.0 {
-            (0.0, 0.0, 0.0)
-        } else if u < 1.0 {
-            let s = self.ramp_s * (u.powi(3) - 0.5 * u.powi(4));
-            let ds = 3.0 * u * u - 2.0 * u.powi(3);
-            let dds = (6.0 * u - 6.0 * u * u) / self.ramp_s;
-            (s, ds, dds)
-        } else {
-            (
-                0.5 * self.ramp_s + (t - self.rest_s - self.ramp_s),
-                1.0,
-                0.0,
-            )
-        }
-    }
-}
-
-impl Trajectory for RestThenFly {
-    fn state_at(&self, t: f64) -> TrueState {
-        let (s, ds, dds) = self.warp(t);
-        let x = self.inner.state_at(s);
-        TrueState {
-            t_w_b: x.t_w_b,
-            velocity_m_s: x.velocity_m_s * ds,
-            accel_m_s2: x.accel_m_s2 * ds * ds + x.velocity_m_s * dds,
-            angular_velocity_rad_s: x.angular_velocity_rad_s * ds,
-        }
-    }
-}
+pub type RestThenFly = vio_core::sim::RestThenFly<LissajousTrajectory>;
 
 pub fn flight() -> RestThenFly {
     RestThenFly {
