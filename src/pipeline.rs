@@ -126,8 +126,9 @@ pub struct SafetyPipeline {
     certifier: Certifier,
     settings: PipelineSettings,
     last_applied: Option<Vector3<f64>>,
-    /// Where a map-stale or infeasible hold started (kept until a tick is certified again).
-    hold_w: Option<Vector3<f64>>,
+    /// Whether the last tick was a map-stale or infeasible hold: its reference
+    /// (`last_applied`) is then where the hold stays.
+    holding: bool,
 }
 
 impl SafetyPipeline {
@@ -185,7 +186,7 @@ impl SafetyPipeline {
             )?,
             settings,
             last_applied: None,
-            hold_w: None,
+            holding: false,
         })
     }
 
@@ -264,10 +265,8 @@ impl SafetyPipeline {
         };
         // A map-stale or infeasible hold holds where the vehicle believed it was when the hold
         // began; re-reading the estimate every tick would chase the vehicle's own drift.
-        let hold = match reason {
-            Some(FailSafe::MapStale | FailSafe::Infeasible) => {
-                *self.hold_w.get_or_insert(estimate.position_w)
-            }
+        let hold = match (self.holding, self.last_applied) {
+            (true, Some(latched)) => latched,
             _ => estimate.position_w,
         };
         let (applied, fail_safe) = match (filtering, reason) {
@@ -279,9 +278,8 @@ impl SafetyPipeline {
                 if self.certifier.envelope_h(&verdict.input, perception)
                     > self.certifier.envelope_h(&hold, perception)
                 {
-                    // The hold moves with it: a later hold holds the last reference flown,
-                    // not a point the vehicle has left.
-                    self.hold_w = Some(verdict.input);
+                    // The hold moves with it (it is the last reference flown), not staying
+                    // at a point the vehicle has left.
                     (verdict.input, Some(FailSafe::Infeasible))
                 } else {
                     (hold, Some(FailSafe::Infeasible))
@@ -292,16 +290,13 @@ impl SafetyPipeline {
             // followed it), as the position controller keeps flying on its own state. A later
             // hold latches anew (the estimate may have jumped meanwhile).
             (true, Some(r @ (FailSafe::EstimatorUntrusted | FailSafe::StateStale))) => {
-                self.hold_w = None;
                 (self.last_applied.unwrap_or(estimate.position_w), Some(r))
             }
             // Map stale: hold.
             (true, Some(r)) => (hold, Some(r)),
-            (true, None) => {
-                self.hold_w = None;
-                (verdict.input, None)
-            }
+            (true, None) => (verdict.input, None),
         };
+        self.holding = matches!(fail_safe, Some(FailSafe::MapStale | FailSafe::Infeasible));
         self.certifier.record(&state, &applied)?;
         self.last_applied = Some(applied);
         Ok(Decision {

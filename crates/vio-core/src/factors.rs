@@ -299,7 +299,7 @@ pub fn triangulate_stereo(
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
-    use sensor_types::{ImuNoise, ImuSample, RadialTangential, Timestamp};
+    use sensor_types::{ImuNoise, ImuSample, Timestamp};
 
     fn state(seed: f64) -> NavState {
         NavState {
@@ -378,20 +378,7 @@ mod tests {
     }
 
     fn euroc_rig() -> StereoRig {
-        let cam = PinholeCamera {
-            width: 752,
-            height: 480,
-            fx: 458.654,
-            fy: 457.296,
-            cx: 367.215,
-            cy: 248.375,
-            distortion: RadialTangential {
-                k1: -0.28340811,
-                k2: 0.07395907,
-                p1: 0.00019359,
-                p2: 1.76187114e-05,
-            },
-        };
+        let cam = crate::test_rigs::euroc_cam0();
         StereoRig {
             left: cam,
             right: cam,

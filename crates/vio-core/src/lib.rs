@@ -12,6 +12,8 @@ mod settings;
 #[cfg(feature = "sim")]
 pub mod sim;
 mod state;
+#[cfg(test)]
+mod test_rigs;
 
 pub use error::VioError;
 pub use estimator::{

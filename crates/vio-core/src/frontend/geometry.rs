@@ -228,46 +228,12 @@ pub fn ransac_rigid(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sensor_types::RadialTangential;
 
     fn euroc_rig() -> StereoRig {
-        // EuRoC cam0/cam1 (intrinsics, distortion and the extrinsics of V1_01's sensor.yaml).
-        let cam0 = PinholeCamera {
-            width: 752,
-            height: 480,
-            fx: 458.654,
-            fy: 457.296,
-            cx: 367.215,
-            cy: 248.375,
-            distortion: RadialTangential {
-                k1: -0.28340811,
-                k2: 0.07395907,
-                p1: 0.00019359,
-                p2: 1.76187114e-05,
-            },
-        };
-        let cam1 = PinholeCamera {
-            width: 752,
-            height: 480,
-            fx: 457.587,
-            fy: 456.134,
-            cx: 379.999,
-            cy: 255.238,
-            distortion: RadialTangential {
-                k1: -0.28368365,
-                k2: 0.07451284,
-                p1: -0.00010473,
-                p2: -3.55590700e-05,
-            },
-        };
-        let t_l_r = Isometry3::from_parts(
-            Translation3::new(0.110_074, -0.000_156, 0.000_889),
-            UnitQuaternion::from_euler_angles(0.0007, -0.0025, 0.0004),
-        );
         StereoRig {
-            left: cam0,
-            right: cam1,
-            t_l_r,
+            left: crate::test_rigs::euroc_cam0(),
+            right: crate::test_rigs::euroc_cam1(),
+            t_l_r: crate::test_rigs::euroc_t_l_r(),
         }
     }
 

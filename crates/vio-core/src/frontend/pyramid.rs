@@ -4,14 +4,12 @@
 //! `(0, 0)`. Level `l + 1` averages 2 x 2 blocks of level `l`, so a point `x` at level `l` is
 //! at `(x + 0.5) / 2 - 0.5` at level `l + 1`.
 
-use sensor_types::GrayImage;
+use sensor_types::{GrayImage, Image};
 
-/// A row-major `f32` image.
+/// A row-major `f32` image (a `sensor_types::Image<f32>` with the samplers tracking needs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FloatImage {
-    width: usize,
-    height: usize,
-    data: Vec<f32>,
+    image: Image<f32>,
 }
 
 impl FloatImage {
@@ -19,48 +17,40 @@ impl FloatImage {
     #[must_use]
     pub fn from_gray(image: &GrayImage) -> Self {
         Self {
-            width: image.width(),
-            height: image.height(),
-            data: image.as_slice().iter().map(|&v| f32::from(v)).collect(),
+            image: image.map(|&v| f32::from(v)),
         }
     }
 
     /// An image from a row-major buffer; `None` if the length is not `width * height`.
     #[must_use]
     pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Option<Self> {
-        (width.checked_mul(height) == Some(data.len())).then_some(Self {
-            width,
-            height,
-            data,
-        })
+        Image::from_vec(width, height, data)
+            .ok()
+            .map(|image| Self { image })
     }
 
     /// Width in pixels.
     #[must_use]
     pub fn width(&self) -> usize {
-        self.width
+        self.image.width()
     }
 
     /// Height in pixels.
     #[must_use]
     pub fn height(&self) -> usize {
-        self.height
+        self.image.height()
     }
 
     /// The pixel buffer.
     #[must_use]
     pub fn as_slice(&self) -> &[f32] {
-        &self.data
+        self.image.as_slice()
     }
 
     /// Pixel `(x, y)`; `0.0` outside.
     #[must_use]
     pub fn at(&self, x: usize, y: usize) -> f32 {
-        if x < self.width && y < self.height {
-            self.data[y * self.width + x]
-        } else {
-            0.0
-        }
+        self.image.get(x, y).copied().unwrap_or(0.0)
     }
 
     /// `true` if a window of half-size `half` around `(x, y)` can be sampled bilinearly.
@@ -68,25 +58,26 @@ impl FloatImage {
     pub fn window_inside(&self, x: f32, y: f32, half: f32) -> bool {
         x - half >= 0.0
             && y - half >= 0.0
-            && x + half < (self.width as f32 - 1.0)
-            && y + half < (self.height as f32 - 1.0)
+            && x + half < (self.width() as f32 - 1.0)
+            && y + half < (self.height() as f32 - 1.0)
     }
 
     /// Bilinear sample at `(x, y)`; the caller checks [`Self::window_inside`] (outside, the
     /// nearest border pixel is used, so this never panics).
     #[must_use]
     pub fn bilinear(&self, x: f32, y: f32) -> f32 {
-        if self.width < 2 || self.height < 2 || !(x.is_finite() && y.is_finite()) {
+        let (w, h) = (self.width(), self.height());
+        if w < 2 || h < 2 || !(x.is_finite() && y.is_finite()) {
             return self.at(0, 0);
         }
-        let x = x.clamp(0.0, (self.width - 1) as f32 - 1e-3);
-        let y = y.clamp(0.0, (self.height - 1) as f32 - 1e-3);
+        let x = x.clamp(0.0, (w - 1) as f32 - 1e-3);
+        let y = y.clamp(0.0, (h - 1) as f32 - 1e-3);
         let (x0, y0) = (x.floor(), y.floor());
         let (ax, ay) = (x - x0, y - y0);
-        let i = y0 as usize * self.width + x0 as usize;
-        let d = &self.data;
+        let i = y0 as usize * w + x0 as usize;
+        let d = self.image.as_slice();
         let top = d[i] + ax * (d[i + 1] - d[i]);
-        let bottom = d[i + self.width] + ax * (d[i + self.width + 1] - d[i + self.width]);
+        let bottom = d[i + w] + ax * (d[i + w + 1] - d[i + w]);
         top + ay * (bottom - top)
     }
 
@@ -108,10 +99,10 @@ impl FloatImage {
             (1.0 - ax) * ay,
             ax * ay,
         );
-        let w = self.width;
+        let (w, d) = (self.width(), self.image.as_slice());
         for (r, row_out) in out.chunks_exact_mut(side).take(side).enumerate() {
-            let top = &self.data[(iy + r) * w + ix..(iy + r) * w + ix + side + 1];
-            let bottom = &self.data[(iy + r + 1) * w + ix..(iy + r + 1) * w + ix + side + 1];
+            let top = &d[(iy + r) * w + ix..(iy + r) * w + ix + side + 1];
+            let bottom = &d[(iy + r + 1) * w + ix..(iy + r + 1) * w + ix + side + 1];
             for (c, o) in row_out.iter_mut().enumerate() {
                 *o = w00 * top[c] + w01 * top[c + 1] + w10 * bottom[c] + w11 * bottom[c + 1];
             }
@@ -122,20 +113,22 @@ impl FloatImage {
     /// The image at half resolution (2 x 2 block means; an odd last row/column is dropped).
     #[must_use]
     pub fn half(&self) -> Self {
-        let (w, h) = (self.width / 2, self.height / 2);
-        let mut data = Vec::with_capacity(w * h);
-        for y in 0..h {
-            let r0 = &self.data[2 * y * self.width..];
-            let r1 = &self.data[(2 * y + 1) * self.width..];
-            for x in 0..w {
-                data.push(0.25 * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]));
+        let (w, h) = (self.width() / 2, self.height() / 2);
+        let (src, stride) = (self.image.as_slice(), self.width());
+        let mut image = Image::new(w, h, 0.0f32);
+        for (y, out) in image
+            .as_mut_slice()
+            .chunks_exact_mut(w.max(1))
+            .take(h)
+            .enumerate()
+        {
+            let r0 = &src[2 * y * stride..];
+            let r1 = &src[(2 * y + 1) * stride..];
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = 0.25 * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
             }
         }
-        Self {
-            width: w,
-            height: h,
-            data,
-        }
+        Self { image }
     }
 }
 
