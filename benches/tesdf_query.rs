@@ -22,6 +22,9 @@ use tesdf::{Tesdf, TesdfSettings};
 /// Frames of the flight (fewer in debug builds).
 const FRAMES: usize = if cfg!(debug_assertions) { 2 } else { 12 };
 const QUERIES: usize = 100_000;
+/// Frames of the focused-update flight, and how many of them (the start) are not measured.
+const FOCUS_FRAMES: usize = if cfg!(debug_assertions) { 3 } else { 60 };
+const FOCUS_SKIP: usize = if cfg!(debug_assertions) { 1 } else { 15 };
 
 fn bench(c: &mut Criterion) {
     let maps = workload::maps(FRAMES);
@@ -171,6 +174,50 @@ fn bench(c: &mut Criterion) {
                         f.update(&maps[k]).unwrap()
                     })
                 },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    // Focused (`update_around` the camera, the default radius and extra blocks: what the
+    // pipeline runs after each depth frame) on a longer flight of the pipeline's workload, so
+    // that the frames measured (from the 16th on) are past the start, where everything is new.
+    let poses = workload::path_poses(FOCUS_FRAMES, workload::PIPELINE_STEP_M);
+    let focused = workload::pipeline_maps(FOCUS_FRAMES);
+    for (name, parallel) in [
+        ("pipeline_1m_s_15hz/focused_per_frame", true),
+        ("pipeline_1m_s_15hz/focused_per_frame_one_thread", false),
+    ] {
+        let settings = TesdfSettings {
+            parallel,
+            ..TesdfSettings::default()
+        };
+        let centre = |k: usize| Point3::from(poses[k].translation.vector);
+        let mut before = Vec::new();
+        let mut f = Tesdf::new(settings).unwrap();
+        let mut recomputed = Vec::new();
+        for (k, map) in focused.iter().enumerate() {
+            before.push(f.clone());
+            let stats = f.update_around(map, &centre(k)).unwrap();
+            if k >= FOCUS_SKIP {
+                recomputed.push(stats.recomputed_blocks);
+            }
+        }
+        recomputed.sort_unstable();
+        eprintln!(
+            "{name}: blocks recomputed per measured frame, median {} (max {}); {} pending at the end",
+            recomputed.get(recomputed.len() / 2).copied().unwrap_or(0),
+            recomputed.last().copied().unwrap_or(0),
+            f.pending_blocks()
+        );
+        let first = FOCUS_SKIP.min(FOCUS_FRAMES - 1);
+        let mut k = first;
+        u.bench_function(name, |b| {
+            b.iter_batched(
+                || {
+                    k = if k + 1 < FOCUS_FRAMES { k + 1 } else { first };
+                    (before[k].clone(), k)
+                },
+                |(mut f, k)| black_box(f.update_around(&focused[k], &centre(k)).unwrap()),
                 BatchSize::LargeInput,
             )
         });

@@ -195,6 +195,10 @@ fn flight_settings(o: &Options) -> FlightSettings {
 struct Trial {
     report: FlightReport,
     frames: usize,
+    /// Barrier evaluations on a pending (out-of-date, read as unknown) block of the field.
+    pending_reads: u64,
+    /// The farthest barrier evaluation from the camera of the last field update, m.
+    farthest_read_m: f64,
 }
 
 fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::error::Error>> {
@@ -267,10 +271,16 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     // The terminal back to normal (a keyboard operator leaves raw mode) before printing.
     drop(operator);
     eprintln!("\r{:<60}", "");
+    let (pending_reads, farthest_read_m) =
+        (perception.pending_reads(), perception.farthest_read_m());
+    // The pictures show the whole map: the field brought up to date everywhere.
+    perception.complete_field()?;
     write_outputs(&o.out, &report, &perception)?;
     Ok(Trial {
         report,
         frames: perception.frames(),
+        pending_reads,
+        farthest_read_m,
     })
 }
 
@@ -339,6 +349,10 @@ fn print_summary(name: &str, trial: &Trial) {
         trial.frames,
         trial.report.sim_time_s,
         trial.report.wall_time_s
+    );
+    println!(
+        "  field reads: farthest     {:8.2} m from the camera, {} on pending blocks",
+        trial.farthest_read_m, trial.pending_reads
     );
 }
 

@@ -1,12 +1,14 @@
 //! What the filter's barrier is built from: the simulated depth camera, the occupancy map and
 //! the TESDF (the paper's pipeline), or the ground truth.
 
+use std::cell::Cell;
+
 use cbf_filter::Barrier;
 use nalgebra::{Isometry3, Point3, Vector3};
 use occmap_octree::{MapSettings, OccupancyMap};
 use sensor_types::{DepthImage, PinholeCamera};
 use sim_sensors::{DepthCamera, DepthSettings, World};
-use tesdf::{Tesdf, TesdfSettings};
+use tesdf::{SampleStatus, Tesdf, TesdfSettings};
 
 use crate::{GroundTruthBarrier, PipelineError};
 
@@ -92,6 +94,13 @@ impl Default for PerceptionSettings {
 /// integrated into the occupancy map at the *estimated* pose, the TESDF is updated from it,
 /// and the filter's barrier is the TESDF (free space positive; occupied and unknown space
 /// negative).
+///
+/// The field is updated around the camera ([`Tesdf::update_around`]): every block within
+/// [`TesdfSettings::focus_radius_m`] of it is exact after each frame, farther blocks whose
+/// samples changed wait and read as unknown. The barrier counts the evaluations that fell on
+/// such a block ([`MappedPerception::pending_reads`]; 0 in every flight we test) and the
+/// farthest evaluation from the camera ([`MappedPerception::farthest_read_m`]), so that the
+/// radius can be checked against what the filter really reads.
 pub struct MappedPerception<'w> {
     /// The simulated camera and the world it sees (`None` on a robot: depth comes in through
     /// [`MappedPerception::integrate_depth`]).
@@ -103,6 +112,10 @@ pub struct MappedPerception<'w> {
     next_frame_s: f64,
     frames: usize,
     last_frame_s: Option<f64>,
+    /// Where the field was last updated around (the camera), world frame.
+    focus: Option<Point3<f64>>,
+    pending_reads: Cell<u64>,
+    farthest_read_m: Cell<f64>,
 }
 
 impl<'w> MappedPerception<'w> {
@@ -159,7 +172,7 @@ impl<'w> MappedPerception<'w> {
             }
         }
         let mut field = Tesdf::new(settings.tesdf)?;
-        field.update(&map)?;
+        field.update_around(&map, &center)?;
         let t_b_c = sim_sensors::forward_camera_t_b_c(settings.camera_offset_m);
         Ok(Self {
             sim: None,
@@ -170,6 +183,9 @@ impl<'w> MappedPerception<'w> {
             next_frame_s: 0.0,
             frames: 0,
             last_frame_s: None,
+            focus: Some(center),
+            pending_reads: Cell::new(0),
+            farthest_read_m: Cell::new(0.0),
         })
     }
 
@@ -178,9 +194,34 @@ impl<'w> MappedPerception<'w> {
         &self.map
     }
 
-    /// The distance field built so far.
+    /// The distance field built so far (exact within the focus radius of the camera; see
+    /// [`MappedPerception::complete_field`] for the rest).
     pub fn field(&self) -> &Tesdf {
         &self.field
+    }
+
+    /// Brings every pending block of the field up to date (e.g. before exporting a slice of
+    /// the whole map): the field then equals a full recomputation.
+    ///
+    /// # Errors
+    /// The field's errors.
+    pub fn complete_field(&mut self) -> Result<(), PipelineError> {
+        self.field.update(&self.map)?;
+        Ok(())
+    }
+
+    /// Barrier evaluations that fell on a pending block of the field (read as unknown). A
+    /// non-zero count means the filter looked farther from the camera than
+    /// [`TesdfSettings::focus_radius_m`]: safe (unknown is unsafe) but more conservative than
+    /// needed.
+    pub fn pending_reads(&self) -> u64 {
+        self.pending_reads.get()
+    }
+
+    /// The largest distance between a barrier evaluation and the point the field was last
+    /// updated around (the camera), m.
+    pub fn farthest_read_m(&self) -> f64 {
+        self.farthest_read_m.get()
     }
 
     /// Depth frames integrated so far.
@@ -201,7 +242,9 @@ impl<'w> MappedPerception<'w> {
         t_w_c: &Isometry3<f64>,
     ) -> Result<(), PipelineError> {
         self.map.integrate(depth, camera, t_w_c)?;
-        self.field.update(&self.map)?;
+        let focus = Point3::from(t_w_c.translation.vector);
+        self.field.update_around(&self.map, &focus)?;
+        self.focus = Some(focus);
         self.frames += 1;
         self.last_frame_s = Some(t_s);
         Ok(())
@@ -210,7 +253,18 @@ impl<'w> MappedPerception<'w> {
 
 impl Barrier<3> for MappedPerception<'_> {
     fn value_and_gradient(&self, x: &Vector3<f64>) -> (f64, Vector3<f64>) {
-        self.field.value_and_gradient(x)
+        let p = Point3::from(*x);
+        let sample = self.field.sample(&p);
+        if sample.status == SampleStatus::Pending {
+            self.pending_reads.set(self.pending_reads.get() + 1);
+        }
+        if let Some(focus) = self.focus {
+            let d = (p - focus).norm();
+            if d > self.farthest_read_m.get() {
+                self.farthest_read_m.set(d);
+            }
+        }
+        (sample.h_m, sample.gradient)
     }
 }
 

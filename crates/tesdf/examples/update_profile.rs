@@ -152,7 +152,81 @@ fn profile<M: occmap_octree::OccupancySource + Clone>(name: &str, maps: &[M], cp
     );
 }
 
+/// The focused update ([`Tesdf::update_around`] at the camera) along a flight, one thread:
+/// per frame the best of `reps` repeats from the previous frame's field, with its statistics.
+fn profile_focused(
+    name: &str,
+    maps: &[occmap_octree::OccupancyMap],
+    centres: &[nalgebra::Point3<f64>],
+    reps: usize,
+) {
+    println!("== {name}: update_around the camera, 1 thread");
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let one = TesdfSettings {
+        parallel: env("PAR").is_some(),
+        focus_radius_m: env("R").unwrap_or(2.0),
+        focus_block_budget: env("X").unwrap_or(128.0) as usize,
+        ..TesdfSettings::default()
+    };
+    let mut field = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
+    let _ = field.update_around(&maps[0], &centres[0]);
+    let mut times = Vec::new();
+    for (k, (m, c)) in maps.iter().zip(centres).enumerate().skip(1) {
+        let mut best = f64::INFINITY;
+        let mut next = field.clone();
+        let mut stats = tesdf::UpdateStats::default();
+        for _ in 0..reps {
+            let mut f = field.clone();
+            let t = Instant::now();
+            stats = f.update_around(m, c).unwrap_or_else(|e| panic!("{e}"));
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            next = f;
+        }
+        // Blocks whose samples really changed (or appeared).
+        let changed = next
+            .blocks()
+            .filter(|(b, samples)| {
+                field.block_samples(*b).is_none_or(|old| {
+                    samples
+                        .iter()
+                        .zip(old.iter())
+                        .any(|(x, y)| x.to_bits() != y.to_bits())
+                })
+            })
+            .count();
+        field = next;
+        times.push(best);
+        println!(
+            "frame {k}: {best:.2} ms, recomputed {} (changed {changed}) regions {} voxels {} pending {}",
+            stats.recomputed_blocks, stats.regions, stats.region_voxels, stats.pending_blocks
+        );
+    }
+    println!(
+        "focused per frame (best of {reps}), 1 thread: median over frames {:.2} ms, max {:.2} ms",
+        median(times.clone()),
+        times.iter().copied().fold(0.0, f64::max)
+    );
+}
+
 fn main() {
+    if std::env::args().nth(1).as_deref() == Some("--focused") {
+        let frames: usize = std::env::args()
+            .nth(2)
+            .and_then(|a| a.parse().ok())
+            .unwrap_or(60);
+        let poses = support::workload::path_poses(frames, support::workload::PIPELINE_STEP_M);
+        let centres: Vec<_> = poses
+            .iter()
+            .map(|p| nalgebra::Point3::from(p.translation.vector))
+            .collect();
+        profile_focused(
+            "pipeline: log-odds map, 1 m/s at 15 Hz (6.7 cm a frame), 40 m depth",
+            &support::workload::pipeline_maps(frames),
+            &centres,
+            7,
+        );
+        return;
+    }
     let frames: usize = std::env::args()
         .nth(1)
         .and_then(|a| a.parse().ok())

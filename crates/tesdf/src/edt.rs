@@ -39,6 +39,15 @@ pub(crate) trait Lane:
     fn from_u32(v: u32) -> Self;
     /// As an index (non-negative).
     fn index(self) -> usize;
+    /// From a squared distance of at most `NARROW_REACH^2` as a byte, 255 meaning `FAR`.
+    #[inline(always)]
+    fn from_d2_byte(v: u8) -> Self {
+        if v == u8::MAX {
+            Self::FAR
+        } else {
+            Self::from_u32(u32::from(v))
+        }
+    }
 }
 
 impl Lane for u8 {
@@ -55,6 +64,10 @@ impl Lane for u8 {
     #[inline(always)]
     fn index(self) -> usize {
         usize::from(self)
+    }
+    #[inline(always)]
+    fn from_d2_byte(v: u8) -> Self {
+        v
     }
 }
 
@@ -95,6 +108,13 @@ pub(crate) struct Edt<L: Lane> {
     u2: [Vec<Option<L>>; 2],
     /// Feature rows of pass 1.
     feat: [Vec<L>; 2],
+    /// A line's classes as bytes (0xff free), their complement, and the squared distances to
+    /// the other class (pass 1 for `r <= NARROW_REACH`).
+    cls: Vec<u8>,
+    inv: Vec<u8>,
+    d8: Vec<u8>,
+    /// `sq8[d] = d^2` as bytes, for `r <= NARROW_REACH`.
+    sq8: Vec<u8>,
     /// `sq[d] = d^2` for `d` in `0 ..= r`.
     sq: Vec<L>,
     dims: [usize; 3],
@@ -120,6 +140,10 @@ impl<L: Lane> Edt<L> {
             self.u2[t].resize(ty * nz, None);
             self.feat[t].resize(nx, L::FAR);
         }
+        let span = w + 2 * target[0].start.min(nx - target[0].end);
+        self.cls.resize(span, 0);
+        self.inv.resize(span, 0);
+        self.d8.resize(w, 0);
         self.dims = dims;
         self.target = target.clone();
     }
@@ -132,6 +156,9 @@ impl<L: Lane> Edt<L> {
         let r = (f64::from(cap2).sqrt().floor() as usize).max(1);
         self.sq.clear();
         self.sq.extend((0..=r).map(|d| L::from_u32((d * d) as u32)));
+        self.sq8.clear();
+        self.sq8
+            .extend((0..=r.min(NARROW_REACH)).map(|d| (d * d) as u8));
         let cap = L::from_u32(cap2);
         self.pass_x(r);
         self.pass_y(r, cap);
@@ -188,6 +215,32 @@ impl<L: Lane> Edt<L> {
                     self.p1[1][out].fill(b);
                     self.u1[0][line] = Some(a);
                     self.u1[1][line] = Some(b);
+                    continue;
+                }
+                if r <= NARROW_REACH {
+                    // One window for both transforms: the squared distance to the nearest voxel
+                    // of the other class, in bytes (255: none within reach).
+                    let (cls, inv, d) = (&mut self.cls, &mut self.inv, &mut self.d8);
+                    for ((c, i), &f) in cls.iter_mut().zip(inv.iter_mut()).zip(&row[span.clone()]) {
+                        *c = 0u8.wrapping_sub(f);
+                        *i = !*c;
+                    }
+                    other_class_d2(cls, inv, d, &self.sq8, r);
+                    let centre = &cls[r..r + w];
+                    let [pa, pb] = &mut self.p1;
+                    for (((a, b), &d), &c) in pa[out.clone()]
+                        .iter_mut()
+                        .zip(pb[out.clone()].iter_mut())
+                        .zip(d.iter())
+                        .zip(centre)
+                    {
+                        // Free voxels (c = 0xff) read `a`, the others `b`; the unread one is 0.
+                        *a = L::from_d2_byte(d & c);
+                        *b = L::from_d2_byte(d & !c);
+                    }
+                    for t in 0..2 {
+                        self.u1[t][line] = uniform(&self.p1[t][out.clone()]);
+                    }
                     continue;
                 }
                 let [fa, fb] = &mut self.feat;
@@ -255,6 +308,29 @@ impl<L: Lane> Edt<L> {
                     combine(src, flags, w, at, r, dst, &self.sq, None);
                 }
             }
+        }
+    }
+}
+
+/// The largest reach whose squared distances fit a byte below 255 (`15^2 = 225`).
+const NARROW_REACH: usize = 15;
+
+/// Pass 1 of both transforms at once, for `r <= NARROW_REACH`: `d[i]` is the smallest `k^2`,
+/// `1 <= |k| <= r`, with voxel `i + r + k` of the other class than voxel `i + r`, or 255. `cls`
+/// is the line's classes as bytes (0xff free, 0 not), `inv` their complement; both are `d`
+/// plus `r` on each side.
+#[inline]
+fn other_class_d2(cls: &[u8], inv: &[u8], d: &mut [u8], sq: &[u8], r: usize) {
+    let n = d.len();
+    d.fill(u8::MAX);
+    let me = &inv[r..r + n];
+    for (k, &sq) in sq.iter().enumerate().take(r + 1).skip(1) {
+        let lo = &cls[r - k..r - k + n];
+        let hi = &cls[r + k..r + k + n];
+        // `inv[i] ^ cls[j]` is 0 when the classes differ, 0xff when they agree; `| k^2` then
+        // gives `k^2` or 255.
+        for ((o, &m), (&a, &b)) in d.iter_mut().zip(me).zip(lo.iter().zip(hi)) {
+            *o = (*o).min((m ^ a) | sq).min((m ^ b) | sq);
         }
     }
 }

@@ -7,6 +7,10 @@ pub enum TesdfError {
     /// The truncation bound is not a positive finite number.
     #[error("truncation bound {0} m must be positive and finite")]
     InvalidTruncation(f64),
+    /// The focus radius of [`Tesdf::update_around`](crate::Tesdf::update_around) is negative
+    /// or not finite.
+    #[error("focus radius {0} m must be finite and non-negative")]
+    InvalidFocusRadius(f64),
     /// The source's voxel size is not a positive finite number.
     #[error("voxel size {0} m must be positive and finite")]
     InvalidVoxelSize(f64),

@@ -1,19 +1,19 @@
 //! The field: settings, storage per block, full and incremental update.
 
+use nalgebra::Point3;
 use occmap_octree::{BLOCK_EDGE, BLOCK_VOXELS, BlockIndex, Occupancy, OccupancySource, VoxelIndex};
 use rayon::prelude::*;
 
 use crate::edt::{Edt, Lane, Ranges};
 use crate::error::TesdfError;
 use crate::hash::{Key, KeyMap, KeySet};
+use crate::pending::{CHUNK_EDGE, Pending};
 
 /// Samples per stored block edge: the block's 8 voxels plus one apron voxel from the next block,
 /// so that every trilinear cell whose lower corner lies in the block reads one block only.
 pub(crate) const APRON_EDGE: usize = BLOCK_EDGE + 1;
 /// Samples per stored block (`9^3`).
 pub(crate) const APRON_SAMPLES: usize = APRON_EDGE * APRON_EDGE * APRON_EDGE;
-/// Blocks per chunk edge: the update runs one distance transform per chunk of `8^3` blocks (measured: 4^3 costs 1.8x more per frame on the depot flight, more margin).
-const CHUNK_EDGE: i32 = 8;
 
 /// Largest supported `h_b / s` (the paper's 0.5 m at 0.05 m is 10): beyond it a region's
 /// margin, and its memory, would grow without bound.
@@ -28,6 +28,17 @@ pub struct TesdfSettings {
     /// Recompute independent chunks on the rayon pool. The result is the same either way
     /// (exact); default `true`.
     pub parallel: bool,
+    /// [`Tesdf::update_around`]: every out-of-date block with a sample within this distance of
+    /// the given point is recomputed, metres. Default 2 m: the safety filter of the
+    /// integration crate reads the field up to 1.6 m from the camera in our flights (the
+    /// envelope around the references it certifies), and the vehicle moves 7 cm between depth
+    /// frames at 1 m/s and 15 Hz. Must be finite and non-negative.
+    pub focus_radius_m: f64,
+    /// [`Tesdf::update_around`]: while an update has recomputed fewer blocks than this, it
+    /// also recomputes out-of-date blocks beyond the radius, nearest first, so that the field
+    /// catches up where the vehicle is not (yet) when there is little to do near it. Default
+    /// 128 (the blocks within the radius come first and are never limited).
+    pub focus_block_budget: usize,
 }
 
 impl Default for TesdfSettings {
@@ -35,6 +46,8 @@ impl Default for TesdfSettings {
         Self {
             truncation_m: 0.5,
             parallel: true,
+            focus_radius_m: 2.0,
+            focus_block_budget: 128,
         }
     }
 }
@@ -43,11 +56,13 @@ impl TesdfSettings {
     /// Checks the settings on their own (the voxel size is checked at
     /// [`Tesdf::update`]).
     pub fn validate(&self) -> Result<(), TesdfError> {
-        if self.truncation_m.is_finite() && self.truncation_m > 0.0 {
-            Ok(())
-        } else {
-            Err(TesdfError::InvalidTruncation(self.truncation_m))
+        if !(self.truncation_m.is_finite() && self.truncation_m > 0.0) {
+            return Err(TesdfError::InvalidTruncation(self.truncation_m));
         }
+        if !(self.focus_radius_m.is_finite() && self.focus_radius_m >= 0.0) {
+            return Err(TesdfError::InvalidFocusRadius(self.focus_radius_m));
+        }
+        Ok(())
     }
 }
 
@@ -70,6 +85,9 @@ pub struct UpdateStats {
     /// Whether the field was rebuilt from scratch (first update, new voxel size, or a source
     /// whose revision went backwards).
     pub full: bool,
+    /// Blocks left out of date after the update (only [`Tesdf::update_around`] leaves any):
+    /// they read as unknown, [`SampleStatus::Pending`](crate::SampleStatus::Pending).
+    pub pending_blocks: usize,
 }
 
 /// A truncated Euclidean signed distance field over an [`OccupancySource`] (paper, eq. 2).
@@ -91,6 +109,16 @@ pub struct UpdateStats {
 /// Between centres the field is the trilinear interpolant of the samples (see
 /// [`Tesdf::sample`]). Outside every stored block (nothing observed within `h_b`) the field is
 /// `-h_b` with a zero gradient.
+///
+/// # Updates
+/// [`Tesdf::update`] brings every block up to date: the field then equals a full
+/// recomputation. [`Tesdf::update_around`] brings up to date only the blocks near a point (the
+/// vehicle) and a few more, nearest first; the other blocks whose samples changed are
+/// *pending*: they read as unknown (`-h_b`, zero gradient, [`SampleStatus::Pending`]), which
+/// is never more optimistic than the truth, until an update reaches them. Every block that is
+/// not pending equals the full recomputation (tested along simulated flights).
+///
+/// [`SampleStatus::Pending`]: crate::SampleStatus::Pending
 #[derive(Clone, Debug)]
 pub struct Tesdf {
     settings: TesdfSettings,
@@ -98,8 +126,11 @@ pub struct Tesdf {
     voxel_size_m: Option<f64>,
     /// Free-ness of every observed block's voxels, mirrored from the source at each update.
     classes: KeyMap<Box<FreeMask>>,
-    /// Samples of every block whose `9^3` samples are not all `-h_b`.
+    /// Samples of every block whose `9^3` samples are not all `-h_b` and that is not pending.
     pub(crate) blocks: KeyMap<Box<[f32; APRON_SAMPLES]>>,
+    /// Blocks whose samples may have changed since they were last computed (see
+    /// [`Tesdf::update_around`]); none of them is in `blocks`.
+    pub(crate) pending: Pending,
     last_revision: Option<u64>,
     scratch: Scratch,
     output: RegionOutput,
@@ -118,6 +149,7 @@ impl Tesdf {
             voxel_size_m: None,
             classes: KeyMap::default(),
             blocks: KeyMap::default(),
+            pending: Pending::default(),
             last_revision: None,
             scratch: Scratch::default(),
             output: RegionOutput::default(),
@@ -151,6 +183,17 @@ impl Tesdf {
         self.blocks.len()
     }
 
+    /// Number of pending blocks: out of date, read as unknown until an update reaches them
+    /// (see [`Tesdf::update_around`]; 0 after [`Tesdf::update`]).
+    pub fn pending_blocks(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Whether a block is pending.
+    pub fn is_pending(&self, block: BlockIndex) -> bool {
+        self.pending.contains(block)
+    }
+
     /// The stored samples (`9^3`, index `x + 9 y + 81 z`, voxels `8 b ..= 8 b + 8` per axis) of a
     /// block, or `None` when the block is all `-h_b`.
     pub fn block_samples(&self, block: BlockIndex) -> Option<&[f32; APRON_SAMPLES]> {
@@ -177,8 +220,40 @@ impl Tesdf {
     /// voxel size, or if the source's revision went backwards) a full computation, afterwards
     /// only the blocks within `h_b` of blocks whose voxel classes changed since the last call.
     ///
-    /// The result is identical to a full recomputation (tested).
+    /// The result is identical to a full recomputation (tested). Blocks left pending by
+    /// [`Tesdf::update_around`] are brought up to date too.
     pub fn update(&mut self, source: &impl OccupancySource) -> Result<UpdateStats, TesdfError> {
+        self.update_with(source, None)
+    }
+
+    /// Like [`Tesdf::update`], but recomputes now only the out-of-date blocks with a sample
+    /// within [`TesdfSettings::focus_radius_m`] of `focus` (the vehicle, world frame, metres),
+    /// and then, nearest first, more until [`TesdfSettings::focus_block_budget`] blocks are
+    /// recomputed in all. The others
+    /// stay pending and read as unknown (`-h_b`, zero gradient,
+    /// [`SampleStatus::Pending`](crate::SampleStatus::Pending)) until an update reaches them.
+    ///
+    /// Every query within the focus radius of `focus` then equals that of a full
+    /// recomputation, and so does every block that is not pending (tested). The cost follows
+    /// the changes near the vehicle, not the whole frontier of observed space: a far block
+    /// whose samples change over many frames is computed once, when it is needed.
+    ///
+    /// A non-finite `focus` is near nothing: only the budget is spent, in the order of the
+    /// blocks' indices.
+    pub fn update_around(
+        &mut self,
+        source: &impl OccupancySource,
+        focus: &Point3<f64>,
+    ) -> Result<UpdateStats, TesdfError> {
+        self.update_with(source, Some(focus))
+    }
+
+    /// [`Tesdf::update`] (`focus` `None`) and [`Tesdf::update_around`].
+    fn update_with(
+        &mut self,
+        source: &impl OccupancySource,
+        focus: Option<&Point3<f64>>,
+    ) -> Result<UpdateStats, TesdfError> {
         let s = source.voxel_size_m();
         if !(s.is_finite() && s > 0.0) {
             return Err(TesdfError::InvalidVoxelSize(s));
@@ -203,11 +278,15 @@ impl Tesdf {
         if full {
             self.classes.clear();
             self.blocks.clear();
+            self.pending.clear();
             self.voxel_size_m = Some(s);
             self.inv_voxel = 1.0 / s;
             source.observed_blocks(&mut reported);
         } else if self.last_revision == Some(revision) {
-            return Ok(UpdateStats::default());
+            if self.pending.is_empty() {
+                return Ok(UpdateStats::default());
+            }
+            // Nothing new from the source; the pending blocks may still be due.
         } else if let Some(r) = self.last_revision {
             source.changed_blocks_since(r, &mut reported);
         }
@@ -257,18 +336,59 @@ impl Tesdf {
                 affected.insert(Key(t));
             });
         }
-        // Group by chunk, deterministically.
-        let mut targets: Vec<BlockIndex> = affected.into_iter().map(|k| k.0).collect();
-        targets.sort_unstable_by_key(|b| (chunk_of(*b), *b));
+        // What is due now: everything, or (with a focus) what is near it and the nearest few
+        // beyond; the rest waits, read as unknown.
+        let mut targets: Vec<BlockIndex> = Vec::with_capacity(affected.len());
+        match focus {
+            None => {
+                targets.extend(affected.into_iter().map(|k| k.0));
+                self.pending.take_all(&mut targets);
+            }
+            Some(focus) => {
+                let r2 = self.settings.focus_radius_m.powi(2);
+                // NaN distances (a non-finite focus) are near nothing.
+                let near = |b: BlockIndex| geometry.distance2_to_block(focus, b) <= r2;
+                for k in affected {
+                    if near(k.0) {
+                        targets.push(k.0);
+                    } else {
+                        self.blocks.remove(&k);
+                        self.pending.insert(k.0);
+                    }
+                }
+                if let Some((lo, hi)) = geometry.chunks_within(focus, self.settings.focus_radius_m)
+                {
+                    self.pending.take_near(lo, hi, near, &mut targets);
+                }
+                targets.sort_unstable();
+                targets.dedup();
+                self.pending.take_first(
+                    self.settings
+                        .focus_block_budget
+                        .saturating_sub(targets.len()),
+                    |c| geometry.distance2_to_chunk(focus, c),
+                    |b| geometry.distance2_to_block(focus, b),
+                    &mut targets,
+                );
+            }
+        }
+        targets.sort_unstable();
+        targets.dedup();
+        // Group by planning cube, deterministically, then split each cube where boxes that
+        // fit its targets cost less than one box around them all.
+        let root = CHUNK_EDGE;
+        let cube = |b: &BlockIndex| b.map(|c| c.div_euclid(root));
+        targets.sort_unstable_by_key(|b| (cube(b), *b));
         let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
         let mut start = 0;
         while start < targets.len() {
-            let chunk = chunk_of(targets[start]);
+            let c = cube(&targets[start]);
             let mut end = start + 1;
-            while end < targets.len() && chunk_of(targets[end]) == chunk {
+            while end < targets.len() && cube(&targets[end]) == c {
                 end += 1;
             }
-            groups.push(start..end);
+            let origin = c.map(|c| c * root);
+            geometry.plan(&mut targets[start..end], start, origin, root, &mut groups);
             start = end;
         }
         let mut stats = UpdateStats {
@@ -277,6 +397,7 @@ impl Tesdf {
             recomputed_blocks: targets.len(),
             regions: groups.len(),
             full,
+            pending_blocks: self.pending.len(),
             ..UpdateStats::default()
         };
         if self.settings.parallel && groups.len() > 1 {
@@ -380,14 +501,7 @@ fn compute_region<L: Lane>(
     out: &mut RegionOutput,
 ) -> usize {
     let edge = BLOCK_EDGE as i32;
-    let mut lo = targets[0];
-    let mut hi = targets[0];
-    for b in targets {
-        for k in 0..3 {
-            lo[k] = lo[k].min(b[k]);
-            hi[k] = hi[k].max(b[k]);
-        }
-    }
+    let (lo, hi) = bounds(targets);
     // Target voxels: 8 lo ..= 8 hi + 8 per axis (the apron included); region adds margin.
     let origin: VoxelIndex = [0, 1, 2].map(|k| edge * lo[k] - g.margin);
     let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k] + 1) * edge + 1 + 2 * g.margin) as usize);
@@ -472,9 +586,17 @@ fn fill_classes(
     }
 }
 
-/// The chunk holding a block.
-fn chunk_of(b: BlockIndex) -> [i32; 3] {
-    b.map(|c| c.div_euclid(CHUNK_EDGE))
+/// The bounding box (inclusive) of a non-empty set of blocks.
+fn bounds(blocks: &[BlockIndex]) -> ([i32; 3], [i32; 3]) {
+    let mut lo = [i32::MAX; 3];
+    let mut hi = [i32::MIN; 3];
+    for b in blocks {
+        for k in 0..3 {
+            lo[k] = lo[k].min(b[k]);
+            hi[k] = hi[k].max(b[k]);
+        }
+    }
+    (lo, hi)
 }
 
 /// The sample for a voxel of class `free` whose nearest opposite-class centre is at squared
@@ -492,6 +614,8 @@ pub fn signed_value(free: bool, d2: f32, voxel_size_m: f64, truncation_m: f64) -
 
 /// Sizes derived from the voxel size and the truncation.
 struct Geometry {
+    /// Voxel size, metres.
+    voxel_size_m: f64,
     /// Squared distances (voxel units) above this are truncated anyway: an integer at least
     /// `(h_b / s + 1/2)^2`.
     cap2: u32,
@@ -520,12 +644,125 @@ impl Geometry {
                 .collect()
         };
         Self {
+            voxel_size_m,
             cap2: cap2_int,
             // The passes read `floor(sqrt(cap2))` voxels either way along each axis.
             margin: (cap2.sqrt().floor() as i32).max(1),
             lut_free: lut(true),
             lut_unsafe: lut(false),
         }
+    }
+
+    /// The estimated cost of one distance transform over the box of blocks `lo ..= hi`: the
+    /// entries the passes compute (pass 1 over every line of the region, for the x of the
+    /// target; pass 2 for the x and y of the target on every z; pass 3 for the target), plus
+    /// half an entry per region voxel for filling the classes and the feature rows.
+    fn region_cost(&self, lo: [i32; 3], hi: [i32; 3]) -> f64 {
+        let edge = BLOCK_EDGE as i32;
+        let t = [0, 1, 2].map(|k| f64::from((hi[k] - lo[k] + 1) * edge + 1));
+        let m = f64::from(2 * self.margin);
+        let (tx, ty, tz) = (t[0], t[1], t[2]);
+        0.5 * (tx + m) * (ty + m) * (tz + m)
+            + tx * (ty + m) * (tz + m)
+            + tx * ty * (tz + m)
+            + tx * ty * tz
+    }
+
+    /// Splits `blocks` (all inside the cube of `edge` blocks at block `origin`; at index
+    /// `offset` of the caller's list) into groups, each computed by one transform over its
+    /// bounding box: the whole set, or recursively its octants when those cost less
+    /// ([`Geometry::region_cost`]). Reorders `blocks`; pushes the groups' index ranges.
+    fn plan(
+        &self,
+        blocks: &mut [BlockIndex],
+        offset: usize,
+        origin: [i32; 3],
+        edge: i32,
+        groups: &mut Vec<std::ops::Range<usize>>,
+    ) -> f64 {
+        let (lo, hi) = bounds(blocks);
+        let whole = self.region_cost(lo, hi);
+        if edge <= 1 || blocks.len() <= 1 {
+            groups.push(offset..offset + blocks.len());
+            return whole;
+        }
+        let half = edge / 2;
+        let octant = |b: &BlockIndex| -> usize {
+            (0..3)
+                .map(|k| usize::from(b[k] >= origin[k] + half) << k)
+                .sum()
+        };
+        blocks.sort_unstable_by_key(|b| (octant(b), *b));
+        let mark = groups.len();
+        let mut split = 0.0;
+        let mut start = 0;
+        while start < blocks.len() {
+            let o = octant(&blocks[start]);
+            let mut end = start + 1;
+            while end < blocks.len() && octant(&blocks[end]) == o {
+                end += 1;
+            }
+            let child = [0, 1, 2].map(|k| origin[k] + if o >> k & 1 == 1 { half } else { 0 });
+            split += self.plan(&mut blocks[start..end], offset + start, child, half, groups);
+            if split >= whole {
+                break;
+            }
+            start = end;
+        }
+        if split < whole {
+            split
+        } else {
+            groups.truncate(mark);
+            groups.push(offset..offset + blocks.len());
+            whole
+        }
+    }
+
+    /// Squared distance, metres, from `p` to the box of the samples of block `t` (the
+    /// centres of voxels `8 t ..= 8 t + 8` per axis): a point of the box is read from the block.
+    fn distance2_to_block(&self, p: &Point3<f64>, t: BlockIndex) -> f64 {
+        let edge = BLOCK_EDGE as f64;
+        let s = self.voxel_size_m;
+        (0..3)
+            .map(|k| {
+                let lo = (edge * f64::from(t[k]) + 0.5) * s;
+                let hi = lo + edge * s;
+                let d = (lo - p[k]).max(p[k] - hi).max(0.0);
+                d * d
+            })
+            .sum()
+    }
+
+    /// Squared distance, metres, from `p` to the samples of any block of chunk `c`.
+    fn distance2_to_chunk(&self, p: &Point3<f64>, c: [i32; 3]) -> f64 {
+        let edge = f64::from(CHUNK_EDGE) * BLOCK_EDGE as f64;
+        let s = self.voxel_size_m;
+        (0..3)
+            .map(|k| {
+                let lo = (edge * f64::from(c[k]) + 0.5) * s;
+                let hi = lo + edge * s;
+                let d = (lo - p[k]).max(p[k] - hi).max(0.0);
+                d * d
+            })
+            .sum()
+    }
+
+    /// The chunks (inclusive box) that may hold a block with a sample within `radius_m` of
+    /// `p`; `None` when `p` is not finite or the box is out of the index range.
+    fn chunks_within(&self, p: &Point3<f64>, radius_m: f64) -> Option<([i32; 3], [i32; 3])> {
+        let edge = f64::from(CHUNK_EDGE) * BLOCK_EDGE as f64 * self.voxel_size_m;
+        let limit = f64::from(i32::MAX / 2);
+        let mut lo = [0; 3];
+        let mut hi = [0; 3];
+        for k in 0..3 {
+            let a = ((p[k] - radius_m) / edge).floor() - 1.0;
+            let b = ((p[k] + radius_m) / edge).floor() + 1.0;
+            if !(a.abs() < limit && b.abs() < limit) {
+                return None;
+            }
+            (lo[k], hi[k]) = (a as i32, b as i32);
+        }
+        Some((lo, hi))
     }
 
     /// Calls `f` with every block `t` having a sample (voxels `8 t ..= 8 t + 8` per axis)
@@ -572,23 +809,28 @@ impl Geometry {
 }
 
 /// The box (block-local voxel indices, inclusive) of the voxels whose class differs, if any.
+/// Compares a row of 8 voxels (one word) at a time.
 fn changed_box(old: &FreeMask, new: &FreeMask) -> Option<([usize; 3], [usize; 3])> {
     let mut lo = [BLOCK_EDGE; 3];
     let mut hi = [0; 3];
     let mut any = false;
-    for (i, (a, b)) in old.iter().zip(new).enumerate() {
-        if a != b {
-            let v = [
-                i % BLOCK_EDGE,
-                (i / BLOCK_EDGE) % BLOCK_EDGE,
-                i / (BLOCK_EDGE * BLOCK_EDGE),
-            ];
-            for k in 0..3 {
-                lo[k] = lo[k].min(v[k]);
-                hi[k] = hi[k].max(v[k]);
-            }
-            any = true;
+    for (row, (a, b)) in old
+        .chunks_exact(BLOCK_EDGE)
+        .zip(new.chunks_exact(BLOCK_EDGE))
+        .enumerate()
+    {
+        let word = |r: &[u8]| r.try_into().map_or(0, u64::from_le_bytes);
+        let diff = word(a) ^ word(b);
+        if diff == 0 {
+            continue;
         }
+        // Byte x of the word is voxel x of the row (little endian).
+        let x_lo = diff.trailing_zeros() as usize / 8;
+        let x_hi = 7 - diff.leading_zeros() as usize / 8;
+        let (y, z) = (row % BLOCK_EDGE, row / BLOCK_EDGE);
+        lo = [lo[0].min(x_lo), lo[1].min(y), lo[2].min(z)];
+        hi = [hi[0].max(x_hi), hi[1].max(y), hi[2].max(z)];
+        any = true;
     }
     any.then_some((lo, hi))
 }
@@ -597,6 +839,44 @@ fn changed_box(old: &FreeMask, new: &FreeMask) -> Option<([usize; 3], [usize; 3]
 mod truncation_tests {
     use super::*;
     use occmap_octree::{BlockMapSource, Occupancy};
+
+    /// The box of differing voxels, by brute force over voxel indices.
+    fn brute_box(old: &FreeMask, new: &FreeMask) -> Option<([usize; 3], [usize; 3])> {
+        let mut found: Option<([usize; 3], [usize; 3])> = None;
+        for (i, (a, b)) in old.iter().zip(new).enumerate() {
+            if a != b {
+                let v = [i % 8, (i / 8) % 8, i / 64];
+                let (lo, hi) = found.get_or_insert((v, v));
+                for k in 0..3 {
+                    lo[k] = lo[k].min(v[k]);
+                    hi[k] = hi[k].max(v[k]);
+                }
+            }
+        }
+        found
+    }
+
+    #[test]
+    fn changed_box_is_the_box_of_the_differing_voxels() {
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let old: FreeMask = std::array::from_fn(|i| u8::from(i % 3 == 0));
+        assert_eq!(changed_box(&old, &old), None);
+        for flips in [1, 2, 3, 7, 40] {
+            for _ in 0..50 {
+                let mut new = old;
+                for _ in 0..flips {
+                    new[next() % BLOCK_VOXELS] ^= 1;
+                }
+                assert_eq!(changed_box(&old, &new), brute_box(&old, &new));
+            }
+        }
+    }
 
     #[test]
     fn a_truncation_of_too_many_voxels_is_an_error_not_an_allocation() {

@@ -4,6 +4,7 @@ mod edt;
 mod error;
 mod field;
 mod hash;
+mod pending;
 mod points;
 mod query;
 mod slice;

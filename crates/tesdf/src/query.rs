@@ -13,6 +13,10 @@ pub enum SampleStatus {
     /// Outside every stored block (nothing observed within `h_b`, or the field was never
     /// updated): unknown space, `h = -h_b`, zero gradient.
     Unmapped,
+    /// Inside a block that is out of date (left pending by
+    /// [`Tesdf::update_around`](crate::Tesdf::update_around)): treated as unknown until an
+    /// update reaches it, `h = -h_b`, zero gradient.
+    Pending,
     /// A coordinate was NaN or infinite, or too far out for the block index: treated as
     /// unknown, `h = -h_b`, zero gradient.
     NotFinite,
@@ -55,6 +59,8 @@ pub struct Cursor<'a> {
     /// The cached block's index; [`NO_KEY`] (no block index can be) before the first query.
     key: [i32; 3],
     block: BlockRef<'a>,
+    /// Why `block` is `None`: unmapped or pending.
+    missing: SampleStatus,
 }
 
 /// A key no query produces (queried cells are within `2^30` voxels, keys within `2^27`).
@@ -67,6 +73,7 @@ impl<'a> Cursor<'a> {
             field,
             key: NO_KEY,
             block: None,
+            missing: SampleStatus::Unmapped,
         }
     }
 
@@ -75,6 +82,13 @@ impl<'a> Cursor<'a> {
     fn load(&mut self, key: [i32; 3]) {
         self.key = key;
         self.block = self.field.blocks.get(&Key(key)).map(|b| &**b);
+        if self.block.is_none() {
+            self.missing = if self.field.pending.contains(key) {
+                SampleStatus::Pending
+            } else {
+                SampleStatus::Unmapped
+            };
+        }
     }
 
     /// `h` and `grad h` at `p` (world frame, metres); never panics.
@@ -101,7 +115,7 @@ impl<'a> Cursor<'a> {
             self.load(key);
         }
         let Some(samples) = self.block else {
-            return Sample::unknown(field, SampleStatus::Unmapped);
+            return Sample::unknown(field, self.missing);
         };
         let t = [
             u[0] - f64::from(cell[0]),

@@ -114,6 +114,7 @@ fn equals_a_brute_force_edt_with_a_wide_truncation() {
         let mut field = Tesdf::new(TesdfSettings {
             truncation_m: hb,
             parallel,
+            ..TesdfSettings::default()
         })
         .unwrap();
         field.update(&map).unwrap();

@@ -166,3 +166,190 @@ fn a_new_voxel_size_rebuilds_from_scratch() {
     assert_eq!(field.voxel_size_m(), Some(0.1));
     assert_same(&field, &full(&b, TesdfSettings::default()), "rebuilt");
 }
+
+/// Squared distance, metres, from `p` to the nearest sample (voxel centre `8 t + i`, `i` in
+/// `0 ..= 8` per axis) of block `t`, by brute force over the samples.
+fn nearest_sample2(p: &Point3<f64>, t: [i32; 3], s: f64) -> f64 {
+    let mut best = f64::INFINITY;
+    for i in 0..=8 {
+        for j in 0..=8 {
+            for k in 0..=8 {
+                let c = support::centre([8 * t[0] + i, 8 * t[1] + j, 8 * t[2] + k], s);
+                best = best.min((c - p).norm_squared());
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn a_focused_update_is_exact_near_the_focus_and_everywhere_it_is_not_pending() {
+    use rand::{Rng, SeedableRng};
+    use tesdf::SampleStatus;
+    let world = sim_sensors::worlds::depot();
+    let settings = DepthSettings {
+        max_range_m: 4.0,
+        parallel: false,
+        ..DepthSettings::default()
+    };
+    let camera = PinholeCamera::d455_like().scaled(0.1);
+    let mut depth_camera = DepthCamera::new(camera, settings).unwrap();
+    let s = 0.1;
+    let mut map = BlockMapSource::new(s);
+    let radius = 1.2;
+    let focused_settings = TesdfSettings {
+        focus_radius_m: radius,
+        focus_block_budget: 3,
+        ..TesdfSettings::default()
+    };
+    let mut field = Tesdf::new(focused_settings).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let (mut max_pending, mut near_queries, mut pending_queries) = (0, 0, 0);
+    for k in 0..10 {
+        let t = f64::from(k) * 0.35;
+        let eye = Point3::new(t, 0.3 * t.sin(), 1.0 + 0.1 * t);
+        let target = eye + Vector3::new(t.cos(), (0.7 * t).sin(), -0.15);
+        let t_w_c = look_at(&eye, &target);
+        let depth = depth_camera.render(&world, &t_w_c);
+        integrate_depth(&mut map, &depth, depth_camera.camera(), &t_w_c, 1);
+        let stats = field.update_around(&map, &eye).unwrap();
+        assert_eq!(stats.pending_blocks, field.pending_blocks());
+        max_pending = max_pending.max(field.pending_blocks());
+        let reference = full(&map, TesdfSettings::default());
+        // Every block that is not pending is the full recomputation's, bit for bit; every
+        // block the full recomputation stores is stored or pending.
+        for (block, samples) in field.blocks() {
+            assert!(!field.is_pending(block));
+            let want = reference
+                .block_samples(block)
+                .unwrap_or_else(|| panic!("frame {k}: {block:?} is not in the full field"));
+            assert!(
+                samples
+                    .iter()
+                    .zip(want.iter())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "frame {k}: block {block:?} differs"
+            );
+        }
+        for (block, _) in reference.blocks() {
+            assert!(
+                field.block_samples(block).is_some() || field.is_pending(block),
+                "frame {k}: {block:?} neither stored nor pending"
+            );
+            // No pending block has a sample within the radius of the focus.
+            if field.is_pending(block) {
+                assert!(nearest_sample2(&eye, block, s) > radius * radius);
+            }
+        }
+        // Queries within the radius equal the full field's; on pending blocks they say so.
+        for _ in 0..2000 {
+            let d = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            let p = eye + d * (1.5 * radius);
+            let (got, want) = (field.sample(&p), reference.sample(&p));
+            if (p - eye).norm() <= radius {
+                assert_eq!(got, want, "frame {k}: {p:?}");
+                near_queries += 1;
+            } else if got.status == SampleStatus::Pending {
+                assert_eq!((got.h_m, got.gradient), (-0.5, Vector3::zeros()));
+                pending_queries += 1;
+            } else {
+                assert_eq!(got, want, "frame {k}: {p:?} (not pending)");
+            }
+        }
+    }
+    assert!(
+        max_pending > 20,
+        "{max_pending}: the test must leave blocks pending"
+    );
+    assert!(
+        near_queries > 2000 && pending_queries > 100,
+        "{near_queries} {pending_queries}"
+    );
+    // A full update brings the rest up to date.
+    let stats = field.update(&map).unwrap();
+    assert_eq!((stats.pending_blocks, field.pending_blocks()), (0, 0));
+    let reference = full(&map, TesdfSettings::default());
+    assert_same(&field, &reference, "completed");
+    assert_same(&reference, &field, "completed");
+}
+
+#[test]
+fn extra_blocks_catch_up_nearest_first_without_new_data() {
+    let settings = TesdfSettings {
+        focus_radius_m: 0.0,
+        focus_block_budget: 10,
+        ..TesdfSettings::default()
+    };
+    let mut map = BlockMapSource::new(0.05);
+    // A free slab 6 m long in x: one row of chunks.
+    classify_box(&mut map, [0, 0, 0], [119, 15, 15], |_| Occupancy::Free);
+    let mut field = Tesdf::new(settings).unwrap();
+    // The focus far beyond the +x end: nothing is within the radius.
+    let focus = Point3::new(100.0, 0.4, 0.4);
+    let first = field.update_around(&map, &focus).unwrap();
+    assert!(first.full);
+    assert_eq!(first.recomputed_blocks, 10);
+    let total = first.pending_blocks + 10;
+    // The computed blocks lie in the chunk nearest the focus (the +x end).
+    let reference = full(&map, TesdfSettings::default());
+    assert_eq!(reference.stored_blocks(), total);
+    let max_pending_x = reference
+        .blocks()
+        .filter(|(b, _)| field.is_pending(*b))
+        .map(|(b, _)| b[0])
+        .max()
+        .unwrap();
+    for (b, _) in field.blocks() {
+        assert!(
+            b[0] >= max_pending_x.min(15) - 1,
+            "{b:?} computed before x {max_pending_x}"
+        );
+    }
+    // Same revision, no new data: each update computes 10 more until none is left.
+    let mut rounds = 1;
+    while field.pending_blocks() > 0 {
+        let stats = field.update_around(&map, &focus).unwrap();
+        assert!(stats.recomputed_blocks <= 10);
+        assert!(stats.recomputed_blocks > 0);
+        rounds += 1;
+        assert!(rounds < 1000);
+    }
+    assert_eq!(rounds, total.div_ceil(10));
+    assert_same(&field, &reference, "caught up");
+    assert_same(&reference, &field, "caught up");
+    // Then an update with nothing to do does nothing.
+    let idle = field.update_around(&map, &focus).unwrap();
+    assert_eq!(idle, tesdf::UpdateStats::default());
+}
+
+#[test]
+fn a_focus_that_is_not_finite_recomputes_only_the_extra_blocks() {
+    let settings = TesdfSettings {
+        focus_block_budget: 4,
+        ..TesdfSettings::default()
+    };
+    let mut map = BlockMapSource::new(0.05);
+    classify_box(&mut map, [0; 3], [31; 3], |_| Occupancy::Free);
+    let mut field = Tesdf::new(settings).unwrap();
+    let stats = field
+        .update_around(&map, &Point3::new(f64::NAN, 0.0, f64::INFINITY))
+        .unwrap();
+    assert_eq!(stats.recomputed_blocks, 4);
+    assert!(stats.pending_blocks > 0);
+    let bad = Tesdf::new(TesdfSettings {
+        focus_radius_m: -1.0,
+        ..TesdfSettings::default()
+    });
+    assert!(
+        matches!(bad, Err(tesdf::TesdfError::InvalidFocusRadius(r)) if r.to_bits() == (-1.0f64).to_bits())
+    );
+    let nan = Tesdf::new(TesdfSettings {
+        focus_radius_m: f64::NAN,
+        ..TesdfSettings::default()
+    });
+    assert!(matches!(nan, Err(tesdf::TesdfError::InvalidFocusRadius(_))));
+}
