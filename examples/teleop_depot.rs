@@ -383,12 +383,12 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (world, seed, r) in &rows {
         let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
         md.push_str(&format!(
-            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} / {} | {} | {} / {} | {:.3} | {:.2} |\n",
+            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
             fil.distance_m,
             raw.unsafe_teleop_references,
             raw.h_min_m,
@@ -402,6 +402,8 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
             fil.collision_steps,
             fil.min_clearance_bound_m,
             r[1].report.real_time_factor(),
+            r[1].farthest_read_m,
+            r[1].pending_reads,
         ));
     }
     std::fs::create_dir_all(&o.out)?;

@@ -1,7 +1,7 @@
 //! What the filter's barrier is built from: the simulated depth camera, the occupancy map and
 //! the TESDF (the paper's pipeline), or the ground truth.
 
-use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use cbf_filter::Barrier;
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -98,7 +98,8 @@ impl Default for PerceptionSettings {
 /// The field is updated around the camera ([`Tesdf::update_around`]): every block within
 /// [`TesdfSettings::focus_radius_m`] of it is exact after each frame, farther blocks whose
 /// samples changed wait and read as unknown. The barrier counts the evaluations that fell on
-/// such a block ([`MappedPerception::pending_reads`]; 0 in every flight we test) and the
+/// such a block ([`MappedPerception::pending_reads`]; asserted 0 in the flights of
+/// `tests/pipeline.rs`) and the
 /// farthest evaluation from the camera ([`MappedPerception::farthest_read_m`]), so that the
 /// radius can be checked against what the filter really reads.
 pub struct MappedPerception<'w> {
@@ -114,8 +115,11 @@ pub struct MappedPerception<'w> {
     last_frame_s: Option<f64>,
     /// Where the field was last updated around (the camera), world frame.
     focus: Option<Point3<f64>>,
-    pending_reads: Cell<u64>,
-    farthest_read_m: Cell<f64>,
+    /// Barrier evaluations on pending blocks, and the farthest evaluation from `focus` (the
+    /// bits of a non-negative `f64`, which order as the numbers do). Atomics, not cells, so
+    /// that the perception stays `Sync` (the barrier is evaluated through `&self`).
+    pending_reads: AtomicU64,
+    farthest_read_bits: AtomicU64,
 }
 
 impl<'w> MappedPerception<'w> {
@@ -184,8 +188,8 @@ impl<'w> MappedPerception<'w> {
             frames: 0,
             last_frame_s: None,
             focus: Some(center),
-            pending_reads: Cell::new(0),
-            farthest_read_m: Cell::new(0.0),
+            pending_reads: AtomicU64::new(0),
+            farthest_read_bits: AtomicU64::new(0.0f64.to_bits()),
         })
     }
 
@@ -215,13 +219,13 @@ impl<'w> MappedPerception<'w> {
     /// [`TesdfSettings::focus_radius_m`]: safe (unknown is unsafe) but more conservative than
     /// needed.
     pub fn pending_reads(&self) -> u64 {
-        self.pending_reads.get()
+        self.pending_reads.load(Ordering::Relaxed)
     }
 
     /// The largest distance between a barrier evaluation and the point the field was last
     /// updated around (the camera), m.
     pub fn farthest_read_m(&self) -> f64 {
-        self.farthest_read_m.get()
+        f64::from_bits(self.farthest_read_bits.load(Ordering::Relaxed))
     }
 
     /// Depth frames integrated so far.
@@ -256,12 +260,14 @@ impl Barrier<3> for MappedPerception<'_> {
         let p = Point3::from(*x);
         let sample = self.field.sample(&p);
         if sample.status == SampleStatus::Pending {
-            self.pending_reads.set(self.pending_reads.get() + 1);
+            self.pending_reads.fetch_add(1, Ordering::Relaxed);
         }
         if let Some(focus) = self.focus {
             let d = (p - focus).norm();
-            if d > self.farthest_read_m.get() {
-                self.farthest_read_m.set(d);
+            if d.is_finite() {
+                // Non-negative: the bits order as the numbers.
+                self.farthest_read_bits
+                    .fetch_max(d.to_bits(), Ordering::Relaxed);
             }
         }
         (sample.h_m, sample.gradient)

@@ -100,3 +100,35 @@ fn unknown_space_is_not_entered() {
     }
     assert!(report.summary.unsafe_teleop_ticks > 0);
 }
+
+#[test]
+fn reads_beyond_the_focus_radius_are_counted_and_read_as_unknown_until_completed() {
+    use cbf_filter::Barrier;
+    use nalgebra::{Isometry3, Translation3};
+    use teleop_safety::Perception;
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let mut settings = perception_settings();
+    // A small radius and no budget: what the camera sees beyond 0.5 m waits.
+    settings.tesdf.focus_radius_m = 0.5;
+    settings.tesdf.focus_block_budget = 0;
+    let mut perception = MappedPerception::new(&world, &start, settings).unwrap();
+    let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
+    perception.sense(0.0, &pose, Some(&pose)).unwrap();
+    assert!(perception.field().pending_blocks() > 0);
+    // 2 m ahead of the camera, in the free space it has just observed.
+    let ahead = start + Vector3::new(2.0, 0.0, 0.0);
+    let (h, grad) = perception.value_and_gradient(&ahead);
+    assert_eq!(
+        (h, grad),
+        (-0.5, Vector3::zeros()),
+        "pending reads as unknown"
+    );
+    assert_eq!(perception.pending_reads(), 1);
+    assert!(perception.farthest_read_m() > 1.8);
+    // Completed, the same point is free and the count stays.
+    perception.complete_field().unwrap();
+    assert_eq!(perception.field().pending_blocks(), 0);
+    assert!(perception.value(&ahead) > 0.0);
+    assert_eq!(perception.pending_reads(), 1);
+}

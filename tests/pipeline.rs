@@ -46,9 +46,19 @@ fn fly(
     let start = worlds::START_POINT.coords;
     let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
     let mut flight = Flight::new(world, settings(filtered)).unwrap();
-    flight
+    let report = flight
         .run_with(operator, &mut perception, estimator, duration_s)
-        .unwrap()
+        .unwrap();
+    // The field is exact within its focus radius of the camera: the filter read nothing
+    // beyond it (so no read fell on a pending block, which reads as unknown).
+    let radius = perception_settings().tesdf.focus_radius_m;
+    assert_eq!(perception.pending_reads(), 0);
+    assert!(
+        perception.farthest_read_m() < radius,
+        "read {} m from the camera, focus radius {radius} m",
+        perception.farthest_read_m()
+    );
+    report
 }
 
 #[test]

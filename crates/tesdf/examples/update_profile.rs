@@ -4,8 +4,14 @@
 //! integrated by `occmap-octree`'s log-odds map (the map the pipeline really uses), and the
 //! pipeline's motion (the same path at 1 m/s with depth at 15 Hz, 40 m depth range).
 //!
+//! With `--focused`, the focused update (`Tesdf::update_around` at the camera, what the
+//! pipeline runs) along the pipeline's workload instead, per frame, with its statistics and the
+//! blocks whose samples really changed; `--radius`, `--budget` and `--parallel` override the
+//! defaults of `TesdfSettings`.
+//!
 //! ```text
 //! cargo run --release -p tesdf --example update_profile [-- <frames>]
+//! cargo run --release -p tesdf --example update_profile -- --focused [<frames>] [--radius M] [--budget N] [--parallel]
 //! ```
 #![allow(clippy::print_stdout, clippy::print_stderr)] // a command-line tool prints
 
@@ -158,16 +164,11 @@ fn profile_focused(
     name: &str,
     maps: &[occmap_octree::OccupancyMap],
     centres: &[nalgebra::Point3<f64>],
+    settings: TesdfSettings,
     reps: usize,
 ) {
-    println!("== {name}: update_around the camera, 1 thread");
-    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
-    let one = TesdfSettings {
-        parallel: env("PAR").is_some(),
-        focus_radius_m: env("R").unwrap_or(2.0),
-        focus_block_budget: env("X").unwrap_or(128.0) as usize,
-        ..TesdfSettings::default()
-    };
+    println!("== {name}: update_around the camera, {settings:?}");
+    let one = settings;
     let mut field = Tesdf::new(one).unwrap_or_else(|e| panic!("{e}"));
     let _ = field.update_around(&maps[0], &centres[0]);
     let mut times = Vec::new();
@@ -202,18 +203,34 @@ fn profile_focused(
         );
     }
     println!(
-        "focused per frame (best of {reps}), 1 thread: median over frames {:.2} ms, max {:.2} ms",
+        "focused per frame (best of {reps}): median over frames {:.2} ms, max {:.2} ms",
         median(times.clone()),
         times.iter().copied().fold(0.0, f64::max)
     );
 }
 
 fn main() {
-    if std::env::args().nth(1).as_deref() == Some("--focused") {
-        let frames: usize = std::env::args()
-            .nth(2)
-            .and_then(|a| a.parse().ok())
-            .unwrap_or(60);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.first().map(String::as_str) == Some("--focused") {
+        let mut frames = 60;
+        let mut settings = TesdfSettings {
+            parallel: false,
+            ..TesdfSettings::default()
+        };
+        let mut rest = args[1..].iter();
+        while let Some(a) = rest.next() {
+            let mut value = || {
+                rest.next()
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .unwrap_or_else(|| panic!("{a} needs a number"))
+            };
+            match a.as_str() {
+                "--radius" => settings.focus_radius_m = value(),
+                "--budget" => settings.focus_block_budget = value() as usize,
+                "--parallel" => settings.parallel = true,
+                n => frames = n.parse().unwrap_or_else(|_| panic!("unknown argument {n}")),
+            }
+        }
         let poses = support::workload::path_poses(frames, support::workload::PIPELINE_STEP_M);
         let centres: Vec<_> = poses
             .iter()
@@ -223,6 +240,7 @@ fn main() {
             "pipeline: log-odds map, 1 m/s at 15 Hz (6.7 cm a frame), 40 m depth",
             &support::workload::pipeline_maps(frames),
             &centres,
+            settings,
             7,
         );
         return;

@@ -35,7 +35,8 @@ pub struct TesdfSettings {
     /// frames at 1 m/s and 15 Hz. Must be finite and non-negative.
     pub focus_radius_m: f64,
     /// [`Tesdf::update_around`]: while an update has recomputed fewer blocks than this, it
-    /// also recomputes out-of-date blocks beyond the radius, nearest first, so that the field
+    /// also recomputes out-of-date blocks beyond the radius, nearest first (the nearest chunk
+    /// of `8^3` blocks first, the nearest blocks within it first), so that the field
     /// catches up where the vehicle is not (yet) when there is little to do near it. Default
     /// 128 (the blocks within the radius come first and are never limited).
     pub focus_block_budget: usize,
@@ -228,8 +229,8 @@ impl Tesdf {
 
     /// Like [`Tesdf::update`], but recomputes now only the out-of-date blocks with a sample
     /// within [`TesdfSettings::focus_radius_m`] of `focus` (the vehicle, world frame, metres),
-    /// and then, nearest first, more until [`TesdfSettings::focus_block_budget`] blocks are
-    /// recomputed in all. The others
+    /// and then, nearest first (by chunk of `8^3` blocks, then by block), more until
+    /// [`TesdfSettings::focus_block_budget`] blocks are recomputed in all. The others
     /// stay pending and read as unknown (`-h_b`, zero gradient,
     /// [`SampleStatus::Pending`](crate::SampleStatus::Pending)) until an update reaches them.
     ///
@@ -238,8 +239,8 @@ impl Tesdf {
     /// the changes near the vehicle, not the whole frontier of observed space: a far block
     /// whose samples change over many frames is computed once, when it is needed.
     ///
-    /// A non-finite `focus` is near nothing: only the budget is spent, in the order of the
-    /// blocks' indices.
+    /// A `focus` with a NaN or infinite coordinate is near nothing: only the budget is spent,
+    /// chunk by chunk in index order.
     pub fn update_around(
         &mut self,
         source: &impl OccupancySource,
@@ -345,29 +346,35 @@ impl Tesdf {
                 self.pending.take_all(&mut targets);
             }
             Some(focus) => {
-                let r2 = self.settings.focus_radius_m.powi(2);
-                // NaN distances (a non-finite focus) are near nothing.
-                let near = |b: BlockIndex| geometry.distance2_to_block(focus, b) <= r2;
+                // A non-finite focus is near nothing (and has no distances: the budget goes
+                // in index order). The radius gets a little slack so that rounding never
+                // leaves a block that a query within the radius reads out of date.
+                let finite = focus.iter().all(|c| c.is_finite());
+                let r = self.settings.focus_radius_m + 1e-6 * s;
+                let r2 = r * r;
+                let near = |b: BlockIndex| finite && geometry.distance2_to_block(focus, b) <= r2;
                 for k in affected {
                     if near(k.0) {
                         targets.push(k.0);
+                        self.pending.remove(k.0);
                     } else {
                         self.blocks.remove(&k);
                         self.pending.insert(k.0);
                     }
                 }
-                if let Some((lo, hi)) = geometry.chunks_within(focus, self.settings.focus_radius_m)
-                {
+                if finite {
+                    let (lo, hi) = geometry.chunks_within(focus, r);
                     self.pending.take_near(lo, hi, near, &mut targets);
                 }
                 targets.sort_unstable();
                 targets.dedup();
+                let key = |d2: f64| if finite { d2 } else { 0.0 };
                 self.pending.take_first(
                     self.settings
                         .focus_block_budget
                         .saturating_sub(targets.len()),
-                    |c| geometry.distance2_to_chunk(focus, c),
-                    |b| geometry.distance2_to_block(focus, b),
+                    |c| key(geometry.distance2_to_chunk(focus, c)),
+                    |b| key(geometry.distance2_to_block(focus, b)),
                     &mut targets,
                 );
             }
@@ -748,21 +755,15 @@ impl Geometry {
     }
 
     /// The chunks (inclusive box) that may hold a block with a sample within `radius_m` of
-    /// `p`; `None` when `p` is not finite or the box is out of the index range.
-    fn chunks_within(&self, p: &Point3<f64>, radius_m: f64) -> Option<([i32; 3], [i32; 3])> {
+    /// the finite point `p`, clamped to half the index range (a larger box makes
+    /// [`Pending::take_near`] visit the pending chunks instead of the box's).
+    fn chunks_within(&self, p: &Point3<f64>, radius_m: f64) -> ([i32; 3], [i32; 3]) {
         let edge = f64::from(CHUNK_EDGE) * BLOCK_EDGE as f64 * self.voxel_size_m;
         let limit = f64::from(i32::MAX / 2);
-        let mut lo = [0; 3];
-        let mut hi = [0; 3];
-        for k in 0..3 {
-            let a = ((p[k] - radius_m) / edge).floor() - 1.0;
-            let b = ((p[k] + radius_m) / edge).floor() + 1.0;
-            if !(a.abs() < limit && b.abs() < limit) {
-                return None;
-            }
-            (lo[k], hi[k]) = (a as i32, b as i32);
-        }
-        Some((lo, hi))
+        let index = |v: f64| v.clamp(-limit, limit) as i32;
+        let lo = [0, 1, 2].map(|k| index(((p[k] - radius_m) / edge).floor() - 1.0));
+        let hi = [0, 1, 2].map(|k| index(((p[k] + radius_m) / edge).floor() + 1.0));
+        (lo, hi)
     }
 
     /// Calls `f` with every block `t` having a sample (voxels `8 t ..= 8 t + 8` per axis)

@@ -47,6 +47,19 @@ impl Pending {
         }
     }
 
+    /// Un-marks `b` (no-op when it is not pending).
+    pub(crate) fn remove(&mut self, b: BlockIndex) {
+        if self.blocks.remove(&Key(b)) {
+            let chunk = Key(chunk_of(b));
+            if let Some(list) = self.by_chunk.get_mut(&chunk) {
+                list.retain(|&x| x != b);
+                if list.is_empty() {
+                    self.by_chunk.remove(&chunk);
+                }
+            }
+        }
+    }
+
     /// Removes every pending block, into `out`.
     pub(crate) fn take_all(&mut self, out: &mut Vec<BlockIndex>) {
         for (_, list) in self.by_chunk.drain() {
@@ -219,9 +232,15 @@ mod tests {
         want.sort_unstable();
         assert_eq!(first, want);
         check_invariant(&p);
+        // One by one.
+        p.remove([10, 2, 0]);
+        p.remove([10, 2, 0]);
+        p.remove([999, 0, 0]);
+        assert!(!p.contains([10, 2, 0]));
+        check_invariant(&p);
         let mut rest = Vec::new();
         p.take_all(&mut rest);
-        assert_eq!(rest.len(), 240 - 25);
+        assert_eq!(rest.len(), 240 - 26);
         assert!(p.is_empty());
         check_invariant(&p);
     }

@@ -334,12 +334,17 @@ fn a_focus_that_is_not_finite_recomputes_only_the_extra_blocks() {
     };
     let mut map = BlockMapSource::new(0.05);
     classify_box(&mut map, [0; 3], [31; 3], |_| Occupancy::Free);
-    let mut field = Tesdf::new(settings).unwrap();
-    let stats = field
-        .update_around(&map, &Point3::new(f64::NAN, 0.0, f64::INFINITY))
-        .unwrap();
-    assert_eq!(stats.recomputed_blocks, 4);
-    assert!(stats.pending_blocks > 0);
+    for focus in [
+        Point3::new(f64::NAN, 0.0, f64::INFINITY),
+        Point3::new(f64::NAN, f64::NAN, f64::NAN),
+        Point3::new(f64::NAN, 0.4, 0.4),
+        Point3::new(0.4, f64::NEG_INFINITY, 0.4),
+    ] {
+        let mut field = Tesdf::new(settings).unwrap();
+        let stats = field.update_around(&map, &focus).unwrap();
+        assert_eq!(stats.recomputed_blocks, 4, "{focus:?}");
+        assert!(stats.pending_blocks > 0);
+    }
     let bad = Tesdf::new(TesdfSettings {
         focus_radius_m: -1.0,
         ..TesdfSettings::default()
@@ -352,4 +357,62 @@ fn a_focus_that_is_not_finite_recomputes_only_the_extra_blocks() {
         ..TesdfSettings::default()
     });
     assert!(matches!(nan, Err(tesdf::TesdfError::InvalidFocusRadius(_))));
+}
+
+#[test]
+fn queries_within_the_radius_are_exact_at_its_edge_and_for_any_radius() {
+    use tesdf::SampleStatus;
+    let mut map = BlockMapSource::new(0.05);
+    classify_box(&mut map, [0; 3], [119, 15, 15], |_| Occupancy::Free);
+    // A radius ending exactly where a block's samples begin (0.425 m = the centre of voxel 8,
+    // the first sample of block 1): rounding must not leave that block pending.
+    let edge = TesdfSettings {
+        focus_radius_m: 0.425,
+        focus_block_budget: 0,
+        ..TesdfSettings::default()
+    };
+    let mut field = Tesdf::new(edge).unwrap();
+    field
+        .update_around(&map, &Point3::new(0.0, 0.2, 0.2))
+        .unwrap();
+    let p = Point3::new(0.425, 0.2, 0.2);
+    assert_eq!(field.sample(&p).status, SampleStatus::Mapped);
+    assert_eq!(field.sample(&p), full(&map, edge).sample(&p));
+    // A huge radius (beyond the chunk index range) still covers every block: first all
+    // pending (focus at infinity), then everything near the focus is due.
+    let huge = TesdfSettings {
+        focus_radius_m: 1e10,
+        focus_block_budget: 0,
+        ..TesdfSettings::default()
+    };
+    let mut field = Tesdf::new(huge).unwrap();
+    let stats = field
+        .update_around(&map, &Point3::new(f64::INFINITY, 0.0, 0.0))
+        .unwrap();
+    assert_eq!(stats.recomputed_blocks, 0);
+    field
+        .update_around(&map, &Point3::new(0.4, 0.4, 0.4))
+        .unwrap();
+    assert_eq!(field.pending_blocks(), 0);
+    assert_same(&field, &full(&map, huge), "huge radius");
+    // An affected block near the focus that was pending is no longer pending once computed.
+    let small = TesdfSettings {
+        focus_radius_m: 0.5,
+        focus_block_budget: 0,
+        ..TesdfSettings::default()
+    };
+    let mut field = Tesdf::new(small).unwrap();
+    field
+        .update_around(&map, &Point3::new(f64::INFINITY, 0.0, 0.0))
+        .unwrap();
+    let all = field.pending_blocks();
+    map.set_voxel([3, 3, 3], Occupancy::Occupied);
+    let stats = field
+        .update_around(&map, &Point3::new(0.2, 0.2, 0.2))
+        .unwrap();
+    assert!(stats.recomputed_blocks > 0);
+    assert_eq!(field.pending_blocks(), all - stats.recomputed_blocks);
+    for (b, _) in field.blocks() {
+        assert!(!field.is_pending(b), "{b:?} stored and pending");
+    }
 }
