@@ -497,7 +497,7 @@ impl<'w> Flight<'w> {
                     estimate.as_ref(),
                     &*estimator,
                     &reference,
-                    &*perception,
+                    &mut *perception,
                     &mut summary,
                 )?;
                 if let Some(e) = &record.estimated_w {
@@ -593,7 +593,7 @@ impl<'w> Flight<'w> {
         estimate: Option<&StateEstimate>,
         estimator: &dyn StateEstimator,
         reference: &crate::Reference,
-        perception: &dyn Perception,
+        perception: &mut dyn Perception,
         summary: &mut FlightSummary,
     ) -> Result<(TickRecord, Vector3<f64>), PipelineError> {
         let filtering = self.settings.filter.is_some();

@@ -28,6 +28,12 @@ pub trait Perception: Barrier<3> {
         estimated_t_w_b: Option<&Isometry3<f64>>,
     ) -> Result<(), PipelineError>;
 
+    /// Called at every filter tick before the barrier is read there, with the operator's
+    /// reference: the filter reads the barrier around the vehicle and around that reference. A
+    /// barrier that keeps part of itself out of date (the mapped TESDF, updated around the
+    /// camera) brings the part around `point_w` up to date; the default does nothing.
+    fn prepare_reads(&mut self, _point_w: &Vector3<f64>) {}
+
     /// Time of the newest sensor data in the barrier, s; `None` for a barrier that does not
     /// age (the ground truth). The fail-safe holds the vehicle when it is too old.
     fn last_update_s(&self) -> Option<f64> {
@@ -97,11 +103,12 @@ impl Default for PerceptionSettings {
 ///
 /// The field is updated around the camera ([`Tesdf::update_around`]): every block within
 /// [`TesdfSettings::focus_radius_m`] of it is exact after each frame, farther blocks whose
-/// samples changed wait and read as unknown. The barrier counts the evaluations that fell on
-/// such a block ([`MappedPerception::pending_reads`]; asserted 0 in the flights of
-/// `tests/pipeline.rs`) and the
-/// farthest evaluation from the camera ([`MappedPerception::farthest_read_m`]), so that the
-/// radius can be checked against what the filter really reads.
+/// samples changed wait and read as unknown; before each filter tick the part around the
+/// operator's reference is brought up to date too ([`Perception::prepare_reads`],
+/// [`Tesdf::refresh_around`]). The barrier counts the evaluations that still fell on an
+/// out-of-date block ([`MappedPerception::pending_reads`]; asserted 0 in the flights of
+/// `tests/pipeline.rs`) and the farthest evaluation from the camera
+/// ([`MappedPerception::farthest_read_m`]).
 pub struct MappedPerception<'w> {
     /// The simulated camera and the world it sees (`None` on a robot: depth comes in through
     /// [`MappedPerception::integrate_depth`]).
@@ -215,9 +222,9 @@ impl<'w> MappedPerception<'w> {
     }
 
     /// Barrier evaluations that fell on a pending block of the field (read as unknown). A
-    /// non-zero count means the filter looked farther from the camera than
-    /// [`TesdfSettings::focus_radius_m`]: safe (unknown is unsafe) but more conservative than
-    /// needed.
+    /// non-zero count means the filter looked farther than
+    /// [`TesdfSettings::focus_radius_m`] from both the camera and the operator's reference:
+    /// safe (unknown is unsafe) but more conservative than needed.
     pub fn pending_reads(&self) -> u64 {
         self.pending_reads.load(Ordering::Relaxed)
     }
@@ -275,6 +282,10 @@ impl Barrier<3> for MappedPerception<'_> {
 }
 
 impl Perception for MappedPerception<'_> {
+    fn prepare_reads(&mut self, point_w: &Vector3<f64>) {
+        self.field.refresh_around(&Point3::from(*point_w));
+    }
+
     fn last_update_s(&self) -> Option<f64> {
         // Before the first frame the map is the start ball, as fresh as the start.
         Some(self.last_frame_s.unwrap_or(0.0))

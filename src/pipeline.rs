@@ -103,7 +103,7 @@ pub struct Decision {
 ///
 /// // The map knows only the free take-off area around the start.
 /// let start = Vector3::new(0.0, 0.0, 1.0);
-/// let perception = MappedPerception::without_camera(&start, PerceptionSettings::default())?;
+/// let mut perception = MappedPerception::without_camera(&start, PerceptionSettings::default())?;
 /// let mut pipeline = SafetyPipeline::new(PipelineSettings::default())?;
 /// let estimate = StateEstimate {
 ///     position_w: start,
@@ -113,11 +113,11 @@ pub struct Decision {
 /// };
 /// // A small step inside the known free space flies as asked...
 /// let near = start + Vector3::new(0.1, 0.0, 0.0);
-/// let d = pipeline.certify(0.0, &near, Some(&estimate), &EstimatorHealth::Trusted, &perception)?;
+/// let d = pipeline.certify(0.0, &near, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
 /// assert_eq!(d.applied_w, near);
 /// // ...a reference into unknown space is not.
 /// let far = start + Vector3::new(3.0, 0.0, 0.0);
-/// let d = pipeline.certify(0.1, &far, Some(&estimate), &EstimatorHealth::Trusted, &perception)?;
+/// let d = pipeline.certify(0.1, &far, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
 /// assert!((d.applied_w - far).norm() > 2.5);
 /// assert!(d.teleop_h_m < 0.0 && d.applied_h_m >= 0.0);
 /// # Ok::<(), teleop_safety::PipelineError>(())
@@ -205,7 +205,8 @@ impl SafetyPipeline {
     }
 
     /// Certifies the operator's reference at time `t_s`, given the newest state estimate and
-    /// its health, against the barrier of `perception`. Holds the last applied reference when
+    /// its health, against the barrier of `perception` (first brought up to date around the
+    /// reference: [`Perception::prepare_reads`]). Holds the last applied reference when
     /// the estimate is untrusted or stale; holds the vehicle where it believed it was when the
     /// hold began when the map is stale; when the filter is infeasible, flies its
     /// least-violating input if that is clearer of the unsafe set than the hold, else holds;
@@ -222,9 +223,13 @@ impl SafetyPipeline {
         reference_w: &Vector3<f64>,
         estimate: Option<&StateEstimate>,
         health: &EstimatorHealth,
-        perception: &dyn Perception,
+        perception: &mut dyn Perception,
     ) -> Result<Decision, PipelineError> {
         let filtering = self.settings.filter.is_some();
+        // The barrier is read around the vehicle and around the reference: a perception that
+        // keeps part of itself out of date brings the reference's part up to date first.
+        perception.prepare_reads(reference_w);
+        let perception: &dyn Perception = perception;
         let Some(estimate) = estimate else {
             let applied = match (filtering, self.last_applied) {
                 (false, _) => *reference_w,
@@ -373,7 +378,7 @@ mod tests {
 
     #[test]
     fn a_certified_reference_is_a_safe_place_to_hold() {
-        let ball = Ball {
+        let mut ball = Ball {
             r: 1.2,
             fresh: true,
         };
@@ -398,7 +403,7 @@ mod tests {
                     _ => Vector3::new(3.0, 0.1, 0.0),
                 };
                 let d = pipeline
-                    .certify(t, &reference, Some(&at(p, t)), &trusted, &ball)
+                    .certify(t, &reference, Some(&at(p, t)), &trusted, &mut ball)
                     .unwrap();
                 assert!(d.certified, "{d:?}");
                 let clearance = envelope_clearance(&ball, &settings, &d.applied_w);
@@ -430,7 +435,7 @@ mod tests {
                 &target,
                 Some(&at(Vector3::zeros(), 0.0)),
                 &trusted,
-                &ball,
+                &mut ball,
             )
             .unwrap();
         assert!(d.certified && d.fail_safe.is_none());
@@ -441,7 +446,7 @@ mod tests {
             let t = 1.0 + f64::from(i) / 6.0;
             let p = start + Vector3::new(0.02 * f64::from(i), 0.0, 0.0);
             let d = pipeline
-                .certify(t, &target, Some(&at(p, t)), &trusted, &ball)
+                .certify(t, &target, Some(&at(p, t)), &trusted, &mut ball)
                 .unwrap();
             assert_eq!(d.fail_safe, Some(FailSafe::MapStale));
             assert_eq!(d.applied_w, start);
@@ -449,13 +454,13 @@ mod tests {
         // Fresh again: certified; a new stale spell holds where it begins.
         ball.fresh = true;
         let d = pipeline
-            .certify(2.0, &target, Some(&at(target, 2.0)), &trusted, &ball)
+            .certify(2.0, &target, Some(&at(target, 2.0)), &trusted, &mut ball)
             .unwrap();
         assert!(d.fail_safe.is_none());
         ball.fresh = false;
         let p = Vector3::new(0.0, 0.3, 0.0);
         let d = pipeline
-            .certify(3.0, &target, Some(&at(p, 3.0)), &trusted, &ball)
+            .certify(3.0, &target, Some(&at(p, 3.0)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p));
     }
@@ -472,12 +477,12 @@ mod tests {
         let target = Vector3::new(0.1, 0.0, 0.0);
         let p0 = Vector3::new(0.05, 0.0, 0.0);
         let d = pipeline
-            .certify(1.0, &target, Some(&at(p0, 1.0)), &trusted, &ball)
+            .certify(1.0, &target, Some(&at(p0, 1.0)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p0));
         // Untrusted: the last reference is held...
         let d = pipeline
-            .certify(1.2, &target, Some(&at(p0, 1.2)), &lost, &ball)
+            .certify(1.2, &target, Some(&at(p0, 1.2)), &lost, &mut ball)
             .unwrap();
         assert_eq!(
             (d.fail_safe, d.applied_w),
@@ -486,13 +491,13 @@ mod tests {
         // ...and the next map-stale hold latches where the (re-initialised) estimate is.
         let p1 = Vector3::new(-0.2, 0.1, 0.0);
         let d = pipeline
-            .certify(1.4, &target, Some(&at(p1, 1.4)), &trusted, &ball)
+            .certify(1.4, &target, Some(&at(p1, 1.4)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p1));
         ball.fresh = true;
         assert!(
             pipeline
-                .certify(1.6, &target, Some(&at(p1, 1.6)), &trusted, &ball)
+                .certify(1.6, &target, Some(&at(p1, 1.6)), &trusted, &mut ball)
                 .unwrap()
                 .certified
         );
@@ -501,7 +506,7 @@ mod tests {
     #[test]
     fn an_infeasible_tick_flies_the_clearer_of_hold_and_least_violating_input() {
         // A ball smaller than the vehicle's envelope: no reference satisfies every point.
-        let ball = Ball {
+        let mut ball = Ball {
             r: 0.3,
             fresh: true,
         };
@@ -515,7 +520,7 @@ mod tests {
                 &Vector3::new(1.0, 0.0, 0.0),
                 Some(&at(x, 0.0)),
                 &trusted,
-                &ball,
+                &mut ball,
             )
             .unwrap();
         assert_eq!(d.fail_safe, Some(FailSafe::Infeasible));

@@ -49,15 +49,9 @@ fn fly(
     let report = flight
         .run_with(operator, &mut perception, estimator, duration_s)
         .unwrap();
-    // The field is exact within its focus radius of the camera: the filter read nothing
-    // beyond it (so no read fell on a pending block, which reads as unknown).
-    let radius = perception_settings().tesdf.focus_radius_m;
+    // The field is exact within its focus radius of the camera and of the operator's
+    // reference: no read fell on an out-of-date block (which reads as unknown).
     assert_eq!(perception.pending_reads(), 0);
-    assert!(
-        perception.farthest_read_m() < radius,
-        "read {} m from the camera, focus radius {radius} m",
-        perception.farthest_read_m()
-    );
     report
 }
 

@@ -6,8 +6,8 @@ use rayon::prelude::*;
 
 use crate::edt::{Edt, Lane, Ranges};
 use crate::error::TesdfError;
-use crate::hash::{Key, KeyMap, KeySet};
-use crate::pending::{CHUNK_EDGE, Pending};
+use crate::hash::{Key, KeyMap};
+use crate::pending::{BlockSet, CHUNK_EDGE, Pending, chunk_of};
 
 /// Samples per stored block edge: the block's 8 voxels plus one apron voxel from the next block,
 /// so that every trilinear cell whose lower corner lies in the block reads one block only.
@@ -28,11 +28,13 @@ pub struct TesdfSettings {
     /// Recompute independent chunks on the rayon pool. The result is the same either way
     /// (exact); default `true`.
     pub parallel: bool,
-    /// [`Tesdf::update_around`]: every out-of-date block with a sample within this distance of
-    /// the given point is recomputed, metres. Default 2 m: the safety filter of the
-    /// integration crate reads the field up to 1.6 m from the camera in our flights (the
-    /// envelope around the references it certifies), and the vehicle moves 7 cm between depth
-    /// frames at 1 m/s and 15 Hz. Must be finite and non-negative.
+    /// [`Tesdf::update_around`] and [`Tesdf::refresh_around`]: every out-of-date block with a
+    /// sample within this distance of the given point is recomputed, metres. Default 2 m: in
+    /// our flights the safety filter of the integration crate reads the field within 1.3-1.9 m
+    /// of the camera around the vehicle (its collision envelope along the look-ahead; the
+    /// vehicle moves 7 cm between depth frames at 1 m/s and 15 Hz), and within this radius of
+    /// the operator's reference around it (refreshed there before each tick). Must be finite
+    /// and non-negative.
     pub focus_radius_m: f64,
     /// [`Tesdf::update_around`]: while an update has recomputed fewer blocks than this, it
     /// also recomputes out-of-date blocks beyond the radius, nearest first (the nearest chunk
@@ -331,10 +333,10 @@ impl Tesdf {
 
         let geometry = Geometry::new(s, hb);
         // Blocks with a sample within the dependency radius of a changed voxel.
-        let mut affected = KeySet::default();
+        let mut affected = BlockSet::default();
         for (b, lo, hi) in &class_changed {
             geometry.affected_blocks(*b, *lo, *hi, |t| {
-                affected.insert(Key(t));
+                affected.insert(t);
             });
         }
         // What is due now: everything, or (with a focus) what is near it and the nearest few
@@ -342,7 +344,7 @@ impl Tesdf {
         let mut targets: Vec<BlockIndex> = Vec::with_capacity(affected.len());
         match focus {
             None => {
-                targets.extend(affected.into_iter().map(|k| k.0));
+                targets.extend(affected.into_blocks());
                 self.pending.take_all(&mut targets);
             }
             Some(focus) => {
@@ -353,13 +355,13 @@ impl Tesdf {
                 let r = self.settings.focus_radius_m + 1e-6 * s;
                 let r2 = r * r;
                 let near = |b: BlockIndex| finite && geometry.distance2_to_block(focus, b) <= r2;
-                for k in affected {
-                    if near(k.0) {
-                        targets.push(k.0);
-                        self.pending.remove(k.0);
+                for b in affected.into_blocks() {
+                    if near(b) {
+                        targets.push(b);
+                        self.pending.remove(b);
                     } else {
-                        self.blocks.remove(&k);
-                        self.pending.insert(k.0);
+                        self.blocks.remove(&Key(b));
+                        self.pending.insert(b);
                     }
                 }
                 if finite {
@@ -379,34 +381,80 @@ impl Tesdf {
                 );
             }
         }
-        targets.sort_unstable();
-        targets.dedup();
-        // Group by planning cube, deterministically, then split each cube where boxes that
-        // fit its targets cost less than one box around them all.
-        let root = CHUNK_EDGE;
-        let cube = |b: &BlockIndex| b.map(|c| c.div_euclid(root));
-        targets.sort_unstable_by_key(|b| (cube(b), *b));
-        let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
-        let mut start = 0;
-        while start < targets.len() {
-            let c = cube(&targets[start]);
-            let mut end = start + 1;
-            while end < targets.len() && cube(&targets[end]) == c {
-                end += 1;
-            }
-            let origin = c.map(|c| c * root);
-            geometry.plan(&mut targets[start..end], start, origin, root, &mut groups);
-            start = end;
-        }
         let mut stats = UpdateStats {
             reported_blocks: reported.len(),
             class_changed_blocks: class_changed.len(),
-            recomputed_blocks: targets.len(),
-            regions: groups.len(),
             full,
-            pending_blocks: self.pending.len(),
             ..UpdateStats::default()
         };
+        self.recompute(targets, &geometry, &mut stats);
+        self.last_revision = Some(revision);
+        Ok(stats)
+    }
+
+    /// Recomputes the pending blocks with a sample within
+    /// [`TesdfSettings::focus_radius_m`] of `focus`, from the classes of the last update (no
+    /// new data is read, no budget is spent); returns how many. Cheap when none is pending
+    /// there. For a reader about to query the field away from the last focus (the pipeline
+    /// calls it at the operator's reference before filtering): afterwards every query within
+    /// the radius of `focus` equals the full recomputation's, too.
+    pub fn refresh_around(&mut self, focus: &Point3<f64>) -> usize {
+        let (Some(s), false) = (self.voxel_size_m, self.pending.is_empty()) else {
+            return 0;
+        };
+        if !focus.iter().all(|c| c.is_finite()) {
+            return 0;
+        }
+        let geometry = Geometry::new(s, self.settings.truncation_m);
+        let r = self.settings.focus_radius_m + 1e-6 * s;
+        let r2 = r * r;
+        let mut targets = Vec::new();
+        let (lo, hi) = geometry.chunks_within(focus, r);
+        self.pending.take_near(
+            lo,
+            hi,
+            |b| geometry.distance2_to_block(focus, b) <= r2,
+            &mut targets,
+        );
+        let mut stats = UpdateStats::default();
+        self.recompute(targets, &geometry, &mut stats);
+        stats.recomputed_blocks
+    }
+
+    /// Computes and stores the samples of `targets` (none pending), one distance transform per
+    /// planned box; fills the recomputation figures of `stats`.
+    fn recompute(
+        &mut self,
+        mut targets: Vec<BlockIndex>,
+        geometry: &Geometry,
+        stats: &mut UpdateStats,
+    ) {
+        targets.sort_unstable();
+        targets.dedup();
+        // Group by chunk, deterministically, then split each chunk where boxes that fit its
+        // targets cost less than one box around them all.
+        targets.sort_unstable_by_key(|b| (chunk_of(*b), *b));
+        let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
+        let mut start = 0;
+        while start < targets.len() {
+            let c = chunk_of(targets[start]);
+            let mut end = start + 1;
+            while end < targets.len() && chunk_of(targets[end]) == c {
+                end += 1;
+            }
+            let origin = c.map(|c| c * CHUNK_EDGE);
+            geometry.plan(
+                &mut targets[start..end],
+                start,
+                origin,
+                CHUNK_EDGE,
+                &mut groups,
+            );
+            start = end;
+        }
+        stats.recomputed_blocks = targets.len();
+        stats.regions = groups.len();
+        stats.pending_blocks = self.pending.len();
         if self.settings.parallel && groups.len() > 1 {
             let classes = &self.classes;
             let results: Vec<RegionOutput> = groups
@@ -414,7 +462,7 @@ impl Tesdf {
                 .map_init(Scratch::default, |scratch, range| {
                     let mut out = RegionOutput::default();
                     out.voxels =
-                        scratch.compute(classes, &targets[range.clone()], &geometry, &mut out);
+                        scratch.compute(classes, &targets[range.clone()], geometry, &mut out);
                     out
                 })
                 .collect();
@@ -428,7 +476,7 @@ impl Tesdf {
                 let voxels = self.scratch.compute(
                     &self.classes,
                     &targets[range.clone()],
-                    &geometry,
+                    geometry,
                     &mut out,
                 );
                 stats.region_voxels += voxels;
@@ -436,8 +484,6 @@ impl Tesdf {
             }
             self.output = out;
         }
-        self.last_revision = Some(revision);
-        Ok(stats)
     }
 
     /// Stores the samples of `targets` computed into `out` (drops the all `-h_b` blocks).

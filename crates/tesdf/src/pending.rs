@@ -172,6 +172,69 @@ impl Pending {
     }
 }
 
+/// A set of blocks as one 512-bit mask per chunk, for the many repeated insertions of an
+/// update's dependants (neighbouring changed blocks share most of them); remembers the last
+/// chunk it touched.
+#[derive(Debug, Default)]
+pub(crate) struct BlockSet {
+    /// Chunk to its index in `masks`.
+    slots: KeyMap<usize>,
+    /// Per chunk, in the order of first insertion: the chunk and its mask (bit
+    /// `x + 8 y + 64 z` of the block at chunk-local `(x, y, z)`).
+    masks: Vec<([i32; 3], [u64; 8])>,
+    last: Option<([i32; 3], usize)>,
+    len: usize,
+}
+
+impl BlockSet {
+    pub(crate) fn len(&self) -> usize {
+        self.len
+    }
+
+    pub(crate) fn insert(&mut self, b: BlockIndex) {
+        let chunk = chunk_of(b);
+        let slot = match self.last {
+            Some((c, slot)) if c == chunk => slot,
+            _ => {
+                let next = self.masks.len();
+                let slot = *self.slots.entry(Key(chunk)).or_insert(next);
+                if slot == next {
+                    self.masks.push((chunk, [0; 8]));
+                }
+                self.last = Some((chunk, slot));
+                slot
+            }
+        };
+        let l = b.map(|c| c.rem_euclid(CHUNK_EDGE) as usize);
+        let i = l[0] + 8 * (l[1] + 8 * l[2]);
+        let (word, bit) = (&mut self.masks[slot].1[i / 64], 1u64 << (i % 64));
+        self.len += usize::from(*word & bit == 0);
+        *word |= bit;
+    }
+
+    /// The blocks: chunk by chunk in the order of first insertion, in index order within a
+    /// chunk.
+    pub(crate) fn into_blocks(self) -> Vec<BlockIndex> {
+        let mut out = Vec::with_capacity(self.len);
+        for (chunk, mask) in &self.masks {
+            let base = chunk.map(|c| c * CHUNK_EDGE);
+            for (w, &word) in mask.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    let i = 64 * w + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    out.push([
+                        base[0] + (i % 8) as i32,
+                        base[1] + ((i / 8) % 8) as i32,
+                        base[2] + (i / 64) as i32,
+                    ]);
+                }
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,6 +249,25 @@ mod tests {
                 assert!(p.contains(*b));
             }
         }
+    }
+
+    #[test]
+    fn a_block_set_holds_each_block_once() {
+        let mut set = BlockSet::default();
+        let mut want = std::collections::BTreeSet::new();
+        let mut state = 3u64;
+        for _ in 0..5000 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let b = [0, 1, 2].map(|k| ((state >> (20 + 7 * k)) % 40) as i32 - 20);
+            set.insert(b);
+            want.insert(b);
+        }
+        assert_eq!(set.len(), want.len());
+        let mut got = set.into_blocks();
+        got.sort_unstable();
+        assert_eq!(got, want.into_iter().collect::<Vec<_>>());
     }
 
     #[test]

@@ -416,3 +416,62 @@ fn queries_within_the_radius_are_exact_at_its_edge_and_for_any_radius() {
         assert!(!field.is_pending(b), "{b:?} stored and pending");
     }
 }
+
+#[test]
+fn refresh_around_brings_a_second_neighbourhood_up_to_date_from_the_last_update() {
+    use rand::{Rng, SeedableRng};
+    let settings = TesdfSettings {
+        focus_radius_m: 0.6,
+        focus_block_budget: 0,
+        ..TesdfSettings::default()
+    };
+    let mut map = BlockMapSource::new(0.05);
+    classify_box(&mut map, [0; 3], [119, 15, 15], |c| {
+        // A pillar in the corridor.
+        if (c.x - 4.0).abs() < 0.2 && (c.y - 0.4).abs() < 0.2 {
+            Occupancy::Occupied
+        } else {
+            Occupancy::Free
+        }
+    });
+    let mut field = Tesdf::new(settings).unwrap();
+    field
+        .update_around(&map, &Point3::new(0.4, 0.4, 0.4))
+        .unwrap();
+    let reference = full(&map, settings);
+    let other = Point3::new(4.2, 0.4, 0.4);
+    assert_eq!(field.sample(&other).status, tesdf::SampleStatus::Pending);
+    // A change after the last update is not seen until the next update: the refresh uses the
+    // classes of the last update.
+    map.set_voxel([84, 8, 8], Occupancy::Occupied);
+    let n = field.refresh_around(&other);
+    assert!(n > 0);
+    assert_eq!(field.refresh_around(&other), 0, "nothing left there");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for _ in 0..3000 {
+        let d = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        if d.norm() > 1.0 {
+            continue;
+        }
+        let p = other + d * 0.6;
+        assert_eq!(field.sample(&p), reference.sample(&p), "{p:?}");
+    }
+    for (b, samples) in field.blocks() {
+        assert!(!field.is_pending(b));
+        let want = reference.block_samples(b).unwrap();
+        assert!(
+            samples
+                .iter()
+                .zip(want.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+    }
+    // Before any update, and at a point that is not finite: nothing to do.
+    let mut empty = Tesdf::new(settings).unwrap();
+    assert_eq!(empty.refresh_around(&other), 0);
+    assert_eq!(field.refresh_around(&Point3::new(f64::NAN, 0.0, 0.0)), 0);
+}
