@@ -774,21 +774,17 @@ impl Geometry {
     /// Squared distance, metres, from `p` to the box of the samples of block `t` (the
     /// centres of voxels `8 t ..= 8 t + 8` per axis): a point of the box is read from the block.
     fn distance2_to_block(&self, p: &Point3<f64>, t: BlockIndex) -> f64 {
-        let edge = BLOCK_EDGE as f64;
-        let s = self.voxel_size_m;
-        (0..3)
-            .map(|k| {
-                let lo = (edge * f64::from(t[k]) + 0.5) * s;
-                let hi = lo + edge * s;
-                let d = (lo - p[k]).max(p[k] - hi).max(0.0);
-                d * d
-            })
-            .sum()
+        self.distance2_to_cube(p, t, BLOCK_EDGE as f64)
     }
 
     /// Squared distance, metres, from `p` to the samples of any block of chunk `c`.
     fn distance2_to_chunk(&self, p: &Point3<f64>, c: [i32; 3]) -> f64 {
-        let edge = f64::from(CHUNK_EDGE) * BLOCK_EDGE as f64;
+        self.distance2_to_cube(p, c, f64::from(CHUNK_EDGE) * BLOCK_EDGE as f64)
+    }
+
+    /// Squared distance, metres, from `p` to the box of voxel centres `edge c ..= edge c +
+    /// edge` (voxel units) per axis.
+    fn distance2_to_cube(&self, p: &Point3<f64>, c: [i32; 3], edge: f64) -> f64 {
         let s = self.voxel_size_m;
         (0..3)
             .map(|k| {

@@ -31,10 +31,11 @@ fn full(map: &BlockMapSource, settings: TesdfSettings) -> Tesdf {
     field
 }
 
-#[test]
-fn incremental_equals_full_along_a_simulated_flight() {
+/// A short flight through the depot with a small noisy camera (64 x 48), so that classes flip
+/// between frames (every kind of change), integrated into a 0.1 m map: calls `each` after
+/// every frame with the frame number, the map and the camera position.
+fn small_camera_flight(mut each: impl FnMut(usize, &BlockMapSource, &Point3<f64>)) {
     let world = sim_sensors::worlds::depot();
-    // A small noisy camera (64 x 48) so that classes flip between frames: every kind of change.
     let settings = DepthSettings {
         max_range_m: 4.0,
         parallel: false,
@@ -43,6 +44,19 @@ fn incremental_equals_full_along_a_simulated_flight() {
     let camera = PinholeCamera::d455_like().scaled(0.1);
     let mut depth_camera = DepthCamera::new(camera, settings).unwrap();
     let mut map = BlockMapSource::new(0.1);
+    for k in 0..10 {
+        let t = k as f64 * 0.35;
+        let eye = Point3::new(t, 0.3 * t.sin(), 1.0 + 0.1 * t);
+        let target = eye + Vector3::new(t.cos(), (0.7 * t).sin(), -0.15);
+        let t_w_c = look_at(&eye, &target);
+        let depth = depth_camera.render(&world, &t_w_c);
+        integrate_depth(&mut map, &depth, depth_camera.camera(), &t_w_c, 1);
+        each(k, &map, &eye);
+    }
+}
+
+#[test]
+fn incremental_equals_full_along_a_simulated_flight() {
     let field_settings = TesdfSettings::default();
     let mut field = Tesdf::new(field_settings).unwrap();
     // The same on one thread (the default recomputes chunks on the rayon pool).
@@ -52,23 +66,17 @@ fn incremental_equals_full_along_a_simulated_flight() {
     })
     .unwrap();
     let mut total_changed = 0;
-    for k in 0..10 {
-        let t = f64::from(k) * 0.35;
-        let eye = Point3::new(t, 0.3 * t.sin(), 1.0 + 0.1 * t);
-        let target = eye + Vector3::new(t.cos(), (0.7 * t).sin(), -0.15);
-        let t_w_c = look_at(&eye, &target);
-        let depth = depth_camera.render(&world, &t_w_c);
-        integrate_depth(&mut map, &depth, depth_camera.camera(), &t_w_c, 1);
-        let stats = field.update(&map).unwrap();
+    small_camera_flight(|k, map, _| {
+        let stats = field.update(map).unwrap();
         assert_eq!(stats.full, k == 0);
         total_changed += stats.class_changed_blocks;
-        let reference = full(&map, field_settings);
+        let reference = full(map, field_settings);
         assert_same(&field, &reference, &format!("frame {k}"));
         assert_same(&reference, &field, &format!("frame {k}"));
-        serial.update(&map).unwrap();
+        serial.update(map).unwrap();
         assert_same(&serial, &field, &format!("frame {k}, one thread"));
         assert_same(&field, &serial, &format!("frame {k}, one thread"));
-    }
+    });
     assert!(total_changed > 50, "{total_changed}");
 }
 
@@ -186,16 +194,7 @@ fn nearest_sample2(p: &Point3<f64>, t: [i32; 3], s: f64) -> f64 {
 fn a_focused_update_is_exact_near_the_focus_and_everywhere_it_is_not_pending() {
     use rand::{Rng, SeedableRng};
     use tesdf::SampleStatus;
-    let world = sim_sensors::worlds::depot();
-    let settings = DepthSettings {
-        max_range_m: 4.0,
-        parallel: false,
-        ..DepthSettings::default()
-    };
-    let camera = PinholeCamera::d455_like().scaled(0.1);
-    let mut depth_camera = DepthCamera::new(camera, settings).unwrap();
     let s = 0.1;
-    let mut map = BlockMapSource::new(s);
     let radius = 1.2;
     let focused_settings = TesdfSettings {
         focus_radius_m: radius,
@@ -205,17 +204,13 @@ fn a_focused_update_is_exact_near_the_focus_and_everywhere_it_is_not_pending() {
     let mut field = Tesdf::new(focused_settings).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let (mut max_pending, mut near_queries, mut pending_queries) = (0, 0, 0);
-    for k in 0..10 {
-        let t = f64::from(k) * 0.35;
-        let eye = Point3::new(t, 0.3 * t.sin(), 1.0 + 0.1 * t);
-        let target = eye + Vector3::new(t.cos(), (0.7 * t).sin(), -0.15);
-        let t_w_c = look_at(&eye, &target);
-        let depth = depth_camera.render(&world, &t_w_c);
-        integrate_depth(&mut map, &depth, depth_camera.camera(), &t_w_c, 1);
-        let stats = field.update_around(&map, &eye).unwrap();
+    let mut last_map = None;
+    small_camera_flight(|k, map, eye| {
+        let eye = *eye;
+        let stats = field.update_around(map, &eye).unwrap();
         assert_eq!(stats.pending_blocks, field.pending_blocks());
         max_pending = max_pending.max(field.pending_blocks());
-        let reference = full(&map, TesdfSettings::default());
+        let reference = full(map, TesdfSettings::default());
         // Every block that is not pending is the full recomputation's, bit for bit; every
         // block the full recomputation stores is stored or pending.
         for (block, samples) in field.blocks() {
@@ -260,7 +255,9 @@ fn a_focused_update_is_exact_near_the_focus_and_everywhere_it_is_not_pending() {
                 assert_eq!(got, want, "frame {k}: {p:?} (not pending)");
             }
         }
-    }
+        last_map = Some(map.clone());
+    });
+    let map = last_map.unwrap();
     assert!(
         max_pending > 20,
         "{max_pending}: the test must leave blocks pending"
