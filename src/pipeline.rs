@@ -226,10 +226,6 @@ impl SafetyPipeline {
         perception: &mut dyn Perception,
     ) -> Result<Decision, PipelineError> {
         let filtering = self.settings.filter.is_some();
-        // The barrier is read around the vehicle and around the reference: a perception that
-        // keeps part of itself out of date brings the reference's part up to date first.
-        perception.prepare_reads(reference_w);
-        let perception: &dyn Perception = perception;
         let Some(estimate) = estimate else {
             let applied = match (filtering, self.last_applied) {
                 (false, _) => *reference_w,
@@ -249,6 +245,10 @@ impl SafetyPipeline {
                 certified: false,
             });
         };
+        // The barrier is read around the vehicle and around the reference: a perception that
+        // keeps part of itself out of date brings the reference's part up to date first.
+        perception.prepare_reads(reference_w);
+        let perception: &dyn Perception = perception;
         let state = estimate.as_vehicle_state();
         let verdict = self.certifier.certify(
             &state,

@@ -132,3 +132,58 @@ fn reads_beyond_the_focus_radius_are_counted_and_read_as_unknown_until_completed
     assert!(perception.value(&ahead) > 0.0);
     assert_eq!(perception.pending_reads(), 1);
 }
+
+#[test]
+fn certify_brings_the_field_up_to_date_around_the_reference() {
+    use nalgebra::{Isometry3, Translation3};
+    use teleop_safety::{
+        EstimatorHealth, Perception, PipelineSettings, SafetyPipeline, StateEstimate,
+    };
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let mut settings = perception_settings();
+    // A small radius and no budget: what the camera sees beyond 0.5 m waits.
+    settings.tesdf.focus_radius_m = 0.5;
+    settings.tesdf.focus_block_budget = 0;
+    let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
+    let estimate = StateEstimate {
+        position_w: start,
+        velocity_w: Vector3::zeros(),
+        q_w_b: Default::default(),
+        based_on_s: 0.0,
+    };
+    // 2 m ahead, in the free space the first frame observes.
+    let reference = start + Vector3::new(2.0, 0.0, 0.0);
+    let certify = |perception: &mut MappedPerception<'_>| {
+        let mut pipeline = SafetyPipeline::new(PipelineSettings::default()).unwrap();
+        pipeline
+            .certify(
+                0.0,
+                &reference,
+                Some(&estimate),
+                &EstimatorHealth::Trusted,
+                perception,
+            )
+            .unwrap()
+    };
+    let mut perception = MappedPerception::new(&world, &start, settings.clone()).unwrap();
+    perception.sense(0.0, &pose, Some(&pose)).unwrap();
+    let at = nalgebra::Point3::from(reference);
+    assert_eq!(
+        perception.field().sample(&at).status,
+        tesdf::SampleStatus::Pending
+    );
+    let refreshed = certify(&mut perception);
+    assert_eq!(
+        perception.field().sample(&at).status,
+        tesdf::SampleStatus::Mapped
+    );
+    // (Unknown there would give -h_b - d: -0.5 m minus the body's radius.)
+    assert!(refreshed.teleop_h_m > -0.5, "{refreshed:?}");
+    // The same as with the whole field up to date.
+    let mut complete = MappedPerception::new(&world, &start, settings).unwrap();
+    complete.sense(0.0, &pose, Some(&pose)).unwrap();
+    complete.complete_field().unwrap();
+    let exact = certify(&mut complete);
+    assert_eq!(refreshed.teleop_h_m.to_bits(), exact.teleop_h_m.to_bits());
+}

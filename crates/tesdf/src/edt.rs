@@ -88,6 +88,10 @@ impl Lane for i16 {
     }
 }
 
+/// Entries per explicit vector step of the row loops: one SSE2 register of `u8`. Rows whose
+/// length is a multiple of it run without a scalar remainder.
+pub(crate) const LANES: usize = 16;
+
 /// Half-open index ranges of the target sub-box inside the region, per axis.
 pub(crate) type Ranges = [Range<usize>; 3];
 
@@ -315,6 +319,69 @@ impl<L: Lane> Edt<L> {
 /// The largest reach whose squared distances fit a byte below 255 (`15^2 = 225`).
 const NARROW_REACH: usize = 15;
 
+/// `o = f(o)` over a row, [`LANES`] entries a step (one vector operation each: the compiler's
+/// own loop needs 64 entries a step and leaves rows of 16-63 to a 4-entry remainder).
+#[inline(always)]
+fn lanes1<L: Copy>(dst: &mut [L], f: impl Fn(L) -> L) {
+    let mut d = dst.chunks_exact_mut(LANES);
+    for o in &mut d {
+        if let Ok(o) = <&mut [L; LANES]>::try_from(o) {
+            for v in o.iter_mut() {
+                *v = f(*v);
+            }
+        }
+    }
+    for v in d.into_remainder() {
+        *v = f(*v);
+    }
+}
+
+/// `o = f(o, a)` over a row (`a` at least as long), as [`lanes1`].
+#[inline(always)]
+fn lanes2<L: Copy>(dst: &mut [L], a: &[L], f: impl Fn(L, L) -> L) {
+    let a = &a[..dst.len()];
+    let mut d = dst.chunks_exact_mut(LANES);
+    let mut x = a.chunks_exact(LANES);
+    for (o, a) in (&mut d).zip(&mut x) {
+        if let (Ok(o), Ok(a)) = (<&mut [L; LANES]>::try_from(o), <&[L; LANES]>::try_from(a)) {
+            for j in 0..LANES {
+                o[j] = f(o[j], a[j]);
+            }
+        }
+    }
+    for (o, &a) in d.into_remainder().iter_mut().zip(x.remainder()) {
+        *o = f(*o, a);
+    }
+}
+
+/// `o = f(o, a, b)` over a row, as [`lanes1`].
+#[inline(always)]
+fn lanes3<L: Copy>(dst: &mut [L], a: &[L], b: &[L], f: impl Fn(L, L, L) -> L) {
+    let (a, b) = (&a[..dst.len()], &b[..dst.len()]);
+    let mut d = dst.chunks_exact_mut(LANES);
+    let mut x = a.chunks_exact(LANES);
+    let mut y = b.chunks_exact(LANES);
+    for ((o, a), b) in (&mut d).zip(&mut x).zip(&mut y) {
+        if let (Ok(o), Ok(a), Ok(b)) = (
+            <&mut [L; LANES]>::try_from(o),
+            <&[L; LANES]>::try_from(a),
+            <&[L; LANES]>::try_from(b),
+        ) {
+            for j in 0..LANES {
+                o[j] = f(o[j], a[j], b[j]);
+            }
+        }
+    }
+    for ((o, &a), &b) in d
+        .into_remainder()
+        .iter_mut()
+        .zip(x.remainder())
+        .zip(y.remainder())
+    {
+        *o = f(*o, a, b);
+    }
+}
+
 /// Pass 1 of both transforms at once, for `r <= NARROW_REACH`: `d[i]` is the smallest `k^2`,
 /// `1 <= |k| <= r`, with voxel `i + r + k` of the other class than voxel `i + r`, or 255. `cls`
 /// is the line's classes as bytes (0xff free, 0 not), `inv` their complement; both are `d`
@@ -328,9 +395,31 @@ fn other_class_d2(cls: &[u8], inv: &[u8], d: &mut [u8], sq: &[u8], r: usize) {
         let lo = &cls[r - k..r - k + n];
         let hi = &cls[r + k..r + k + n];
         // `inv[i] ^ cls[j]` is 0 when the classes differ, 0xff when they agree; `| k^2` then
-        // gives `k^2` or 255.
-        for ((o, &m), (&a, &b)) in d.iter_mut().zip(me).zip(lo.iter().zip(hi)) {
-            *o = (*o).min((m ^ a) | sq).min((m ^ b) | sq);
+        // gives `k^2` or 255. Both sides at once: `(m ^ a) & (m ^ b)` is 0 when either differs.
+        let mut o = d.chunks_exact_mut(LANES);
+        let mut m = me.chunks_exact(LANES);
+        let mut x = lo.chunks_exact(LANES);
+        let mut y = hi.chunks_exact(LANES);
+        for (((o, m), a), b) in (&mut o).zip(&mut m).zip(&mut x).zip(&mut y) {
+            if let (Ok(o), Ok(m), Ok(a), Ok(b)) = (
+                <&mut [u8; LANES]>::try_from(o),
+                <&[u8; LANES]>::try_from(m),
+                <&[u8; LANES]>::try_from(a),
+                <&[u8; LANES]>::try_from(b),
+            ) {
+                for j in 0..LANES {
+                    o[j] = o[j].min(((m[j] ^ a[j]) & (m[j] ^ b[j])) | sq);
+                }
+            }
+        }
+        for (((o, &m), &a), &b) in o
+            .into_remainder()
+            .iter_mut()
+            .zip(m.remainder())
+            .zip(x.remainder())
+            .zip(y.remainder())
+        {
+            *o = (*o).min(((m ^ a) & (m ^ b)) | sq);
         }
     }
 }
@@ -344,9 +433,7 @@ fn window_min<L: Lane>(src: &[L], dst: &mut [L], sq: &[L], r: usize) {
         let k = sq[d];
         let lo = &src[r - d..r - d + n];
         let hi = &src[r + d..r + d + n];
-        for ((o, &a), &b) in dst.iter_mut().zip(lo).zip(hi) {
-            *o = (*o).min(a.sat_add(k)).min(b.sat_add(k));
-        }
+        lanes3(dst, lo, hi, |o, a, b| o.min(a.min(b).sat_add(k)));
     }
 }
 
@@ -386,26 +473,18 @@ fn combine<L: Lane>(
                 constant = constant.min(u.sat_add(k));
                 let other = row(if flags[lm].is_none() { lm } else { lp });
                 if started {
-                    for (o, &a) in dst.iter_mut().zip(other) {
-                        *o = (*o).min(a.sat_add(k));
-                    }
+                    lanes2(dst, other, |o, a| o.min(a.sat_add(k)));
                 } else {
-                    for (o, &a) in dst.iter_mut().zip(other) {
-                        *o = a.sat_add(k);
-                    }
+                    lanes2(dst, other, |_, a| a.sat_add(k));
                     started = true;
                 }
             }
             (None, None) => {
                 let (a, b) = (row(lm), row(lp));
                 if started {
-                    for ((o, &a), &b) in dst.iter_mut().zip(a).zip(b) {
-                        *o = (*o).min(a.min(b).sat_add(k));
-                    }
+                    lanes3(dst, a, b, |o, a, b| o.min(a.min(b).sat_add(k)));
                 } else {
-                    for ((o, &a), &b) in dst.iter_mut().zip(a).zip(b) {
-                        *o = a.min(b).sat_add(k);
-                    }
+                    lanes3(dst, a, b, |_, a, b| a.min(b).sat_add(k));
                     started = true;
                 }
             }
@@ -420,17 +499,11 @@ fn combine<L: Lane>(
         return Some(constant);
     }
     match cap {
-        Some(c) => {
-            for o in dst.iter_mut() {
-                let v = (*o).min(constant);
-                *o = if v > c { L::FAR } else { v };
-            }
-        }
-        None => {
-            for o in dst.iter_mut() {
-                *o = (*o).min(constant);
-            }
-        }
+        Some(c) => lanes1(dst, |o| {
+            let v = o.min(constant);
+            if v > c { L::FAR } else { v }
+        }),
+        None => lanes1(dst, |o| o.min(constant)),
     }
     uniform(dst)
 }
@@ -439,8 +512,22 @@ fn combine<L: Lane>(
 #[inline]
 fn uniform<L: Lane>(row: &[L]) -> Option<L> {
     let first = *row.first()?;
-    let (lo, hi) = row
+    let mut lo = [first; LANES];
+    let mut hi = [first; LANES];
+    let mut chunks = row.chunks_exact(LANES);
+    for c in &mut chunks {
+        if let Ok(c) = <&[L; LANES]>::try_from(c) {
+            for j in 0..LANES {
+                lo[j] = lo[j].min(c[j]);
+                hi[j] = hi[j].max(c[j]);
+            }
+        }
+    }
+    let (lo, hi) = chunks
+        .remainder()
         .iter()
+        .chain(lo.iter())
+        .chain(hi.iter())
         .fold((first, first), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     (lo == hi).then_some(first)
 }

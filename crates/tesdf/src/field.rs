@@ -4,7 +4,7 @@ use nalgebra::Point3;
 use occmap_octree::{BLOCK_EDGE, BLOCK_VOXELS, BlockIndex, Occupancy, OccupancySource, VoxelIndex};
 use rayon::prelude::*;
 
-use crate::edt::{Edt, Lane, Ranges};
+use crate::edt::{Edt, LANES, Lane, Ranges};
 use crate::error::TesdfError;
 use crate::hash::{Key, KeyMap};
 use crate::pending::{BlockSet, CHUNK_EDGE, Pending, chunk_of};
@@ -118,7 +118,8 @@ pub struct UpdateStats {
 /// recomputation. [`Tesdf::update_around`] brings up to date only the blocks near a point (the
 /// vehicle) and a few more, nearest first; the other blocks whose samples changed are
 /// *pending*: they read as unknown (`-h_b`, zero gradient, [`SampleStatus::Pending`]), which
-/// is never more optimistic than the truth, until an update reaches them. Every block that is
+/// is never more optimistic than the truth, until an update or [`Tesdf::refresh_around`]
+/// reaches them. Every block that is
 /// not pending equals the full recomputation (tested along simulated flights).
 ///
 /// [`SampleStatus::Pending`]: crate::SampleStatus::Pending
@@ -186,7 +187,8 @@ impl Tesdf {
         self.blocks.len()
     }
 
-    /// Number of pending blocks: out of date, read as unknown until an update reaches them
+    /// Number of pending blocks: out of date, read as unknown until an update or a refresh
+    /// reaches them
     /// (see [`Tesdf::update_around`]; 0 after [`Tesdf::update`]).
     pub fn pending_blocks(&self) -> usize {
         self.pending.len()
@@ -234,7 +236,8 @@ impl Tesdf {
     /// and then, nearest first (by chunk of `8^3` blocks, then by block), more until
     /// [`TesdfSettings::focus_block_budget`] blocks are recomputed in all. The others
     /// stay pending and read as unknown (`-h_b`, zero gradient,
-    /// [`SampleStatus::Pending`](crate::SampleStatus::Pending)) until an update reaches them.
+    /// [`SampleStatus::Pending`](crate::SampleStatus::Pending)) until an update or
+    /// [`Tesdf::refresh_around`] reaches them.
     ///
     /// Every query within the focus radius of `focus` then equals that of a full
     /// recomputation, and so does every block that is not pending (tested). The cost follows
@@ -398,6 +401,11 @@ impl Tesdf {
     /// there. For a reader about to query the field away from the last focus (the pipeline
     /// calls it at the operator's reference before filtering): afterwards every query within
     /// the radius of `focus` equals the full recomputation's, too.
+    ///
+    /// Its cost is that of the blocks it recomputes, about 25 µs each on one core at the
+    /// paper's settings: nothing when the point is near the last focus (the blocks there are up
+    /// to date), up to the whole sphere (a few hundred blocks, 15-20 ms) for a point in a
+    /// region seen only from afar and never updated since.
     pub fn refresh_around(&mut self, focus: &Point3<f64>) -> usize {
         let (Some(s), false) = (self.voxel_size_m, self.pending.is_empty()) else {
             return 0;
@@ -557,10 +565,16 @@ fn compute_region<L: Lane>(
     let (lo, hi) = bounds(targets);
     // Target voxels: 8 lo ..= 8 hi + 8 per axis (the apron included); region adds margin.
     let origin: VoxelIndex = [0, 1, 2].map(|k| edge * lo[k] - g.margin);
-    let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k] + 1) * edge + 1 + 2 * g.margin) as usize);
+    // The target's x extent is padded to whole vectors of the passes (`edt::LANES`): the extra
+    // columns are real voxels of the region, computed and not stored.
+    let extent = |k: usize| -> usize {
+        let n = ((hi[k] - lo[k] + 1) * edge + 1) as usize;
+        if k == 0 { n.div_ceil(LANES) * LANES } else { n }
+    };
+    let dims = [0, 1, 2].map(|k| extent(k) + 2 * g.margin as usize);
     let target: Ranges = [0, 1, 2].map(|k| {
         let first = g.margin as usize;
-        first..first + ((hi[k] - lo[k] + 1) * edge + 1) as usize
+        first..first + extent(k)
     });
     edt.prepare(dims, &target);
     fill_classes(&mut edt.free, classes, origin, dims);

@@ -15,7 +15,8 @@ pub enum SampleStatus {
     Unmapped,
     /// Inside a block that is out of date (left pending by
     /// [`Tesdf::update_around`](crate::Tesdf::update_around)): treated as unknown until an
-    /// update reaches it, `h = -h_b`, zero gradient.
+    /// update or [`Tesdf::refresh_around`](crate::Tesdf::refresh_around) reaches it,
+    /// `h = -h_b`, zero gradient.
     Pending,
     /// A coordinate was NaN or infinite, or too far out for the block index: treated as
     /// unknown, `h = -h_b`, zero gradient.
