@@ -512,24 +512,17 @@ fn combine<L: Lane>(
 #[inline]
 fn uniform<L: Lane>(row: &[L]) -> Option<L> {
     let first = *row.first()?;
-    let mut lo = [first; LANES];
-    let mut hi = [first; LANES];
+    let mut differ = [false; LANES];
     let mut chunks = row.chunks_exact(LANES);
     for c in &mut chunks {
         if let Ok(c) = <&[L; LANES]>::try_from(c) {
             for j in 0..LANES {
-                lo[j] = lo[j].min(c[j]);
-                hi[j] = hi[j].max(c[j]);
+                differ[j] |= c[j] != first;
             }
         }
     }
-    let (lo, hi) = chunks
-        .remainder()
-        .iter()
-        .chain(lo.iter())
-        .chain(hi.iter())
-        .fold((first, first), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-    (lo == hi).then_some(first)
+    let rest = chunks.remainder().iter().any(|&v| v != first);
+    (!rest && !differ.contains(&true)).then_some(first)
 }
 
 #[cfg(test)]

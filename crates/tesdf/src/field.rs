@@ -645,7 +645,13 @@ fn fill_classes(
                         let src = (lo[0] - base[0]) as usize
                             + BLOCK_EDGE
                                 * ((vy - base[1]) as usize + BLOCK_EDGE * (vz - base[2]) as usize);
-                        free[dst..dst + len].copy_from_slice(&mask[src..src + len]);
+                        if len == BLOCK_EDGE {
+                            // A whole row of the block: one word.
+                            free[dst..dst + BLOCK_EDGE]
+                                .copy_from_slice(&mask[src..src + BLOCK_EDGE]);
+                        } else {
+                            free[dst..dst + len].copy_from_slice(&mask[src..src + len]);
+                        }
                     }
                 }
             }
