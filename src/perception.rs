@@ -121,7 +121,7 @@ pub struct MappedPerception<'w> {
     frames: usize,
     last_frame_s: Option<f64>,
     /// Where the field was last updated around (the camera), world frame.
-    focus: Option<Point3<f64>>,
+    focus: Point3<f64>,
     /// Barrier evaluations on pending blocks, and the farthest evaluation from `focus` (the
     /// bits of a non-negative `f64`, which order as the numbers do). Atomics, not cells, so
     /// that the perception stays `Sync` (the barrier is evaluated through `&self`).
@@ -194,7 +194,7 @@ impl<'w> MappedPerception<'w> {
             next_frame_s: 0.0,
             frames: 0,
             last_frame_s: None,
-            focus: Some(center),
+            focus: center,
             pending_reads: AtomicU64::new(0),
             farthest_read_bits: AtomicU64::new(0.0f64.to_bits()),
         })
@@ -255,7 +255,7 @@ impl<'w> MappedPerception<'w> {
         self.map.integrate(depth, camera, t_w_c)?;
         let focus = Point3::from(t_w_c.translation.vector);
         self.field.update_around(&self.map, &focus)?;
-        self.focus = Some(focus);
+        self.focus = focus;
         self.frames += 1;
         self.last_frame_s = Some(t_s);
         Ok(())
@@ -269,13 +269,11 @@ impl Barrier<3> for MappedPerception<'_> {
         if sample.status == SampleStatus::Pending {
             self.pending_reads.fetch_add(1, Ordering::Relaxed);
         }
-        if let Some(focus) = self.focus {
-            let d = (p - focus).norm();
-            if d.is_finite() {
-                // Non-negative: the bits order as the numbers.
-                self.farthest_read_bits
-                    .fetch_max(d.to_bits(), Ordering::Relaxed);
-            }
+        let d = (p - self.focus).norm();
+        if d.is_finite() {
+            // Non-negative: the bits order as the numbers.
+            self.farthest_read_bits
+                .fetch_max(d.to_bits(), Ordering::Relaxed);
         }
         (sample.h_m, sample.gradient)
     }
