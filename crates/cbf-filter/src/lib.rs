@@ -5,6 +5,7 @@ mod clarabel_qp;
 mod error;
 mod filter;
 mod model;
+pub mod path;
 pub mod qp;
 mod settings;
 
@@ -12,4 +13,8 @@ pub use barrier::Barrier;
 pub use error::FilterError;
 pub use filter::{ConstraintReport, FilterStatus, Filtered, SafetyFilter};
 pub use model::LinearModel;
+pub use path::{
+    GateStatus, GateVerdict, Gatekeeper, PathCertifier, PathCheck, PathPoint, PathPredictor,
+    PathSettings,
+};
 pub use settings::{FilterSettings, InputBounds, SettleConstraint, SolverKind};

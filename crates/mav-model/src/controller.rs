@@ -553,7 +553,7 @@ impl PositionController {
     }
 }
 
-fn limit_xy(v: &mut Vector3<f64>, max: f64) {
+pub(crate) fn limit_xy(v: &mut Vector3<f64>, max: f64) {
     let n = v.xy().norm();
     if n > max {
         let scale = max / n;
@@ -563,7 +563,10 @@ fn limit_xy(v: &mut Vector3<f64>, max: f64) {
 }
 
 /// The attitude whose body z is `z_b` (unit, pointing up) and whose heading is `yaw_rad`.
-fn attitude_from_thrust_direction(z_b: &Vector3<f64>, yaw_rad: f64) -> UnitQuaternion<f64> {
+pub(crate) fn attitude_from_thrust_direction(
+    z_b: &Vector3<f64>,
+    yaw_rad: f64,
+) -> UnitQuaternion<f64> {
     let y_c = Vector3::new(-yaw_rad.sin(), yaw_rad.cos(), 0.0);
     let mut x_b = y_c.cross(z_b);
     if x_b.norm_squared() < 1e-12 {

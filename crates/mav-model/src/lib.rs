@@ -6,6 +6,7 @@ mod dynamics;
 mod error;
 mod identification;
 mod params;
+mod predictor;
 
 pub use closed_loop::ClosedLoop;
 pub use controller::{
@@ -19,4 +20,7 @@ pub use identification::{
 };
 pub use params::{
     GRAVITY_M_S2, HOLYBRO_S500_BODY_BOX_M, RMF_OWL_BODY_BOX_M, VehicleParams, gravity_w,
+};
+pub use predictor::{
+    LoopPredictor, PredictedState, PredictionEnd, PredictorSettings, PredictorStart,
 };

@@ -1,0 +1,665 @@
+//! Certifying a reference by the path it makes the robot fly: a robot that holds a position
+//! reference flies to it and stops there, so the reference is safe when that whole flight,
+//! stop included, keeps the robot's collision envelope inside the safe set with a margin.
+//!
+//! This is the "gatekeeper" / backup-set pattern (Agrawal and Panagou, arXiv 2211.14361;
+//! Singletary et al., arXiv 2201.04331) for a robot whose input is a position reference: the
+//! backup manoeuvre of a reference is the flight to it, which ends at rest. The
+//! [`Gatekeeper`] passes the operator's reference untouched when its flight certifies,
+//! otherwise returns the certified reference closest to it along the segment from the
+//! reference it flies now, and otherwise keeps that committed reference, whose flight was
+//! certified when it was chosen.
+//!
+//! Where the robot will go is the caller's [`PathPredictor`] (for a quadrotor:
+//! `mav_model::LoopPredictor`); how far the real robot may stray from the prediction is the
+//! margin ([`PathSettings`]).
+//!
+//! ```
+//! use cbf_filter::{Gatekeeper, GateStatus, PathPoint, PathSettings};
+//! use nalgebra::{UnitQuaternion, Vector3};
+//!
+//! // A wall at x = 2: h = 2 - x (a distance field, safe where positive).
+//! let wall = |p: &Vector3<f64>| (2.0 - p.x, Vector3::new(-1.0, 0.0, 0.0));
+//! // A robot that flies straight to its reference at 1 m/s and stops there.
+//! let mut position = Vector3::zeros();
+//! let mut predictor = |r: &Vector3<f64>, path: &mut Vec<PathPoint>| {
+//!     path.clear();
+//!     let steps = ((r - position).norm() / 0.01).ceil() as usize;
+//!     for k in 0..=steps {
+//!         let s = k as f64 / steps.max(1) as f64;
+//!         path.push(PathPoint {
+//!             t_s: s * (r - position).norm(),
+//!             position: position + (r - position) * s,
+//!             rotation: UnitQuaternion::identity(),
+//!         });
+//!     }
+//!     true // it comes to rest at r
+//! };
+//! // A point robot (one envelope point at its centre, offset 0.2 m: its radius).
+//! let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2)?;
+//! let safe = Vector3::new(1.0, 0.0, 0.0);
+//! let v = gate.certify(&safe, &position, &[], &mut predictor, &wall)?;
+//! assert_eq!((v.status, v.input), (GateStatus::Unchanged, safe));
+//! // Through the wall: corrected to the farthest certified point of the segment.
+//! let through = Vector3::new(4.0, 0.0, 0.0);
+//! let v = gate.certify(&through, &position, &[], &mut predictor, &wall)?;
+//! assert_eq!(v.status, GateStatus::Corrected);
+//! assert!(v.input.x > 1.55 && v.input.x <= 2.0 - 0.2 - 0.1);
+//! # Ok::<(), cbf_filter::FilterError>(())
+//! ```
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::{Barrier, FilterError};
+
+/// One sample of a predicted path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathPoint {
+    /// Time since the start of the prediction, s.
+    pub t_s: f64,
+    /// Position of the robot's reference point (the origin of its envelope), m.
+    pub position: Vector3<f64>,
+    /// Attitude: turns the envelope's body-frame points into the world frame.
+    pub rotation: UnitQuaternion<f64>,
+}
+
+/// Where the robot will fly when it holds a reference: the caller's model of its closed loop.
+///
+/// Closures `FnMut(&Vector3<f64>, &mut Vec<PathPoint>) -> bool` implement it.
+pub trait PathPredictor {
+    /// Fills `path` (cleared first) with the predicted flight from now holding `reference`,
+    /// in time order, consecutive samples close together (each a few centimetres); returns
+    /// whether the flight came to rest at the reference within the prediction. A prediction
+    /// that cannot be made (a non-finite reference) returns `false`.
+    fn predict(&mut self, reference: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool;
+}
+
+impl<F> PathPredictor for F
+where
+    F: FnMut(&Vector3<f64>, &mut Vec<PathPoint>) -> bool,
+{
+    fn predict(&mut self, reference: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool {
+        self(reference, path)
+    }
+}
+
+/// Settings of a [`PathCertifier`] and [`Gatekeeper`]. `Default`: 0.1 m of margin at the
+/// start of the path (the paper's `ε` in simulation: the estimator's error and the loop's
+/// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error),
+/// the Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6
+/// bisection steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathSettings {
+    /// Margin `h − d` required at the start of the path, m.
+    pub margin_m: f64,
+    /// Growth of the margin per second of predicted time, m/s.
+    pub margin_growth_m_s: f64,
+    /// Largest margin, m.
+    pub max_margin_m: f64,
+    /// A bound on `|h(a) − h(b)| / |a − b|` for the barrier; a sample with slack `s` covers
+    /// every point within `s / lipschitz` of it, so the check reads the barrier only where
+    /// the slack runs out. A distance field is 1-Lipschitz; trilinear interpolation of its
+    /// samples changes by at most one sample spacing per spacing along each axis: `√3`.
+    pub lipschitz: f64,
+    /// Bisection steps along the segment from the committed reference to the operator's
+    /// when the operator's fails (the answer is within `2^-steps` of the segment's length of
+    /// the farthest certified point).
+    pub search_steps: usize,
+}
+
+impl Default for PathSettings {
+    fn default() -> Self {
+        Self {
+            margin_m: 0.1,
+            margin_growth_m_s: 0.06,
+            max_margin_m: 0.2,
+            lipschitz: 3f64.sqrt(),
+            search_steps: 6,
+        }
+    }
+}
+
+impl PathSettings {
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// [`FilterError::InvalidSetting`] naming the first field out of range.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        let non_negative = |name, value: f64| {
+            if value.is_finite() && value >= 0.0 {
+                Ok(())
+            } else {
+                Err(FilterError::InvalidSetting {
+                    name,
+                    value,
+                    requirement: "finite and >= 0",
+                })
+            }
+        };
+        non_negative("margin_m", self.margin_m)?;
+        non_negative("margin_growth_m_s", self.margin_growth_m_s)?;
+        non_negative("max_margin_m", self.max_margin_m)?;
+        if self.max_margin_m < self.margin_m {
+            return Err(FilterError::InvalidSetting {
+                name: "max_margin_m",
+                value: self.max_margin_m,
+                requirement: ">= margin_m",
+            });
+        }
+        if !(self.lipschitz.is_finite() && self.lipschitz >= 1.0) {
+            return Err(FilterError::InvalidSetting {
+                name: "lipschitz",
+                value: self.lipschitz,
+                requirement: "finite and >= 1",
+            });
+        }
+        if self.search_steps > 30 {
+            return Err(FilterError::InvalidSetting {
+                name: "search_steps",
+                value: self.search_steps as f64,
+                requirement: "at most 30",
+            });
+        }
+        Ok(())
+    }
+
+    /// The margin required at predicted time `t_s`, m.
+    #[must_use]
+    pub fn margin_at(&self, t_s: f64) -> f64 {
+        (self.margin_m + self.margin_growth_m_s * t_s.max(0.0)).min(self.max_margin_m)
+    }
+}
+
+/// The outcome of checking one predicted path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathCheck {
+    /// Every point of the path keeps the margin, and the path ends at rest.
+    pub certified: bool,
+    /// Smallest slack `min(h − d) − margin(t)` over the samples evaluated, m (negative at the
+    /// first that failed; `-∞` for a path that does not end at rest or is empty).
+    pub min_slack_m: f64,
+    /// Predicted time of that sample, s.
+    pub at_s: f64,
+    /// Barrier evaluations made.
+    pub evaluations: usize,
+}
+
+/// Checks predicted paths against a barrier with a collision envelope (see the module docs).
+#[derive(Clone, Debug)]
+pub struct PathCertifier {
+    settings: PathSettings,
+    body_points: Vec<Vector3<f64>>,
+    offset_m: f64,
+    radius_m: f64,
+}
+
+impl PathCertifier {
+    /// A certifier for an envelope of `body_points` (body frame, around the path's
+    /// positions), each standing for the part of the robot within `offset_m` of it (the
+    /// barrier must keep `h ≥ offset_m + margin` there).
+    ///
+    /// # Errors
+    /// [`FilterError::EmptyEnvelope`], [`FilterError::NonFinite`] for a point or offset that
+    /// is not finite (or a negative offset), or a settings error.
+    pub fn new(
+        settings: PathSettings,
+        body_points: &[Vector3<f64>],
+        offset_m: f64,
+    ) -> Result<Self, FilterError> {
+        settings.validate()?;
+        if body_points.is_empty() {
+            return Err(FilterError::EmptyEnvelope);
+        }
+        let finite_points = body_points.iter().all(|p| p.iter().all(|v| v.is_finite()));
+        let valid_offset = offset_m.is_finite() && offset_m >= 0.0;
+        if !(finite_points && valid_offset) {
+            return Err(FilterError::NonFinite { what: "envelope" });
+        }
+        Ok(Self {
+            settings,
+            radius_m: body_points.iter().map(|p| p.norm()).fold(0.0, f64::max),
+            body_points: body_points.to_vec(),
+            offset_m,
+        })
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn settings(&self) -> &PathSettings {
+        &self.settings
+    }
+
+    /// The envelope's offset `d`, m.
+    #[must_use]
+    pub fn offset_m(&self) -> f64 {
+        self.offset_m
+    }
+
+    /// `min h − d` over the envelope at `position` turned by `rotation`, m (`-∞` when the
+    /// barrier is not finite there).
+    pub fn clearance(
+        &self,
+        position: &Vector3<f64>,
+        rotation: &UnitQuaternion<f64>,
+        barrier: &dyn Barrier<3>,
+    ) -> f64 {
+        let mut worst = f64::INFINITY;
+        for e in &self.body_points {
+            let h = barrier.value(&(position + rotation * e));
+            if !h.is_finite() {
+                return f64::NEG_INFINITY;
+            }
+            worst = worst.min(h);
+        }
+        worst - self.offset_m
+    }
+
+    /// Checks `path` (which `settled` says ends at rest): every point must keep
+    /// `min h − d ≥ margin(t) + lipschitz · g / 2`, `g` the largest move of an envelope point
+    /// between consecutive samples (so that nothing between samples is missed). The barrier
+    /// is read at a sample only where the slack of the last sample read does not cover it;
+    /// the check stops at the first sample that fails.
+    pub fn check(&self, path: &[PathPoint], settled: bool, barrier: &dyn Barrier<3>) -> PathCheck {
+        let fail = |at_s| PathCheck {
+            certified: false,
+            min_slack_m: f64::NEG_INFINITY,
+            at_s,
+            evaluations: 0,
+        };
+        let Some(last) = path.last() else {
+            return fail(0.0);
+        };
+        if !settled {
+            return fail(last.t_s);
+        }
+        let moved = |a: &PathPoint, b: &PathPoint| {
+            (a.position - b.position).norm() + self.radius_m * a.rotation.angle_to(&b.rotation)
+        };
+        let gap = path
+            .windows(2)
+            .map(|w| moved(&w[0], &w[1]))
+            .fold(0.0, f64::max);
+        if !gap.is_finite() {
+            return fail(0.0);
+        }
+        let l = self.settings.lipschitz;
+        let between = 0.5 * l * gap;
+        let mut out = PathCheck {
+            certified: true,
+            min_slack_m: f64::INFINITY,
+            at_s: 0.0,
+            evaluations: 0,
+        };
+        // The last sample read: (index, slack, margin there).
+        let mut anchor: Option<(usize, f64, f64)> = None;
+        for (i, p) in path.iter().enumerate() {
+            let margin = self.settings.margin_at(p.t_s) + between;
+            if let Some((a, slack, margin_a)) = anchor
+                && l * moved(&path[a], p) + (margin - margin_a) <= slack
+            {
+                continue;
+            }
+            let slack = self.clearance(&p.position, &p.rotation, barrier) - margin;
+            out.evaluations += self.body_points.len();
+            if slack < out.min_slack_m {
+                out.min_slack_m = slack;
+                out.at_s = p.t_s;
+            }
+            // NaN slack (a non-finite barrier) fails too.
+            if slack.is_nan() || slack < 0.0 {
+                out.certified = false;
+                return out;
+            }
+            anchor = Some((i, slack, margin));
+        }
+        out
+    }
+}
+
+/// What the [`Gatekeeper`] made of a reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GateStatus {
+    /// The operator's reference certified: passed bit for bit.
+    Unchanged,
+    /// It did not; the input is the certified reference closest to it that was found.
+    Corrected,
+    /// Nothing new certified: the input is the committed reference (certified when it was
+    /// chosen), which the robot keeps flying to and stops at.
+    Committed,
+    /// Not even the committed reference certifies from the current state (the map grew into
+    /// its path, or the robot strayed from it), nor any fallback: the input is the candidate
+    /// with the largest slack, and the caller's fail-safe should take over.
+    NoSafeReference,
+}
+
+/// The verdict of [`Gatekeeper::certify`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GateVerdict {
+    /// The reference to fly.
+    pub input: Vector3<f64>,
+    /// What happened.
+    pub status: GateStatus,
+    /// The check of the operator's own reference.
+    pub operator: PathCheck,
+    /// The check of the reference returned (equal to `operator` when unchanged).
+    pub chosen: PathCheck,
+    /// Paths predicted and checked.
+    pub checks: usize,
+    /// Barrier evaluations over all checks.
+    pub evaluations: usize,
+}
+
+/// Certifies operator references by their flights and keeps a committed one (see the module
+/// docs for the pattern and an example).
+#[derive(Clone, Debug)]
+pub struct Gatekeeper {
+    certifier: PathCertifier,
+    path: Vec<PathPoint>,
+}
+
+impl Gatekeeper {
+    /// A gatekeeper with the envelope `body_points`, each standing for the robot within
+    /// `offset_m` of it.
+    ///
+    /// # Errors
+    /// As [`PathCertifier::new`].
+    pub fn new(
+        settings: PathSettings,
+        body_points: &[Vector3<f64>],
+        offset_m: f64,
+    ) -> Result<Self, FilterError> {
+        Ok(Self {
+            certifier: PathCertifier::new(settings, body_points, offset_m)?,
+            path: Vec::with_capacity(1024),
+        })
+    }
+
+    /// The path checker.
+    #[must_use]
+    pub fn certifier(&self) -> &PathCertifier {
+        &self.certifier
+    }
+
+    /// The last path predicted (of the last candidate checked).
+    #[must_use]
+    pub fn last_path(&self) -> &[PathPoint] {
+        &self.path
+    }
+
+    fn check(
+        &mut self,
+        reference: &Vector3<f64>,
+        predictor: &mut dyn PathPredictor,
+        barrier: &dyn Barrier<3>,
+        counts: &mut (usize, usize),
+    ) -> PathCheck {
+        let settled =
+            reference.iter().all(|v| v.is_finite()) && predictor.predict(reference, &mut self.path);
+        let check = self.certifier.check(&self.path, settled, barrier);
+        counts.0 += 1;
+        counts.1 += check.evaluations;
+        check
+    }
+
+    /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
+    /// point of the segment from `committed` (the reference flown now) towards it (found by
+    /// bisection, when `committed` itself still certifies; [`GateStatus::Committed`] when
+    /// nothing beyond it does); else the first of `fallbacks` (e.g. where the robot stops
+    /// braking now, where it is) that certifies; else [`GateStatus::NoSafeReference`] with
+    /// the candidate of the largest slack. A non-finite operator reference is never
+    /// certified.
+    ///
+    /// # Errors
+    /// [`FilterError::NonFinite`] when `committed` is not finite.
+    pub fn certify(
+        &mut self,
+        operator: &Vector3<f64>,
+        committed: &Vector3<f64>,
+        fallbacks: &[Vector3<f64>],
+        predictor: &mut dyn PathPredictor,
+        barrier: &dyn Barrier<3>,
+    ) -> Result<GateVerdict, FilterError> {
+        if !committed.iter().all(|v| v.is_finite()) {
+            return Err(FilterError::NonFinite {
+                what: "committed reference",
+            });
+        }
+        let mut counts = (0, 0);
+        let op = self.check(operator, predictor, barrier, &mut counts);
+        let verdict = |input, status, chosen, counts: (usize, usize)| GateVerdict {
+            input,
+            status,
+            operator: op,
+            chosen,
+            checks: counts.0,
+            evaluations: counts.1,
+        };
+        if op.certified {
+            return Ok(verdict(*operator, GateStatus::Unchanged, op, counts));
+        }
+        let base = self.check(committed, predictor, barrier, &mut counts);
+        if base.certified {
+            let (mut lo, mut hi) = (0.0, 1.0);
+            let mut best = base;
+            let finite = operator.iter().all(|v| v.is_finite());
+            let steps = if finite {
+                self.certifier.settings.search_steps
+            } else {
+                0
+            };
+            for _ in 0..steps {
+                let mid = 0.5 * (lo + hi);
+                let candidate = committed + (operator - committed) * mid;
+                let c = self.check(&candidate, predictor, barrier, &mut counts);
+                if c.certified {
+                    lo = mid;
+                    best = c;
+                } else {
+                    hi = mid;
+                }
+            }
+            return Ok(if lo > 0.0 {
+                let input = committed + (operator - committed) * lo;
+                verdict(input, GateStatus::Corrected, best, counts)
+            } else {
+                verdict(*committed, GateStatus::Committed, base, counts)
+            });
+        }
+        let mut best = (*committed, base);
+        for f in fallbacks {
+            if !f.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let c = self.check(f, predictor, barrier, &mut counts);
+            if c.certified {
+                return Ok(verdict(*f, GateStatus::Corrected, c, counts));
+            }
+            if c.min_slack_m > best.1.min_slack_m {
+                best = (*f, c);
+            }
+        }
+        Ok(verdict(best.0, GateStatus::NoSafeReference, best.1, counts))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A robot that flies straight at 1 m/s to its reference, sampled every 1 cm.
+    fn straight(from: Vector3<f64>) -> impl FnMut(&Vector3<f64>, &mut Vec<PathPoint>) -> bool {
+        move |r: &Vector3<f64>, path: &mut Vec<PathPoint>| {
+            path.clear();
+            let length = (r - from).norm();
+            let steps = (length / 0.01).ceil().max(1.0) as usize;
+            for k in 0..=steps {
+                let s = k as f64 / steps as f64;
+                path.push(PathPoint {
+                    t_s: s * length,
+                    position: from + (r - from) * s,
+                    rotation: UnitQuaternion::identity(),
+                });
+            }
+            true
+        }
+    }
+
+    /// Posts of radius 0.015 m (3 cm thick) on a grid, as a distance field.
+    fn posts(p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        let centres = [(1.0, 0.0), (1.0, 0.5), (2.0, 0.25), (2.5, -0.3)];
+        let mut best = f64::INFINITY;
+        for (x, y) in centres {
+            best = best.min(((p.x - x).powi(2) + (p.y - y).powi(2)).sqrt() - 0.015);
+        }
+        (best.min(0.5), Vector3::zeros())
+    }
+
+    #[test]
+    fn a_certified_path_keeps_the_margin_everywhere_brute_force() {
+        // Random straight paths among thin posts: whenever the check certifies, every
+        // point of the path (sampled at 1 mm, far finer than the check reads) keeps the
+        // margin; and a path whose finest samples all keep margin + the sampling term is
+        // certified (no false alarm beyond the Lipschitz slack).
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut certified, mut refused) = (0, 0);
+        let mut path = Vec::new();
+        for _ in 0..2000 {
+            let from = Vector3::new(
+                rng.random_range(-1.0..0.5),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let to = Vector3::new(rng.random_range(0.5..3.5), rng.random_range(-1.0..1.0), 0.0);
+            straight(from)(&to, &mut path);
+            let check = certifier.check(&path, true, &posts);
+            let length = (to - from).norm();
+            let n = (length / 0.001).ceil() as usize;
+            let worst = (0..=n)
+                .map(|k| {
+                    let s = k as f64 / n as f64;
+                    posts(&(from + (to - from) * s)).0
+                        - 0.1
+                        - certifier.settings().margin_at(s * length)
+                })
+                .fold(f64::INFINITY, f64::min);
+            if check.certified {
+                certified += 1;
+                assert!(worst >= -1e-9, "certified, but a point has slack {worst}");
+            } else {
+                refused += 1;
+                // Refused only where the finest samples come within the sampling term.
+                let between = 0.5 * 3f64.sqrt() * 0.01;
+                assert!(worst < between + 1e-3, "refused with slack {worst}");
+            }
+        }
+        assert!(certified > 200 && refused > 200, "{certified} {refused}");
+    }
+
+    #[test]
+    fn reads_only_where_the_slack_runs_out() {
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+        let open = |_: &Vector3<f64>| (0.5, Vector3::zeros());
+        let mut path = Vec::new();
+        straight(Vector3::zeros())(&Vector3::new(3.0, 0.0, 0.0), &mut path);
+        let check = certifier.check(&path, true, &open);
+        assert!(check.certified);
+        // 301 samples; the slack (about 0.2-0.29 m) covers about 0.12-0.17 m of path each.
+        assert!(check.evaluations < 40, "{}", check.evaluations);
+        // Not at rest: refused.
+        assert!(!certifier.check(&path, false, &open).certified);
+        assert!(!certifier.check(&[], true, &open).certified);
+    }
+
+    #[test]
+    fn the_gate_passes_corrects_commits_and_gives_up() {
+        let wall = |p: &Vector3<f64>| ((2.0 - p.x).min(0.5), Vector3::new(-1.0, 0.0, 0.0));
+        let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2).unwrap();
+        let here = Vector3::zeros();
+        let mut predictor = straight(here);
+        let safe = Vector3::new(1.0, 0.3, 0.0);
+        let v = gate
+            .certify(&safe, &here, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!(
+            (v.status, v.input, v.checks),
+            (GateStatus::Unchanged, safe, 1)
+        );
+        // Through the wall: the farthest certified point of the segment, within 2^-6 of its
+        // length of the true boundary, which is where the margin at that time runs out.
+        let far = Vector3::new(6.0, 0.0, 0.0);
+        let v = gate
+            .certify(&far, &here, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::Corrected);
+        let limit = 2.0 - 0.2 - 0.2; // the margin has grown to its cap by then
+        assert!(
+            v.input.x <= limit + 1e-9 && v.input.x > limit - 6.0 / 64.0,
+            "{v:?}"
+        );
+        assert!(v.chosen.certified && !v.operator.certified);
+        // NaN from the operator: never certified, the committed reference is kept.
+        let nan = Vector3::new(f64::NAN, 0.0, 0.0);
+        let v = gate
+            .certify(&nan, &safe, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!((v.status, v.input), (GateStatus::Committed, safe));
+        // The committed reference is now beyond the wall (the map grew): the first fallback
+        // that certifies.
+        let beyond = Vector3::new(2.5, 0.0, 0.0);
+        let stop = Vector3::new(0.5, 0.0, 0.0);
+        let v = gate
+            .certify(
+                &far,
+                &beyond,
+                &[Vector3::new(5.0, 0.0, 0.0), stop],
+                &mut predictor,
+                &wall,
+            )
+            .unwrap();
+        assert_eq!((v.status, v.input), (GateStatus::Corrected, stop));
+        // Nothing certifies: the least bad, flagged.
+        let boxed = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
+        let v = gate
+            .certify(&far, &beyond, &[stop], &mut predictor, &boxed)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::NoSafeReference);
+        assert!(
+            gate.certify(&far, &nan, &[], &mut predictor, &wall)
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn settings_are_validated() {
+        assert!(PathSettings::default().validate().is_ok());
+        for bad in [
+            PathSettings {
+                margin_m: -0.1,
+                ..PathSettings::default()
+            },
+            PathSettings {
+                max_margin_m: 0.05,
+                ..PathSettings::default()
+            },
+            PathSettings {
+                lipschitz: 0.5,
+                ..PathSettings::default()
+            },
+            PathSettings {
+                search_steps: 31,
+                ..PathSettings::default()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+        assert!(PathCertifier::new(PathSettings::default(), &[], 0.1).is_err());
+        assert!(
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], f64::NAN).is_err()
+        );
+    }
+}

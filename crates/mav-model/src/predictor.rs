@@ -1,0 +1,651 @@
+//! Where the closed loop will fly: a fast prediction of the vehicle's path towards a held
+//! position reference, for certifying references by the flight they cause.
+//!
+//! The [`LoopPredictor`] runs the [`PositionController`](crate::PositionController)'s outer
+//! loops exactly as the controller does (position P, velocity limits, velocity PID, the
+//! acceleration, tilt and thrust limits, at `position_rate_hz`) on a point mass, and replaces
+//! the attitude loop, the rate loop and the motors by one first-order lag of the achieved
+//! acceleration behind its setpoint (`response_time_s`), with the plant's linear drag. A
+//! prediction of 2 s costs a few microseconds, three orders of magnitude less than the
+//! 6-DoF [`ClosedLoop`](crate::ClosedLoop) it stands in for; how far it is from that loop is
+//! measured by the tests beside it (and bounded there: see [`PredictorSettings`]).
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::controller::{attitude_from_thrust_direction, limit_xy};
+use crate::params::positive;
+use crate::{
+    ControllerSettings, GRAVITY_M_S2, MavModelError, PositionReference, QuadrotorState,
+    VehicleParams,
+};
+
+/// Settings of a [`LoopPredictor`]. `Default`: fitted to the RMF-Owl with the default
+/// [`ControllerSettings`] (see the tests of this module for the fit and the error bound).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictorSettings {
+    /// Time constant of the horizontal acceleration's response to the velocity loop's
+    /// setpoint (the vehicle tilts: the attitude and rate loops and the motors together), s.
+    pub tilt_response_time_s: f64,
+    /// Time constant of the vertical acceleration's response (the collective thrust: the
+    /// motors), s.
+    pub thrust_response_time_s: f64,
+    /// Time constant of a second lag in series with the tilt's (the rate loop and the
+    /// motors), s; 0 for none.
+    pub rate_response_time_s: f64,
+    /// Largest rate of change of the horizontal acceleration while the vehicle tilts, m/s³
+    /// (about g times the attitude loop's largest body rate).
+    pub max_jerk_m_s3: f64,
+    /// Integration steps per position-loop period (the path has a sample at each).
+    pub substeps: usize,
+    /// The vehicle counts as settled at the reference within this distance of it, m ...
+    pub settle_distance_m: f64,
+    /// ... and below this speed, m/s.
+    pub settle_speed_m_s: f64,
+    /// A prediction that has not settled after this long ends unsettled, s.
+    pub max_duration_s: f64,
+}
+
+impl Default for PredictorSettings {
+    fn default() -> Self {
+        Self {
+            tilt_response_time_s: 0.08,
+            thrust_response_time_s: 0.03,
+            rate_response_time_s: 0.04,
+            max_jerk_m_s3: 37.0,
+            substeps: 4,
+            settle_distance_m: 0.02,
+            settle_speed_m_s: 0.05,
+            max_duration_s: 8.0,
+        }
+    }
+}
+
+impl PredictorSettings {
+    /// Checks every value; returns the first out of range.
+    ///
+    /// # Errors
+    /// [`MavModelError::InvalidSetting`] naming the field.
+    pub fn validate(&self) -> Result<(), MavModelError> {
+        positive("tilt_response_time_s", self.tilt_response_time_s)?;
+        positive("thrust_response_time_s", self.thrust_response_time_s)?;
+        if !(self.rate_response_time_s.is_finite() && self.rate_response_time_s >= 0.0) {
+            return Err(MavModelError::InvalidSetting {
+                name: "rate_response_time_s",
+                value: self.rate_response_time_s,
+                reason: "must be finite and >= 0",
+            });
+        }
+        positive("max_jerk_m_s3", self.max_jerk_m_s3)?;
+        if self.substeps == 0 || self.substeps > 64 {
+            return Err(MavModelError::InvalidSetting {
+                name: "substeps",
+                value: self.substeps as f64,
+                reason: "must be 1 to 64",
+            });
+        }
+        positive("settle_distance_m", self.settle_distance_m)?;
+        positive("settle_speed_m_s", self.settle_speed_m_s)?;
+        positive("max_duration_s", self.max_duration_s)
+    }
+}
+
+/// Where a prediction starts: what a state estimator knows of the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PredictorStart {
+    /// Position, world frame, m.
+    pub position_w: Vector3<f64>,
+    /// Velocity, world frame, m/s.
+    pub velocity_w: Vector3<f64>,
+    /// Attitude (body to world).
+    pub q_w_b: UnitQuaternion<f64>,
+    /// Acceleration, world frame, m/s² (an IMU's specific force, bias-corrected, turned into
+    /// the world frame, plus gravity); `None`: the thrust along the body z axis at the weight
+    /// (no vertical acceleration).
+    pub acceleration_w: Option<Vector3<f64>>,
+}
+
+impl PredictorStart {
+    /// The start of a simulated vehicle's true state, its acceleration from the rotors'
+    /// thrust, the drag and gravity as the plant computes them.
+    #[must_use]
+    pub fn of_state(state: &QuadrotorState, params: &VehicleParams) -> Self {
+        let thrust_n = params.thrust_coefficient_n_s2_rad2
+            * state
+                .rotor_speeds_rad_s
+                .map(|w| w.max(0.0) * w.max(0.0))
+                .sum();
+        let v_b = state.q_w_b.inverse_transform_vector(&state.velocity_w);
+        let drag_b = -params.drag_coefficient_n_s_m.component_mul(&v_b);
+        let force_b = Vector3::new(0.0, 0.0, thrust_n) + drag_b;
+        Self {
+            position_w: state.position_w,
+            velocity_w: state.velocity_w,
+            q_w_b: state.q_w_b,
+            acceleration_w: Some(crate::gravity_w() + state.q_w_b * force_b / params.mass_kg),
+        }
+    }
+
+    /// Position, velocity and attitude of `state`, without an acceleration.
+    #[must_use]
+    pub fn kinematic(state: &QuadrotorState) -> Self {
+        Self {
+            position_w: state.position_w,
+            velocity_w: state.velocity_w,
+            q_w_b: state.q_w_b,
+            acceleration_w: None,
+        }
+    }
+
+    fn is_finite(&self) -> bool {
+        self.position_w.iter().all(|v| v.is_finite())
+            && self.velocity_w.iter().all(|v| v.is_finite())
+            && self.q_w_b.coords.iter().all(|v| v.is_finite())
+            && self
+                .acceleration_w
+                .is_none_or(|a| a.iter().all(|v| v.is_finite()))
+    }
+}
+
+/// One sample of a predicted path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PredictedState {
+    /// Time since the start of the prediction, s.
+    pub t_s: f64,
+    /// Position, world frame, m.
+    pub position_w: Vector3<f64>,
+    /// Velocity, world frame, m/s.
+    pub velocity_w: Vector3<f64>,
+    /// Attitude (thrust direction from the commanded acceleration, and the heading).
+    pub q_w_b: UnitQuaternion<f64>,
+}
+
+/// How a prediction ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PredictionEnd {
+    /// The vehicle came to rest at the reference (within the settle distance and speed).
+    pub settled: bool,
+    /// Predicted time, s.
+    pub duration_s: f64,
+}
+
+/// The point-mass prediction of the closed loop (see the module docs).
+///
+/// ```
+/// use mav_model::{
+///     ControllerSettings, LoopPredictor, PositionReference, PredictorSettings, PredictorStart,
+///     QuadrotorState, VehicleParams,
+/// };
+/// use nalgebra::Vector3;
+///
+/// let params = VehicleParams::rmf_owl();
+/// let predictor =
+///     LoopPredictor::new(&params, &ControllerSettings::default(), PredictorSettings::default())?;
+/// let start = QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.0, &params);
+/// let goal = PositionReference::new(Vector3::new(2.0, 0.0, 1.0), 0.0);
+/// let mut path = Vec::new();
+/// let end = predictor.predict(&PredictorStart::of_state(&start, &params), None, &goal, &mut path)?;
+/// assert!(end.settled);
+/// let last = path.last().unwrap();
+/// assert!((last.position_w - goal.position_w).norm() < 0.02);
+/// # Ok::<(), mav_model::MavModelError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct LoopPredictor {
+    controller: ControllerSettings,
+    settings: PredictorSettings,
+    /// Linear drag over mass, 1/s.
+    drag_1_s: Vector3<f64>,
+    /// Collective specific-force range, m/s².
+    thrust_range_m_s2: (f64, f64),
+}
+
+impl LoopPredictor {
+    /// A predictor of `params` flown by a [`PositionController`](crate::PositionController)
+    /// with `controller`.
+    ///
+    /// # Errors
+    /// [`MavModelError::InvalidSetting`] for any setting out of range.
+    pub fn new(
+        params: &VehicleParams,
+        controller: &ControllerSettings,
+        settings: PredictorSettings,
+    ) -> Result<Self, MavModelError> {
+        params.validate()?;
+        controller.validate()?;
+        settings.validate()?;
+        let full = params.max_total_thrust_n() / params.mass_kg;
+        Ok(Self {
+            thrust_range_m_s2: (
+                controller.min_thrust_ratio * full,
+                controller.max_thrust_ratio * full,
+            ),
+            drag_1_s: params.drag_coefficient_n_s_m / params.mass_kg,
+            controller: controller.clone(),
+            settings,
+        })
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn settings(&self) -> &PredictorSettings {
+        &self.settings
+    }
+
+    /// The controller settings the prediction mirrors.
+    #[must_use]
+    pub fn controller(&self) -> &ControllerSettings {
+        &self.controller
+    }
+
+    /// Predicts the flight from `start` holding `reference` until the vehicle settles there
+    /// or `max_duration_s` passes, after `leading` (a reference still being flown for a
+    /// while first: the loop's latency) if given. `path` is cleared and filled with the start
+    /// and one sample per substep.
+    ///
+    /// The velocity integral starts where it holds the drag of the start velocity; the
+    /// achieved acceleration starts at the start's (or, without one, where the start
+    /// attitude points the weight's thrust).
+    ///
+    /// # Errors
+    /// [`MavModelError::NonFiniteState`] or [`MavModelError::NonFiniteReference`]; `path` is
+    /// then empty.
+    pub fn predict(
+        &self,
+        start: &PredictorStart,
+        leading: Option<(&PositionReference, f64)>,
+        reference: &PositionReference,
+        path: &mut Vec<PredictedState>,
+    ) -> Result<PredictionEnd, MavModelError> {
+        path.clear();
+        if !start.is_finite() {
+            return Err(MavModelError::NonFiniteState);
+        }
+        let finite = |r: &PositionReference| {
+            r.position_w.iter().all(|v| v.is_finite()) && r.yaw_rad.is_finite()
+        };
+        if !finite(reference) || leading.is_some_and(|(r, d)| !finite(r) || !d.is_finite()) {
+            return Err(MavModelError::NonFiniteReference);
+        }
+        let c = &self.controller;
+        let s = &self.settings;
+        let period = 1.0 / c.position_rate_hz;
+        let h = period / s.substeps as f64;
+        let decay_xy = (-h / s.tilt_response_time_s).exp();
+        let decay = Vector3::new(decay_xy, decay_xy, (-h / s.thrust_response_time_s).exp());
+        let decay_rate = if s.rate_response_time_s > 0.0 {
+            (-h / s.rate_response_time_s).exp()
+        } else {
+            0.0
+        };
+        let g = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+
+        let mut p = start.position_w;
+        let mut v = start.velocity_w;
+        let z_b = start.q_w_b * Vector3::z();
+        // The commanded (thrust) acceleration: the achieved one plus the drag it overcomes;
+        // without a measurement, thrust along the body z at the weight.
+        let mut a_cmd = match start.acceleration_w {
+            Some(a) => a + self.drag_1_s.component_mul(&v),
+            None if z_b.z > 0.1 => Vector3::new(
+                GRAVITY_M_S2 * z_b.x / z_b.z,
+                GRAVITY_M_S2 * z_b.y / z_b.z,
+                0.0,
+            ),
+            None => Vector3::zeros(),
+        };
+        let mut a_att = a_cmd;
+        let (_, _, mut yaw) = start.q_w_b.euler_angles();
+        let mut integral: Vector3<f64> = self.drag_1_s.component_mul(&v).map(|x| {
+            x.clamp(
+                -c.velocity_integral_limit_m_s2,
+                c.velocity_integral_limit_m_s2,
+            )
+        });
+        let mut previous_v = v;
+        let mut t = 0.0;
+        let attitude = |a: &Vector3<f64>, yaw: f64| {
+            let f = a + g;
+            let z = if f.norm_squared() > 1e-12 {
+                f.normalize()
+            } else {
+                Vector3::z()
+            };
+            attitude_from_thrust_direction(&z, yaw)
+        };
+        path.push(PredictedState {
+            t_s: 0.0,
+            position_w: p,
+            velocity_w: v,
+            q_w_b: attitude(&a_cmd, yaw),
+        });
+        let lead_s = leading.map_or(0.0, |(_, d)| d.max(0.0));
+        let max_t = s.max_duration_s + lead_s;
+        loop {
+            let current = match leading {
+                Some((r, _)) if t + 0.5 * h < lead_s => r,
+                _ => reference,
+            };
+            // The outer loops, as PositionController::run_position_loop computes them.
+            let pos_err = (current.position_w - p).map(|e| e.clamp(-1e9, 1e9));
+            let mut vel_sp = c.position_gain_1_s.component_mul(&pos_err);
+            limit_xy(&mut vel_sp, c.max_velocity_xy_m_s);
+            vel_sp.z = vel_sp
+                .z
+                .clamp(-c.max_velocity_down_m_s, c.max_velocity_up_m_s);
+            let err = vel_sp - v;
+            let accel_meas = (v - previous_v) / period;
+            previous_v = v;
+            let acc_unsat = c.velocity_p_gain_1_s.component_mul(&err) + integral
+                - c.velocity_d_gain.component_mul(&accel_meas);
+            let mut acc_sp = acc_unsat;
+            limit_xy(&mut acc_sp, c.max_acceleration_xy_m_s2);
+            acc_sp.z = acc_sp
+                .z
+                .clamp(-c.max_acceleration_down_m_s2, c.max_acceleration_up_m_s2);
+            let (t_min, t_max) = self.thrust_range_m_s2;
+            let mut force = acc_sp + g;
+            force.z = force.z.clamp(t_min, t_max);
+            let xy_max = (force.z * c.max_tilt_rad.tan())
+                .min((t_max * t_max - force.z * force.z).max(0.0).sqrt());
+            limit_xy(&mut force, xy_max);
+            let acc_final = force - g;
+            for i in 0..3 {
+                let excess = acc_unsat[i] - acc_final[i];
+                let limited = excess.abs() > 1e-9 && excess.signum() == err[i].signum();
+                if !limited {
+                    let lim = c.velocity_integral_limit_m_s2;
+                    integral[i] = (integral[i] + c.velocity_i_gain_1_s2[i] * err[i] * period)
+                        .clamp(-lim, lim);
+                }
+            }
+            // The inner loops as a lag, the plant with its drag.
+            for _ in 0..s.substeps {
+                // Horizontal: the attitude loop's lag, then the rate loop's; vertical: the
+                // motors'.
+                let mut step = (acc_final - a_att).component_mul(&(Vector3::repeat(1.0) - decay));
+                let jerk = s.max_jerk_m_s3 * h;
+                limit_xy(&mut step, jerk);
+                a_att += step;
+                let mut a_next = a_att + (a_cmd - a_att) * decay_rate;
+                a_next.z = a_att.z;
+                let a_mid = 0.5 * (a_cmd + a_next);
+                a_cmd = a_next;
+                let accel = a_mid - self.drag_1_s.component_mul(&v);
+                let v_next = v + accel * h;
+                p += 0.5 * (v + v_next) * h;
+                v = v_next;
+                let yaw_err = wrap_angle(current.yaw_rad - yaw);
+                let yaw_rate = (c.attitude_gain_1_s.z * yaw_err)
+                    .clamp(-c.max_rate_rad_s.z, c.max_rate_rad_s.z);
+                yaw = wrap_angle(yaw + yaw_rate * h);
+                t += h;
+                path.push(PredictedState {
+                    t_s: t,
+                    position_w: p,
+                    velocity_w: v,
+                    q_w_b: attitude(&a_cmd, yaw),
+                });
+            }
+            let settled = t >= lead_s
+                && (p - reference.position_w).norm() <= s.settle_distance_m
+                && v.norm() <= s.settle_speed_m_s;
+            if settled || t >= max_t {
+                return Ok(PredictionEnd {
+                    settled,
+                    duration_s: t,
+                });
+            }
+        }
+    }
+}
+
+/// `a` wrapped into `(-π, π]`.
+fn wrap_angle(a: f64) -> f64 {
+    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if w <= -std::f64::consts::PI {
+        w + std::f64::consts::TAU
+    } else {
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ClosedLoop, DynamicsSettings};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn predictor(params: &VehicleParams) -> LoopPredictor {
+        LoopPredictor::new(
+            params,
+            &ControllerSettings::default(),
+            PredictorSettings::default(),
+        )
+        .unwrap()
+    }
+
+    /// The full 6-DoF loop at 1.2 kHz, flown from `state` holding `reference` for
+    /// `duration_s`, sampled at the prediction's sample times.
+    fn fly(
+        lp: &mut ClosedLoop,
+        reference: &PositionReference,
+        duration_s: f64,
+        every_s: f64,
+    ) -> Vec<Vector3<f64>> {
+        let mut out = vec![lp.state().position_w];
+        let n = (duration_s / every_s).round() as usize;
+        for _ in 0..n {
+            out.push(lp.run(reference, every_s).unwrap().position_w);
+        }
+        out
+    }
+
+    fn closed_loop(params: &VehicleParams, start: QuadrotorState) -> ClosedLoop {
+        ClosedLoop::new(
+            params.clone(),
+            DynamicsSettings {
+                rate_hz: 1200.0,
+                ..DynamicsSettings::default()
+            },
+            ControllerSettings {
+                rate_hz: 1200.0,
+                ..ControllerSettings::default()
+            },
+            start,
+        )
+        .unwrap()
+    }
+
+    /// Largest distance from the full loop's path to the predicted path over the first
+    /// `duration_s` (and when it occurred), from a vehicle first flown `warmup` towards `r0` (so that it starts
+    /// moving and tilted), then holding `r1`.
+    fn worst_error(
+        params: &VehicleParams,
+        r0: &PositionReference,
+        warmup_s: f64,
+        r1: &PositionReference,
+        duration_s: f64,
+    ) -> (f64, f64) {
+        let start = QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.0, params);
+        let mut lp = closed_loop(params, start);
+        lp.run(r0, warmup_s).unwrap();
+        let start = *lp.state();
+        let pred = predictor(params);
+        let mut path = Vec::new();
+        pred.predict(
+            &PredictorStart::of_state(&start, params),
+            None,
+            r1,
+            &mut path,
+        )
+        .unwrap();
+        let every = 1.0 / 60.0;
+        let truth = fly(&mut lp, r1, duration_s, every);
+        let mut worst = 0.0f64;
+        let mut worst_t = 0.0;
+        for (k, p) in truth.iter().enumerate() {
+            let e = path
+                .iter()
+                .map(|q| (q.position_w - p).norm())
+                .fold(f64::INFINITY, f64::min);
+            if e > worst {
+                worst = e;
+                worst_t = k as f64 * every;
+            }
+        }
+        (worst, worst_t)
+    }
+
+    #[test]
+    fn a_step_from_hover_stays_within_6_cm_of_the_predicted_path() {
+        let params = VehicleParams::rmf_owl();
+        let hover = PositionReference::new(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        for goal in [
+            Vector3::new(1.0, 0.0, 1.0),
+            Vector3::new(3.0, 1.0, 1.0),
+            Vector3::new(0.0, -2.0, 1.5),
+            Vector3::new(0.5, 0.5, 0.4),
+        ] {
+            let r = PositionReference::new(goal, 0.0);
+            let (e, t) = worst_error(&params, &hover, 0.5, &r, 4.0);
+            assert!(e < 0.06, "goal {goal:?}: {e} m at {t} s");
+        }
+    }
+
+    /// Largest distance from a point of the full loop's path to the predicted path (the
+    /// one-sided Hausdorff distance: what a check of the predicted path's neighbourhood must
+    /// cover) and largest time-aligned distance, over `cases` moving, tilted starts (the
+    /// loop flown 0.3-1.5 s towards a random reference within `reach_m`) towards a second
+    /// random reference within `reach_m` of where the vehicle then is, for 3 s.
+    fn moving_start_errors(reach_m: f64, cases: usize, seed: u64) -> (f64, f64) {
+        let params = VehicleParams::rmf_owl();
+        let pred = predictor(&params);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let random_ref = |rng: &mut ChaCha8Rng, around: Vector3<f64>| {
+            let d = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-0.3..0.3),
+            ) * reach_m;
+            PositionReference::new(around + d, rng.random_range(-0.5..0.5))
+        };
+        let (mut spatial, mut aligned) = (0.0f64, 0.0f64);
+        let mut path = Vec::new();
+        for _ in 0..cases {
+            let r0 = random_ref(&mut rng, Vector3::new(0.0, 0.0, 1.0));
+            let warmup = rng.random_range(0.3..1.5);
+            let start = QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.0, &params);
+            let mut lp = closed_loop(&params, start);
+            lp.run(&r0, warmup).unwrap();
+            let start = *lp.state();
+            let r1 = random_ref(&mut rng, start.position_w);
+            pred.predict(
+                &PredictorStart::of_state(&start, &params),
+                None,
+                &r1,
+                &mut path,
+            )
+            .unwrap();
+            let truth = fly(&mut lp, &r1, 3.0, 1.0 / 60.0);
+            for (k, p) in truth.iter().enumerate() {
+                let nearest = path
+                    .iter()
+                    .map(|q| (q.position_w - p).norm())
+                    .fold(f64::INFINITY, f64::min);
+                spatial = spatial.max(nearest);
+                if let Some(q) = path.get(k * 4) {
+                    aligned = aligned.max((q.position_w - p).norm());
+                }
+            }
+        }
+        (spatial, aligned)
+    }
+
+    /// What the certification's margins rest on (docs/safety.md): the true path stays
+    /// within 0.07 m of the predicted one for references up to 1 m (per axis, 0.3 m
+    /// vertically) from a moving, tilted vehicle with heading changes up to 0.5 rad (0.057 m
+    /// measured over 200 cases), within 0.18 m up to 2 m (0.151 m); time-aligned errors are
+    /// larger (0.084 and 0.31 m: the vehicle is a little ahead or behind on nearly the same
+    /// path).
+    #[test]
+    fn from_moving_starts_the_path_stays_near_the_prediction() {
+        let (spatial, aligned) = moving_start_errors(1.0, 200, 15);
+        assert!(spatial < 0.07, "{spatial}");
+        assert!(aligned < 0.10, "{aligned}");
+        let (spatial, _) = moving_start_errors(2.0, 100, 16);
+        assert!(spatial < 0.18, "{spatial}");
+    }
+
+    #[test]
+    fn the_leading_reference_is_flown_first() {
+        let params = VehicleParams::rmf_owl();
+        let pred = predictor(&params);
+        let start = QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.0, &params);
+        let back = PositionReference::new(Vector3::new(-2.0, 0.0, 1.0), 0.0);
+        let ahead = PositionReference::new(Vector3::new(2.0, 0.0, 1.0), 0.0);
+        let mut path = Vec::new();
+        let end = pred
+            .predict(
+                &PredictorStart::of_state(&start, &params),
+                Some((&back, 0.5)),
+                &ahead,
+                &mut path,
+            )
+            .unwrap();
+        assert!(end.settled);
+        // First it moves back, then it settles ahead.
+        let at_half = path.iter().find(|s| s.t_s >= 0.5).unwrap();
+        assert!(at_half.position_w.x < -0.05, "{at_half:?}");
+        assert!((path.last().unwrap().position_w.x - 2.0).abs() < 0.02);
+    }
+
+    #[test]
+    fn bad_input_is_an_error_and_leaves_no_path() {
+        let params = VehicleParams::rmf_owl();
+        let pred = predictor(&params);
+        let start = QuadrotorState::hover(Vector3::zeros(), 0.0, &params);
+        let mut path = vec![];
+        let nan = PositionReference::new(Vector3::new(f64::NAN, 0.0, 0.0), 0.0);
+        assert_eq!(
+            pred.predict(
+                &PredictorStart::of_state(&start, &params),
+                None,
+                &nan,
+                &mut path
+            ),
+            Err(MavModelError::NonFiniteReference)
+        );
+        assert!(path.is_empty());
+        let mut bad = start;
+        bad.velocity_w.x = f64::INFINITY;
+        let ok = PositionReference::new(Vector3::zeros(), 0.0);
+        assert_eq!(
+            pred.predict(
+                &PredictorStart::of_state(&bad, &params),
+                None,
+                &ok,
+                &mut path
+            ),
+            Err(MavModelError::NonFiniteState)
+        );
+        // A reference far away: finite samples, unsettled at the horizon, at the speed limit.
+        let far = PositionReference::new(Vector3::new(1e6, 0.0, 0.0), 0.0);
+        let end = pred
+            .predict(
+                &PredictorStart::of_state(&start, &params),
+                None,
+                &far,
+                &mut path,
+            )
+            .unwrap();
+        assert!(!end.settled);
+        let last = path.last().unwrap();
+        assert!(last.velocity_w.norm() <= 3.05 && last.position_w.x.is_finite());
+        let bad_settings = PredictorSettings {
+            substeps: 0,
+            ..PredictorSettings::default()
+        };
+        assert!(LoopPredictor::new(&params, &ControllerSettings::default(), bad_settings).is_err());
+    }
+}
