@@ -1,6 +1,8 @@
 //! Time of one safety-filter tick (constraint assembly + QP solve), for collision envelopes of
 //! k = 1, 8 and 26 points with box bounds on the reference step, on the exact active-set path
-//! and the Clarabel path, over the same instances.
+//! and the Clarabel path, over the same instances; and of one tick of the trajectory
+//! certification (`cbf_filter::Gatekeeper` with `mav_model::LoopPredictor`, 26 points), for a
+//! reference that passes and one that is corrected.
 //!
 //! `cargo bench --bench filter_solve`; figures in `docs/performance.md`.
 
@@ -8,9 +10,14 @@
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use cbf_filter::{
-    FilterSettings, FilterStatus, Filtered, InputBounds, LinearModel, SafetyFilter, SolverKind,
+    FilterSettings, FilterStatus, Filtered, GateStatus, Gatekeeper, InputBounds, LinearModel,
+    PathPoint, PathSettings, SafetyFilter, SolverKind,
 };
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use mav_model::{
+    ControllerSettings, LoopPredictor, PositionReference, PredictedState, PredictorSettings,
+    PredictorStart, VehicleParams,
+};
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -189,5 +196,79 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench);
+/// One tick of the trajectory certification in the hall (truncated at 0.5 m like a TESDF),
+/// the vehicle moving at 1.5 m/s along x: a reference 1.5 m ahead in free space (passes, one
+/// flight predicted and checked) and one beyond the far wall (corrected: the flights of the
+/// committed reference and of 6 bisection steps).
+fn trajectory(c: &mut Criterion) {
+    let hall_truncated = |p: &V3| {
+        let (h, g) = hall(p);
+        if h >= 0.5 { (0.5, V3::zeros()) } else { (h, g) }
+    };
+    let params = VehicleParams::rmf_owl();
+    let predictor = LoopPredictor::new(
+        &params,
+        &ControllerSettings::default(),
+        PredictorSettings::default(),
+    )
+    .unwrap();
+    let start = PredictorStart {
+        position_w: V3::new(-2.0, -1.0, 1.5),
+        velocity_w: V3::new(1.5, 0.0, 0.0),
+        q_w_b: Default::default(),
+        acceleration_w: Some(V3::zeros()),
+    };
+    let committed = V3::new(-1.0, -1.0, 1.5);
+    let mut scratch: Vec<PredictedState> = Vec::with_capacity(1024);
+    let mut paths = |r: &V3, path: &mut Vec<PathPoint>| {
+        path.clear();
+        let reference = PositionReference::new(*r, 0.0);
+        let lead = PositionReference::new(committed, 0.0);
+        match predictor.predict(&start, Some((&lead, 1.0 / 60.0)), &reference, &mut scratch) {
+            Ok(end) => {
+                path.extend(scratch.iter().map(|s| PathPoint {
+                    t_s: s.t_s,
+                    position: s.position_w,
+                    rotation: s.q_w_b,
+                }));
+                end.settled
+            }
+            Err(_) => false,
+        }
+    };
+    let mut gate = Gatekeeper::new(PathSettings::default(), &envelope(26), 0.134).unwrap();
+    let free = V3::new(-0.5, -1.0, 1.5);
+    let wall = V3::new(4.0, -1.0, 1.5);
+    let mut group = c.benchmark_group("trajectory_tick");
+    for (name, reference, expected) in [
+        ("passes", free, GateStatus::Unchanged),
+        ("corrected", wall, GateStatus::Corrected),
+    ] {
+        let v = gate
+            .certify(&reference, &committed, &[], &mut paths, &hall_truncated)
+            .unwrap();
+        assert_eq!(v.status, expected, "{v:?}");
+        println!(
+            "trajectory {name}: {} flights checked, {} barrier reads",
+            v.checks, v.evaluations
+        );
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let v = gate
+                    .certify(
+                        black_box(&reference),
+                        &committed,
+                        &[],
+                        &mut paths,
+                        &hall_truncated,
+                    )
+                    .unwrap();
+                black_box(v.input)
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, trajectory);
 criterion_main!(benches);

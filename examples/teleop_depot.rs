@@ -13,10 +13,12 @@
 //! `--state vio|vio-images|ground-truth` (the VIO of `vio-core` on simulated stereo features,
 //! the default; the same VIO on rendered stereo images through its image frontend, slower;
 //! or the true state),
-//! `--filter-rate tick|<Hz>` (`tick`, the default: every controller tick with the 6-state
-//! look-ahead model; `<Hz>`: the paper's position model at that rate, any rate dividing 60 Hz;
-//! `--table1` flies the paper's 6 Hz unless told otherwise), `--duration S`, `--no-filter`,
-//! `--table1`,
+//! `--model lookahead|trajectory|paper` (`lookahead`, the default: the 6-state look-ahead CBF
+//! QP at every controller tick; `trajectory`: every reference certified at every tick by the
+//! flight it causes, passed untouched when that flight keeps the vehicle in known free space;
+//! `paper`: the paper's 3-state CBF QP at 6 Hz, the default under `--table1`),
+//! `--filter-rate <Hz>` (the paper's position model at that rate, any rate dividing 60 Hz),
+//! `--duration S`, `--no-filter`, `--table1`,
 //! `--operator scripted|random|keyboard|<references.csv>` (`keyboard`: a person flies it
 //! from the terminal, paced to the wall clock, until Esc or for at most `--duration`, default
 //! 10 minutes; the keys are in the README), `--camera-scale F` (depth image scale,
@@ -53,6 +55,9 @@ struct Options {
     /// `None`: every controller tick, or the paper's 6 Hz under `--table1`; `Some(None)`:
     /// every tick (`tick`); `Some(Some(hz))`: the paper's position model at `hz`.
     filter_rate: Option<Option<f64>>,
+    /// `--model`: `trajectory`, `lookahead` or `paper`; `None`: trajectory, or the paper's
+    /// under `--table1`.
+    model: Option<String>,
     duration_s: Option<f64>,
     filter: bool,
     table1: bool,
@@ -62,7 +67,7 @@ struct Options {
 }
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state vio|vio-images|ground-truth] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--state vio|vio-images|ground-truth] [--model lookahead|trajectory|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
 [--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
 
 /// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
@@ -96,6 +101,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         seed: 1,
         state: "vio".into(),
         filter_rate: None,
+        model: None,
         duration_s: None,
         filter: true,
         table1: false,
@@ -141,6 +147,15 @@ fn parse(args: &[String]) -> Result<Options, String> {
                     Some(number("--filter-rate", v)?)
                 });
             }
+            "--model" => {
+                let v = value("--model")?;
+                if !["trajectory", "lookahead", "paper"].contains(&v.as_str()) {
+                    return Err(format!(
+                        "--model: expected trajectory, lookahead or paper, got `{v}`"
+                    ));
+                }
+                o.model = Some(v);
+            }
             "--duration" => o.duration_s = Some(number("--duration", value("--duration")?)?),
             "--camera-scale" => {
                 o.camera_scale = number("--camera-scale", value("--camera-scale")?)?;
@@ -168,19 +183,21 @@ fn load_world(name: &str) -> Result<World, String> {
     }
 }
 
-/// The flight settings for the options: the look-ahead model at every controller tick (the
-/// default), or the paper's position model at the given rate (6 Hz under `--table1`).
+/// The flight settings for the options: the 6-state look-ahead QP at every controller tick
+/// (the default), every reference certified by its flight at every tick, or the paper's
+/// position model at 6 Hz (the default under `--table1`) or at the `--filter-rate` given.
 fn flight_settings(o: &Options) -> FlightSettings {
     let base = FlightSettings::default();
-    let rate = o
-        .filter_rate
-        .unwrap_or(if o.table1 { Some(6.0) } else { None });
-    let (filter_model, filter_rate_hz) = match rate {
-        None => (
+    let default_model = if o.table1 { "paper" } else { "lookahead" };
+    let model = o.model.as_deref().unwrap_or(default_model);
+    let (filter_model, filter_rate_hz) = match (o.filter_rate, model) {
+        (Some(Some(hz)), _) => (FilterModel::Position, hz),
+        (_, "paper") => (FilterModel::Position, 6.0),
+        (_, "lookahead") => (
             FilterModel::Lookahead { horizon_s: 0.5 },
             base.filter_rate_hz,
         ),
-        Some(hz) => (FilterModel::Position, hz),
+        _ => (FilterModel::Trajectory, base.filter_rate_hz),
     };
     FlightSettings {
         filter_model,
@@ -333,6 +350,12 @@ fn print_summary(name: &str, trial: &Trial) {
     );
     println!("  h_min (mapped TESDF)      {:8.3} m", s.h_min_m);
     println!("  mean |du|                 {:8.3} m", s.mean_correction_m);
+    println!(
+        "  untouched in free space   {:8} of {} ticks ({:.1} %)",
+        s.free_space_untouched_ticks,
+        s.free_space_ticks,
+        100.0 * s.transparency()
+    );
     println!("  fail-safe ticks           {:8}", s.fail_safe_ticks);
     println!(
         "  true clearance (min)      {:8.3} m",
@@ -383,18 +406,20 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (world, seed, r) in &rows {
         let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
         md.push_str(&format!(
-            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
+            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
             fil.distance_m,
             raw.unsafe_teleop_references,
             raw.h_min_m,
             fil.unsafe_applied_references,
             fil.h_min_m,
             fil.mean_correction_m,
+            100.0 * fil.transparency(),
+            fil.free_space_ticks,
             raw.unsafe_teleop_ticks,
             fil.unsafe_applied_ticks,
             fil.fail_safe_ticks,

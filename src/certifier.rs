@@ -1,14 +1,18 @@
-//! The safety filter together with the closed-loop model it uses, in the two forms the flight
-//! supports: the paper's position-only model over one filter period, and a position-velocity
-//! model over a look-ahead horizon, evaluated at every controller tick.
+//! The safety filter together with the closed-loop model it uses, in the three forms the
+//! flight supports: the certification of a reference by the predicted flight to it (the
+//! default), the paper's position-only model over one filter period, and a
+//! position-velocity model over a look-ahead horizon, evaluated at every controller tick.
 
 use std::collections::VecDeque;
 
 use cbf_filter::{
-    Barrier, FilterSettings, FilterStatus, InputBounds, LinearModel, SafetyFilter, SettleConstraint,
+    Barrier, FilterSettings, FilterStatus, GateStatus, Gatekeeper, InputBounds, LinearModel,
+    PathPoint, PathPredictor, PathSettings, SafetyFilter, SettleConstraint,
 };
 use mav_model::{
-    IdentifierSettings, PositionIdentifier, PositionVelocityIdentifier, QuadrotorState,
+    ControllerSettings, IdentifierSettings, LoopPredictor, PositionIdentifier, PositionReference,
+    PositionVelocityIdentifier, PredictedState, PredictorSettings, PredictorStart, QuadrotorState,
+    VehicleParams,
 };
 use nalgebra::{SVector, UnitQuaternion, Vector3};
 
@@ -17,6 +21,14 @@ use crate::{MarginSource, PipelineError};
 /// Which closed-loop model the safety filter certifies references with.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FilterModel {
+    /// The flight the reference causes (the default): the vehicle's closed loop predicted
+    /// from the estimated state flying to the reference until it comes to rest there
+    /// ([`mav_model::LoopPredictor`]), every envelope point along that path kept a margin
+    /// inside the safe set ([`cbf_filter::Gatekeeper`]); a reference that passes is flown
+    /// untouched, at the operator's speed. Runs at every controller tick; the settings are
+    /// [`PipelineSettings::trajectory`](crate::PipelineSettings::trajectory), and the step
+    /// bound does not apply.
+    Trajectory,
     /// The paper's eq. (1) with the position as the state (3-state), one filter period
     /// ahead; the filter runs at `FlightSettings::filter_rate_hz` and the certified reference
     /// is held in between.
@@ -53,7 +65,75 @@ impl Barrier<6> for PositionPart<'_> {
     }
 }
 
+/// Settings of [`FilterModel::Trajectory`]. `Default`: the RMF-Owl flown by the default
+/// PX4-style controller (position loop at 60 Hz), its predictor, the default path margins
+/// (0.1 m growing 0.06 m/s to 0.2 m) and a latency of one 60 Hz tick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrajectorySettings {
+    /// The vehicle (its drag and thrust enter the prediction).
+    pub vehicle: VehicleParams,
+    /// The position controller flying the references (its gains and limits are the
+    /// prediction's; on a real autopilot, its parameters).
+    pub controller: ControllerSettings,
+    /// The prediction.
+    pub predictor: PredictorSettings,
+    /// The margins and the search.
+    pub path: PathSettings,
+    /// The loop's latency: the previous reference is still flown this long before a new
+    /// one takes effect, s.
+    pub latency_s: f64,
+}
+
+impl Default for TrajectorySettings {
+    fn default() -> Self {
+        Self {
+            vehicle: VehicleParams::rmf_owl(),
+            controller: ControllerSettings::default(),
+            predictor: PredictorSettings::default(),
+            path: PathSettings::default(),
+            latency_s: 1.0 / 60.0,
+        }
+    }
+}
+
+/// The loop predictor from one start, as the gatekeeper's path source.
+struct LoopPaths<'a> {
+    predictor: &'a LoopPredictor,
+    start: PredictorStart,
+    leading: Option<(PositionReference, f64)>,
+    yaw_rad: f64,
+    scratch: &'a mut Vec<PredictedState>,
+}
+
+impl PathPredictor for LoopPaths<'_> {
+    fn predict(&mut self, reference: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool {
+        path.clear();
+        let reference = PositionReference::new(*reference, self.yaw_rad);
+        let leading = self.leading.as_ref().map(|(r, d)| (r, *d));
+        match self
+            .predictor
+            .predict(&self.start, leading, &reference, self.scratch)
+        {
+            Ok(end) => {
+                path.extend(self.scratch.iter().map(|s| PathPoint {
+                    t_s: s.t_s,
+                    position: s.position_w,
+                    rotation: s.q_w_b,
+                }));
+                end.settled
+            }
+            Err(_) => false,
+        }
+    }
+}
+
 enum Kind {
+    Trajectory {
+        gate: Box<Gatekeeper>,
+        predictor: Box<LoopPredictor>,
+        latency_s: f64,
+        scratch: Vec<PredictedState>,
+    },
     Position {
         filter: Box<SafetyFilter<3, 3>>,
         identifier: Box<PositionIdentifier>,
@@ -91,8 +171,32 @@ impl Certifier {
         lag: usize,
         body_points: Vec<Vector3<f64>>,
         settle_margin_m: Option<f64>,
+        trajectory: &TrajectorySettings,
     ) -> Result<Self, PipelineError> {
         let kind = match model {
+            FilterModel::Trajectory => {
+                if !(trajectory.latency_s.is_finite() && trajectory.latency_s >= 0.0) {
+                    return Err(PipelineError::InvalidSetting {
+                        name: "latency_s",
+                        value: trajectory.latency_s,
+                        requirement: "finite and >= 0",
+                    });
+                }
+                Kind::Trajectory {
+                    gate: Box::new(Gatekeeper::new(
+                        trajectory.path,
+                        &body_points,
+                        settings.margin_m,
+                    )?),
+                    predictor: Box::new(LoopPredictor::new(
+                        &trajectory.vehicle,
+                        &trajectory.controller,
+                        trajectory.predictor.clone(),
+                    )?),
+                    latency_s: trajectory.latency_s,
+                    scratch: Vec::with_capacity(1024),
+                }
+            }
             FilterModel::Position => {
                 let mut filter = Box::new(SafetyFilter::new(settings)?);
                 if let Some(m) = settle_margin_m {
@@ -148,6 +252,13 @@ impl Certifier {
             MarginSource::Identified => identified,
         };
         let out = match &mut self.kind {
+            Kind::Trajectory { .. } => {
+                return Err(PipelineError::InvalidSetting {
+                    name: "filter_model",
+                    value: f64::NAN,
+                    requirement: "certify_path for FilterModel::Trajectory",
+                });
+            }
             Kind::Position { filter, identifier } => {
                 let m = identifier.model();
                 let model = LinearModel::new(m.a, m.b, eps_of(m.eps))?;
@@ -178,6 +289,84 @@ impl Certifier {
         })
     }
 
+    /// Whether this certifier predicts flights ([`FilterModel::Trajectory`]).
+    pub(crate) fn predicts_paths(&self) -> bool {
+        matches!(self.kind, Kind::Trajectory { .. })
+    }
+
+    /// Certifies `reference` by the flight to it from `start` ([`FilterModel::Trajectory`]),
+    /// `committed` the reference flown now (flown on for the latency first, and the base of
+    /// the search when the operator's fails).
+    pub(crate) fn certify_path(
+        &mut self,
+        start: &PredictorStart,
+        reference: &PositionReference,
+        committed: &Vector3<f64>,
+        barrier: &dyn Barrier<3>,
+    ) -> Result<Verdict, PipelineError> {
+        crate::extent::world_offsets(&self.body_points, &start.q_w_b, &mut self.offsets);
+        let Kind::Trajectory {
+            gate,
+            predictor,
+            latency_s,
+            scratch,
+        } = &mut self.kind
+        else {
+            return Err(PipelineError::InvalidSetting {
+                name: "filter_model",
+                value: f64::NAN,
+                requirement: "FilterModel::Trajectory for certify_path",
+            });
+        };
+        // Where braking now would stop (at the horizontal acceleration limit, after the
+        // tilt's response), and where the vehicle is: the fallbacks when nothing else
+        // certifies.
+        let v = start.velocity_w;
+        let limits = predictor.controller();
+        let reach = v.norm() / (2.0 * limits.max_acceleration_xy_m_s2)
+            + predictor.settings().tilt_response_time_s;
+        let fallbacks = [start.position_w + v * reach, start.position_w];
+        let mut paths = LoopPaths {
+            predictor,
+            start: *start,
+            leading: (*latency_s > 0.0).then(|| {
+                (
+                    PositionReference::new(*committed, reference.yaw_rad),
+                    *latency_s,
+                )
+            }),
+            yaw_rad: reference.yaw_rad,
+            scratch,
+        };
+        let out = gate.certify(
+            &reference.position_w,
+            committed,
+            &fallbacks,
+            &mut paths,
+            barrier,
+        )?;
+        let status = match out.status {
+            GateStatus::Unchanged => FilterStatus::Unchanged,
+            GateStatus::Corrected | GateStatus::Committed => FilterStatus::Corrected,
+            GateStatus::NoSafeReference => FilterStatus::Infeasible {
+                worst_violation: if out.chosen.min_slack_m.is_finite() {
+                    (-out.chosen.min_slack_m).max(0.0)
+                } else {
+                    f64::MAX
+                },
+            },
+        };
+        let h_m = gate
+            .certifier()
+            .clearance(&start.position_w, &start.q_w_b, barrier);
+        Ok(Verdict {
+            input: out.input,
+            status,
+            h_m,
+            teleop_unsafe: !out.operator.certified,
+        })
+    }
+
     /// `min h − d` over the envelope placed at `position` (at the attitude of the last
     /// `certify`): whether a vehicle at that reference would be in the safe set.
     pub(crate) fn envelope_h(&self, position: &Vector3<f64>, barrier: &dyn Barrier<3>) -> f64 {
@@ -201,6 +390,7 @@ impl Certifier {
             && let Some((x0, u0)) = self.pending.pop_front()
         {
             match &mut self.kind {
+                Kind::Trajectory { .. } => {}
                 Kind::Position { identifier, .. } => {
                     let p0 = x0.fixed_rows::<3>(0).into_owned();
                     identifier.observe(&p0, &u0, &state.position_w)?;

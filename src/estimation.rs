@@ -18,6 +18,10 @@ pub struct StateEstimate {
     pub velocity_w: Vector3<f64>,
     /// Attitude (body to world).
     pub q_w_b: UnitQuaternion<f64>,
+    /// Acceleration, world frame, m/s² (from the IMU: specific force less the bias, turned
+    /// into the world frame, plus gravity), if the estimator gives one; the path prediction
+    /// of the certification starts from it.
+    pub acceleration_w: Option<Vector3<f64>>,
     /// Time of the newest data the estimate rests on, s (for the staleness check).
     pub based_on_s: f64,
 }
@@ -30,6 +34,7 @@ impl StateEstimate {
             position_w: truth.position_w,
             velocity_w: truth.velocity_w,
             q_w_b: truth.q_w_b,
+            acceleration_w: None,
             based_on_s: t_s,
         }
     }
@@ -118,6 +123,13 @@ pub struct GroundTruthState {
     last: Option<StateEstimate>,
 }
 
+/// The acceleration between two estimates by the difference of their velocities (`None`
+/// when they are not apart in time).
+fn differenced(before: &StateEstimate, now: &StateEstimate) -> Option<Vector3<f64>> {
+    let dt = now.based_on_s - before.based_on_s;
+    (dt > 0.0 && dt.is_finite()).then(|| (now.velocity_w - before.velocity_w) / dt)
+}
+
 impl GroundTruthState {
     /// No state until the first [`push_truth`](StateEstimator::push_truth).
     #[must_use]
@@ -127,8 +139,12 @@ impl GroundTruthState {
 }
 
 impl StateEstimator for GroundTruthState {
+    /// The true state; its acceleration is the velocity's change since the previous call
+    /// (what an IMU-rate estimator gives, half a tick late).
     fn push_truth(&mut self, t_s: f64, truth: &QuadrotorState) {
-        self.last = Some(StateEstimate::exact(t_s, truth));
+        let mut now = StateEstimate::exact(t_s, truth);
+        now.acceleration_w = self.last.as_ref().and_then(|b| differenced(b, &now));
+        self.last = Some(now);
     }
 
     fn estimate(&self, _t_s: f64) -> Option<StateEstimate> {

@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use sensor_types::Timestamp;
 use sim_sensors::{BodyBox, ImuSettings, ImuSimulator, StereoCamera, TrueState, World};
 
-use crate::certifier::FilterModel;
+use crate::certifier::{FilterModel, TrajectorySettings};
 use crate::estimation::{GroundTruthState, StateEstimate, StateEstimator};
 use crate::{Operator, Perception, PipelineError, PipelineSettings, SafetyPipeline, VehicleExtent};
 
@@ -30,7 +30,8 @@ pub enum MarginSource {
 /// the 6-state look-ahead model (0.5 s; the paper's 3-state model at 6 Hz is
 /// `filter_model: FilterModel::Position` with `filter_rate_hz: 6.0`), plus what this
 /// workspace adds: up to 4 sequential-QP refinements, a 0.2 m bound on the reference step and
-/// references that keep 0.1 m themselves.
+/// references that keep 0.1 m themselves. `filter_model: FilterModel::Trajectory` certifies
+/// every reference by the flight it causes instead.
 #[derive(Clone, Debug)]
 pub struct FlightSettings {
     /// The vehicle.
@@ -43,6 +44,9 @@ pub struct FlightSettings {
     pub filter_rate_hz: f64,
     /// The closed-loop model the filter uses.
     pub filter_model: FilterModel,
+    /// The prediction's margins, search and latency for [`FilterModel::Trajectory`] (its
+    /// vehicle and controller are replaced by the flight's own).
+    pub trajectory: TrajectorySettings,
     /// Largest distance of a certified reference from the current position per axis, m (a
     /// box bound of the QP). Keep it at most `h_b − d` (0.5 − 0.29 m for the RMF-Owl): the
     /// truncated barrier sees nothing farther than `h_b`, and the position-only model does
@@ -86,6 +90,7 @@ impl Default for FlightSettings {
             control_rate_hz: 60.0,
             filter_rate_hz: 6.0,
             filter_model: FilterModel::Lookahead { horizon_s: 0.5 },
+            trajectory: TrajectorySettings::default(),
             max_reference_step_m: 0.2,
             dynamics_rate_hz: 1200.0,
             filter: Some(FilterSettings {
@@ -205,6 +210,12 @@ pub struct FlightSummary {
     pub h_min_m: f64,
     /// Mean correction `‖δu‖` over the ticks, m.
     pub mean_correction_m: f64,
+    /// Filter ticks at which the vehicle and the operator's reference were both at least
+    /// [`FREE_SPACE_CLEARANCE_M`] inside the safe set (`min h − d` over the envelope): the
+    /// ticks at which a transparent filter leaves the reference alone.
+    pub free_space_ticks: usize,
+    /// Those of them at which the applied reference was the operator's, bit for bit.
+    pub free_space_untouched_ticks: usize,
     /// Filter ticks at which the fail-safe held the vehicle.
     pub fail_safe_ticks: usize,
     /// The same, by reason.
@@ -219,6 +230,19 @@ pub struct FlightSummary {
     pub position_error_rms_m: f64,
     /// Largest error of the estimated position at the filter ticks, m.
     pub position_error_max_m: f64,
+}
+
+/// How far inside the safe set (`min h − d`, m) the vehicle and the operator's reference must
+/// both be for a tick to count in [`FlightSummary::free_space_ticks`].
+pub const FREE_SPACE_CLEARANCE_M: f64 = 0.3;
+
+impl FlightSummary {
+    /// The fraction of the free-space ticks at which the reference passed untouched (NaN
+    /// without any).
+    #[must_use]
+    pub fn transparency(&self) -> f64 {
+        self.free_space_untouched_ticks as f64 / self.free_space_ticks as f64
+    }
 }
 
 /// A flight and its record.
@@ -287,7 +311,7 @@ impl<'w> Flight<'w> {
         }
         let filter_ratio = match settings.filter_model {
             FilterModel::Position => settings.control_rate_hz / settings.filter_rate_hz,
-            FilterModel::Lookahead { .. } => 1.0,
+            FilterModel::Lookahead { .. } | FilterModel::Trajectory => 1.0,
         };
         if !whole(filter_ratio) {
             return Err(PipelineError::InvalidSetting {
@@ -314,7 +338,7 @@ impl<'w> Flight<'w> {
         }
         // Certification ticks between an identification sample and the state it predicts.
         let lag = match settings.filter_model {
-            FilterModel::Position => 1.0,
+            FilterModel::Position | FilterModel::Trajectory => 1.0,
             FilterModel::Lookahead { horizon_s } => horizon_s * settings.control_rate_hz,
         };
         if !whole(lag) {
@@ -326,17 +350,18 @@ impl<'w> Flight<'w> {
         }
         // The step bound, the age limits and the margin are checked by `SafetyPipeline::new`.
         let start = QuadrotorState::hover(settings.start_w, 0.0, &settings.vehicle);
+        let controller = ControllerSettings {
+            rate_hz: settings.dynamics_rate_hz,
+            position_rate_hz: settings.control_rate_hz,
+            ..ControllerSettings::default()
+        };
         let vehicle = ClosedLoop::new(
             settings.vehicle.clone(),
             DynamicsSettings {
                 rate_hz: settings.dynamics_rate_hz,
                 ..DynamicsSettings::default()
             },
-            ControllerSettings {
-                rate_hz: settings.dynamics_rate_hz,
-                position_rate_hz: settings.control_rate_hz,
-                ..ControllerSettings::default()
-            },
+            controller.clone(),
             start,
         )?;
         let half_extents_m = settings.vehicle.body_box_m / 2.0;
@@ -344,6 +369,11 @@ impl<'w> Flight<'w> {
         let pipeline = SafetyPipeline::new(PipelineSettings {
             filter: settings.filter,
             filter_model: settings.filter_model,
+            trajectory: TrajectorySettings {
+                vehicle: settings.vehicle.clone(),
+                controller,
+                ..settings.trajectory.clone()
+            },
             identification_lag_ticks: lag.round() as usize,
             max_reference_step_m: settings.max_reference_step_m,
             margin: settings.margin,
@@ -353,7 +383,7 @@ impl<'w> Flight<'w> {
             max_map_age_s: settings.max_map_age_s,
             settle_margin_m: settings.settle_margin_m,
         })?
-        .with_hold(settings.start_w);
+        .with_hold(settings.start_w, 0.0);
         Ok(Self {
             world,
             vehicle,
@@ -439,6 +469,8 @@ impl<'w> Flight<'w> {
             unsafe_applied_ticks: 0,
             h_min_m: f64::INFINITY,
             mean_correction_m: 0.0,
+            free_space_ticks: 0,
+            free_space_untouched_ticks: 0,
             fail_safe_ticks: 0,
             fail_safe: FailSafeCounts::default(),
             collision_steps: 0,
@@ -506,14 +538,8 @@ impl<'w> Flight<'w> {
                     estimated_ticks += 1;
                     summary.position_error_max_m = summary.position_error_max_m.max(err);
                 }
-                // A hold holds the heading too (the estimator may be initialising, and the
-                // operator's heading is as uncertified as the rest of the reference).
-                let yaw_rad = if record.fail_safe.is_some() {
-                    command.yaw_rad
-                } else {
-                    reference.yaw_rad
-                };
-                command = PositionReference::new(applied, yaw_rad);
+                // A hold holds the heading too (the pipeline says which).
+                command = PositionReference::new(applied.0, applied.1);
                 records.push(record);
             }
             let mut collided = false;
@@ -595,11 +621,11 @@ impl<'w> Flight<'w> {
         reference: &crate::Reference,
         perception: &mut dyn Perception,
         summary: &mut FlightSummary,
-    ) -> Result<(TickRecord, Vector3<f64>), PipelineError> {
+    ) -> Result<(TickRecord, (Vector3<f64>, f64)), PipelineError> {
         let filtering = self.settings.filter.is_some();
         let decision = self.pipeline.certify(
             t_s,
-            &reference.position_w,
+            &PositionReference::new(reference.position_w, reference.yaw_rad),
             estimate,
             &estimator.health(),
             perception,
@@ -623,6 +649,15 @@ impl<'w> Flight<'w> {
             summary.h_min_m = summary.h_min_m.min(decision.h_m);
         }
         let correction_m = (decision.applied_w - reference.position_w).norm();
+        if decision.h_m >= FREE_SPACE_CLEARANCE_M && decision.teleop_h_m >= FREE_SPACE_CLEARANCE_M {
+            summary.free_space_ticks += 1;
+            let same = decision
+                .applied_w
+                .iter()
+                .zip(reference.position_w.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            summary.free_space_untouched_ticks += usize::from(same);
+        }
         summary.mean_correction_m += correction_m;
         let record = TickRecord {
             t_s,
@@ -639,7 +674,7 @@ impl<'w> Flight<'w> {
             clearance_m: f64::INFINITY,
             collided: false,
         };
-        Ok((record, decision.applied_w))
+        Ok((record, (decision.applied_w, decision.applied_yaw_rad)))
     }
 
     /// The vehicle's state now.

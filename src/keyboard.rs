@@ -732,7 +732,7 @@ pub fn live_run_s(settings: &FlightSettings) -> f64 {
         crate::FilterModel::Position => {
             (settings.control_rate_hz / settings.filter_rate_hz).round()
         }
-        crate::FilterModel::Lookahead { .. } => 1.0,
+        crate::FilterModel::Lookahead { .. } | crate::FilterModel::Trajectory => 1.0,
     }
     .max(1.0);
     let wanted_ticks = (0.25 * settings.control_rate_hz).ceil();
@@ -807,6 +807,8 @@ fn append(total: &mut FlightReport, next: FlightReport) {
         unsafe_applied_ticks,
         h_min_m,
         mean_correction_m,
+        free_space_ticks,
+        free_space_untouched_ticks,
         fail_safe_ticks,
         fail_safe,
         collision_steps,
@@ -823,6 +825,8 @@ fn append(total: &mut FlightReport, next: FlightReport) {
     if n_a + n_b > 0.0 {
         a.mean_correction_m = (a.mean_correction_m * n_a + mean_correction_m * n_b) / (n_a + n_b);
     }
+    a.free_space_ticks += free_space_ticks;
+    a.free_space_untouched_ticks += free_space_untouched_ticks;
     a.fail_safe_ticks += fail_safe_ticks;
     a.fail_safe.infeasible += fail_safe.infeasible;
     a.fail_safe.estimator_untrusted += fail_safe.estimator_untrusted;
@@ -1615,6 +1619,8 @@ mod tests {
             unsafe_applied_ticks: 1,
             h_min_m: ticks.iter().map(|t| t.h_m).fold(f64::INFINITY, f64::min),
             mean_correction_m: ticks.iter().map(|t| t.correction_m).sum::<f64>() / n,
+            free_space_ticks: ticks.len(),
+            free_space_untouched_ticks: 1,
             fail_safe_ticks: 1,
             fail_safe: crate::FailSafeCounts {
                 infeasible: 1,
@@ -1662,6 +1668,8 @@ mod tests {
         assert_eq!(a.unsafe_applied_ticks, 2);
         assert_eq!(a.fail_safe_ticks, 2);
         assert_eq!(a.fail_safe.infeasible, 2);
+        assert_eq!(a.free_space_ticks, b.free_space_ticks);
+        assert_eq!(a.free_space_untouched_ticks, 2);
         assert!((merged.sim_time_s - whole.sim_time_s).abs() < 1e-12);
         assert!((merged.wall_time_s - whole.wall_time_s).abs() < 1e-12);
     }

@@ -45,13 +45,13 @@ pub mod scenario;
 mod vio;
 
 pub use barriers::TesdfBarrier;
-pub use certifier::FilterModel;
+pub use certifier::{FilterModel, TrajectorySettings};
 pub use error::PipelineError;
 pub use estimation::{EstimatorHealth, GroundTruthState, StateEstimate, StateEstimator};
 pub use extent::VehicleExtent;
 pub use flight::{
-    FailSafe, FailSafeCounts, Flight, FlightReport, FlightSettings, FlightSummary, MarginSource,
-    TickRecord,
+    FREE_SPACE_CLEARANCE_M, FailSafe, FailSafeCounts, Flight, FlightReport, FlightSettings,
+    FlightSummary, MarginSource, TickRecord,
 };
 pub use keyboard::{
     KeyCommand, KeyInput, KeyKind, KeySource, KeyboardCarrot, KeyboardError, KeyboardLink,
@@ -66,3 +66,4 @@ pub use pipeline::{Decision, PipelineSettings, SafetyPipeline};
 pub use vio::VioEstimator;
 
 pub use cbf_filter;
+pub use mav_model::PositionReference;

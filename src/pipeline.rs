@@ -3,16 +3,20 @@
 //! sensors) and turns each operator reference into the reference to fly, or into a hold.
 
 use cbf_filter::{FilterSettings, FilterStatus};
+use mav_model::{PositionReference, PredictorStart};
 use nalgebra::Vector3;
 
-use crate::certifier::{Certifier, FilterModel};
+use crate::certifier::{Certifier, FilterModel, TrajectorySettings};
 use crate::estimation::{EstimatorHealth, StateEstimate};
 use crate::{FailSafe, MarginSource, Perception, PipelineError, VehicleExtent};
 
 /// Settings of a [`SafetyPipeline`]. `Default`: the paper's filter (3-state model at 6 Hz,
 /// `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`) with 4 refinements, 26 envelope points on the
 /// RMF-Owl's body box, references within 0.2 m of the vehicle and themselves 0.1 m inside the
-/// safe set, a state at most 0.1 s and a map at most 0.5 s old.
+/// safe set, a state at most 0.1 s and a map at most 0.5 s old. `filter_model:
+/// FilterModel::Trajectory` certifies references by the flight they cause instead
+/// ([`TrajectorySettings`]: the RMF-Owl's closed loop, 0.1 m of margin growing to 0.2 m along
+/// the predicted path), passing safe ones untouched.
 #[derive(Clone, Debug)]
 pub struct PipelineSettings {
     /// The filter; `None` passes the operator's references through (the filter still runs in
@@ -20,6 +24,8 @@ pub struct PipelineSettings {
     pub filter: Option<FilterSettings>,
     /// The closed-loop model the filter certifies with.
     pub filter_model: FilterModel,
+    /// The flight prediction and margins of [`FilterModel::Trajectory`].
+    pub trajectory: TrajectorySettings,
     /// Filter ticks between an identification sample and the state it predicts (1 for
     /// [`FilterModel::Position`], the horizon in ticks for [`FilterModel::Lookahead`]).
     pub identification_lag_ticks: usize,
@@ -53,6 +59,7 @@ impl Default for PipelineSettings {
                 ..FilterSettings::default()
             }),
             filter_model: FilterModel::Position,
+            trajectory: TrajectorySettings::default(),
             identification_lag_ticks: 1,
             max_reference_step_m: 0.2,
             margin: MarginSource::Fixed(0.1),
@@ -70,6 +77,9 @@ impl Default for PipelineSettings {
 pub struct Decision {
     /// The reference to send to the position controller.
     pub applied_w: Vector3<f64>,
+    /// The heading to send with it (the operator's, or the last one sent while the
+    /// fail-safe holds), rad.
+    pub applied_yaw_rad: f64,
     /// The filter's verdict (`None` without a state estimate).
     pub status: Option<FilterStatus>,
     /// Why the vehicle is held, if it is.
@@ -97,28 +107,32 @@ pub struct Decision {
 /// ```
 /// use nalgebra::{Isometry3, Vector3};
 /// use teleop_safety::{
-///     EstimatorHealth, MappedPerception, Perception, PerceptionSettings, PipelineSettings,
-///     SafetyPipeline, StateEstimate,
+///     EstimatorHealth, FilterModel, MappedPerception, Perception, PerceptionSettings,
+///     PipelineSettings, PositionReference, SafetyPipeline, StateEstimate,
 /// };
 ///
 /// // The map knows only the free take-off area around the start.
 /// let start = Vector3::new(0.0, 0.0, 1.0);
 /// let mut perception = MappedPerception::without_camera(&start, PerceptionSettings::default())?;
-/// let mut pipeline = SafetyPipeline::new(PipelineSettings::default())?;
+/// // Certified by the flight each reference causes.
+/// let settings = PipelineSettings { filter_model: FilterModel::Trajectory, ..Default::default() };
+/// let mut pipeline = SafetyPipeline::new(settings)?;
 /// let estimate = StateEstimate {
 ///     position_w: start,
 ///     velocity_w: Vector3::zeros(),
 ///     q_w_b: Default::default(),
+///     acceleration_w: None,
 ///     based_on_s: 0.0,
 /// };
-/// // A small step inside the known free space flies as asked...
-/// let near = start + Vector3::new(0.1, 0.0, 0.0);
+/// // A step inside the known free space flies as asked, bit for bit...
+/// let near = PositionReference::new(start + Vector3::new(0.4, 0.0, 0.0), 0.0);
 /// let d = pipeline.certify(0.0, &near, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
-/// assert_eq!(d.applied_w, near);
+/// assert_eq!(d.applied_w, near.position_w);
 /// // ...a reference into unknown space is not.
-/// let far = start + Vector3::new(3.0, 0.0, 0.0);
+/// let far = PositionReference::new(start + Vector3::new(3.0, 0.0, 0.0), 0.0);
 /// let d = pipeline.certify(0.1, &far, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
-/// assert!((d.applied_w - far).norm() > 2.5);
+/// // It stops at the farthest point it can reach and stop at inside the known take-off area.
+/// assert!((d.applied_w - start).norm() < 1.2);
 /// assert!(d.teleop_h_m < 0.0 && d.applied_h_m >= 0.0);
 /// # Ok::<(), teleop_safety::PipelineError>(())
 /// ```
@@ -126,6 +140,7 @@ pub struct SafetyPipeline {
     certifier: Certifier,
     settings: PipelineSettings,
     last_applied: Option<Vector3<f64>>,
+    last_yaw_rad: Option<f64>,
     /// Whether the last tick was a map-stale or infeasible hold: its reference
     /// (`last_applied`) is then where the hold stays.
     holding: bool,
@@ -183,18 +198,21 @@ impl SafetyPipeline {
                 settings.identification_lag_ticks,
                 points,
                 settings.settle_margin_m,
+                &settings.trajectory,
             )?,
             settings,
             last_applied: None,
+            last_yaw_rad: None,
             holding: false,
         })
     }
 
-    /// The position to hold while there is no state estimate yet (e.g. where the vehicle was
-    /// put down); afterwards the pipeline holds its last applied reference.
+    /// The position and heading to hold while there is no state estimate yet (e.g. where the
+    /// vehicle was put down); afterwards the pipeline holds its last applied reference.
     #[must_use]
-    pub fn with_hold(mut self, position_w: Vector3<f64>) -> Self {
+    pub fn with_hold(mut self, position_w: Vector3<f64>, yaw_rad: f64) -> Self {
         self.last_applied = Some(position_w);
+        self.last_yaw_rad = Some(yaw_rad);
         self
     }
 
@@ -220,12 +238,15 @@ impl SafetyPipeline {
     pub fn certify(
         &mut self,
         t_s: f64,
-        reference_w: &Vector3<f64>,
+        reference: &PositionReference,
         estimate: Option<&StateEstimate>,
         health: &EstimatorHealth,
         perception: &mut dyn Perception,
     ) -> Result<Decision, PipelineError> {
+        let reference_w = &reference.position_w;
         let filtering = self.settings.filter.is_some();
+        // A hold keeps the heading (the operator's is as uncertified as the rest of it).
+        let held_yaw = self.last_yaw_rad.unwrap_or(reference.yaw_rad);
         let Some(estimate) = estimate else {
             let applied = match (filtering, self.last_applied) {
                 (false, _) => *reference_w,
@@ -233,9 +254,16 @@ impl SafetyPipeline {
                 (true, None) => return Err(PipelineError::NothingToHold),
             };
             let fail_safe = filtering.then_some(FailSafe::EstimatorUntrusted);
+            let yaw = if fail_safe.is_some() {
+                held_yaw
+            } else {
+                reference.yaw_rad
+            };
             self.last_applied = Some(applied);
+            self.last_yaw_rad = Some(yaw);
             return Ok(Decision {
                 applied_w: applied,
+                applied_yaw_rad: yaw,
                 status: None,
                 fail_safe,
                 h_m: f64::NAN,
@@ -245,17 +273,33 @@ impl SafetyPipeline {
                 certified: false,
             });
         };
+        // Without a heading held yet, a hold keeps the estimated one.
+        let held_yaw = self
+            .last_yaw_rad
+            .unwrap_or_else(|| estimate.q_w_b.euler_angles().2);
         // The barrier is read around the vehicle and around the reference: a perception that
         // keeps part of itself out of date brings the reference's part up to date first.
         perception.prepare_reads(reference_w);
         let perception: &dyn Perception = perception;
         let state = estimate.as_vehicle_state();
-        let verdict = self.certifier.certify(
-            &state,
-            reference_w,
-            perception,
-            self.settings.max_reference_step_m,
-        )?;
+        let verdict = if self.certifier.predicts_paths() {
+            let start = PredictorStart {
+                position_w: estimate.position_w,
+                velocity_w: estimate.velocity_w,
+                q_w_b: estimate.q_w_b,
+                acceleration_w: estimate.acceleration_w,
+            };
+            let committed = self.last_applied.unwrap_or(estimate.position_w);
+            self.certifier
+                .certify_path(&start, reference, &committed, perception)?
+        } else {
+            self.certifier.certify(
+                &state,
+                reference_w,
+                perception,
+                self.settings.max_reference_step_m,
+            )?
+        };
         let map_age = perception.last_update_s().map(|t| t_s - t);
         let reason = if *health != EstimatorHealth::Trusted {
             Some(FailSafe::EstimatorUntrusted)
@@ -303,9 +347,16 @@ impl SafetyPipeline {
         };
         self.holding = matches!(fail_safe, Some(FailSafe::MapStale | FailSafe::Infeasible));
         self.certifier.record(&state, &applied)?;
+        let yaw = if fail_safe.is_some() {
+            held_yaw
+        } else {
+            reference.yaw_rad
+        };
         self.last_applied = Some(applied);
+        self.last_yaw_rad = Some(yaw);
         Ok(Decision {
             applied_w: applied,
+            applied_yaw_rad: yaw,
             status: Some(verdict.status),
             fail_safe,
             h_m: verdict.h_m,
@@ -357,11 +408,16 @@ mod tests {
         }
     }
 
+    fn r(p: Vector3<f64>) -> PositionReference {
+        PositionReference::new(p, 0.0)
+    }
+
     fn at(p: Vector3<f64>, t_s: f64) -> StateEstimate {
         StateEstimate {
             position_w: p,
             velocity_w: Vector3::zeros(),
             q_w_b: UnitQuaternion::identity(),
+            acceleration_w: None,
             based_on_s: t_s,
         }
     }
@@ -386,6 +442,7 @@ mod tests {
         let mut worst = [f64::INFINITY; 2];
         for (k, settle) in [None, Some(0.1)].into_iter().enumerate() {
             let settings = PipelineSettings {
+                filter_model: FilterModel::Position,
                 settle_margin_m: settle,
                 max_reference_step_m: 1.0,
                 ..PipelineSettings::default()
@@ -403,7 +460,7 @@ mod tests {
                     _ => Vector3::new(3.0, 0.1, 0.0),
                 };
                 let d = pipeline
-                    .certify(t, &reference, Some(&at(p, t)), &trusted, &mut ball)
+                    .certify(t, &r(reference), Some(&at(p, t)), &trusted, &mut ball)
                     .unwrap();
                 assert!(d.certified, "{d:?}");
                 let clearance = envelope_clearance(&ball, &settings, &d.applied_w);
@@ -432,7 +489,7 @@ mod tests {
         let d = pipeline
             .certify(
                 0.0,
-                &target,
+                &r(target),
                 Some(&at(Vector3::zeros(), 0.0)),
                 &trusted,
                 &mut ball,
@@ -446,7 +503,7 @@ mod tests {
             let t = 1.0 + f64::from(i) / 6.0;
             let p = start + Vector3::new(0.02 * f64::from(i), 0.0, 0.0);
             let d = pipeline
-                .certify(t, &target, Some(&at(p, t)), &trusted, &mut ball)
+                .certify(t, &r(target), Some(&at(p, t)), &trusted, &mut ball)
                 .unwrap();
             assert_eq!(d.fail_safe, Some(FailSafe::MapStale));
             assert_eq!(d.applied_w, start);
@@ -454,13 +511,13 @@ mod tests {
         // Fresh again: certified; a new stale spell holds where it begins.
         ball.fresh = true;
         let d = pipeline
-            .certify(2.0, &target, Some(&at(target, 2.0)), &trusted, &mut ball)
+            .certify(2.0, &r(target), Some(&at(target, 2.0)), &trusted, &mut ball)
             .unwrap();
         assert!(d.fail_safe.is_none());
         ball.fresh = false;
         let p = Vector3::new(0.0, 0.3, 0.0);
         let d = pipeline
-            .certify(3.0, &target, Some(&at(p, 3.0)), &trusted, &mut ball)
+            .certify(3.0, &r(target), Some(&at(p, 3.0)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p));
     }
@@ -477,12 +534,12 @@ mod tests {
         let target = Vector3::new(0.1, 0.0, 0.0);
         let p0 = Vector3::new(0.05, 0.0, 0.0);
         let d = pipeline
-            .certify(1.0, &target, Some(&at(p0, 1.0)), &trusted, &mut ball)
+            .certify(1.0, &r(target), Some(&at(p0, 1.0)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p0));
         // Untrusted: the last reference is held...
         let d = pipeline
-            .certify(1.2, &target, Some(&at(p0, 1.2)), &lost, &mut ball)
+            .certify(1.2, &r(target), Some(&at(p0, 1.2)), &lost, &mut ball)
             .unwrap();
         assert_eq!(
             (d.fail_safe, d.applied_w),
@@ -491,13 +548,13 @@ mod tests {
         // ...and the next map-stale hold latches where the (re-initialised) estimate is.
         let p1 = Vector3::new(-0.2, 0.1, 0.0);
         let d = pipeline
-            .certify(1.4, &target, Some(&at(p1, 1.4)), &trusted, &mut ball)
+            .certify(1.4, &r(target), Some(&at(p1, 1.4)), &trusted, &mut ball)
             .unwrap();
         assert_eq!((d.fail_safe, d.applied_w), (Some(FailSafe::MapStale), p1));
         ball.fresh = true;
         assert!(
             pipeline
-                .certify(1.6, &target, Some(&at(p1, 1.6)), &trusted, &mut ball)
+                .certify(1.6, &r(target), Some(&at(p1, 1.6)), &trusted, &mut ball)
                 .unwrap()
                 .certified
         );
@@ -506,18 +563,23 @@ mod tests {
     #[test]
     fn an_infeasible_tick_flies_the_clearer_of_hold_and_least_violating_input() {
         // A ball smaller than the vehicle's envelope: no reference satisfies every point.
+        // (The QP filters' least-violating input; the trajectory certification falls back on
+        // where the vehicle stops.)
         let mut ball = Ball {
             r: 0.3,
             fresh: true,
         };
-        let settings = PipelineSettings::default();
+        let settings = PipelineSettings {
+            filter_model: FilterModel::Position,
+            ..PipelineSettings::default()
+        };
         let mut pipeline = SafetyPipeline::new(settings.clone()).unwrap();
         let trusted = EstimatorHealth::Trusted;
         let x = Vector3::new(0.15, 0.0, 0.0);
         let d = pipeline
             .certify(
                 0.0,
-                &Vector3::new(1.0, 0.0, 0.0),
+                &r(Vector3::new(1.0, 0.0, 0.0)),
                 Some(&at(x, 0.0)),
                 &trusted,
                 &mut ball,

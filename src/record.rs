@@ -116,6 +116,9 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
         "unsafe_applied_ticks": s.unsafe_applied_ticks,
         "h_min_m": finite(s.h_min_m),
         "mean_correction_m": s.mean_correction_m,
+        "free_space_ticks": s.free_space_ticks,
+        "free_space_untouched_ticks": s.free_space_untouched_ticks,
+        "transparency": finite(s.transparency()),
         "fail_safe_ticks": s.fail_safe_ticks,
         "fail_safe": {
             "infeasible": s.fail_safe.infeasible,

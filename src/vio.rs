@@ -26,6 +26,8 @@ pub struct VioEstimator {
     /// Estimator world → pipeline world, fixed at the first trusted state.
     gauge: Option<Isometry3<f64>>,
     last_imu: Option<Timestamp>,
+    /// The newest IMU sample's specific force, body frame, m/s².
+    last_specific_force: Option<Vector3<f64>>,
     error: Option<String>,
 }
 
@@ -51,6 +53,7 @@ impl VioEstimator {
             take_off_w,
             gauge: None,
             last_imu: None,
+            last_specific_force: None,
             error: None,
         })
     }
@@ -71,6 +74,7 @@ impl VioEstimator {
             take_off_w,
             gauge: None,
             last_imu: None,
+            last_specific_force: None,
             error: None,
         })
     }
@@ -123,6 +127,7 @@ impl StateEstimator for VioEstimator {
 
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
         self.last_imu = Some(sample.timestamp);
+        self.last_specific_force = Some(sample.accel_m_s2);
         // A rejected sample (gap, out of order) is the estimator's health, not a crash.
         let result = match &mut self.source {
             Source::Features(e) => e.push_imu(*sample),
@@ -174,10 +179,15 @@ impl StateEstimator for VioEstimator {
         }
         let state = self.estimator().state_at(t)?;
         let t_w_b = gauge * state.t_w_b;
+        // The newest specific force, bias-corrected, in the world frame, plus gravity.
+        let acceleration_w = self
+            .last_specific_force
+            .map(|f| t_w_b.rotation * (f - state.accel_bias) + mav_model::gravity_w());
         Some(StateEstimate {
             position_w: t_w_b.translation.vector,
             velocity_w: gauge.rotation * state.velocity_w,
             q_w_b: t_w_b.rotation,
+            acceleration_w,
             based_on_s: self
                 .last_imu
                 .map_or(f64::NEG_INFINITY, Timestamp::as_secs_f64),

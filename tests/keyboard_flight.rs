@@ -184,7 +184,7 @@ fn flying_in_runs_is_the_same_flight_as_one_run() {
     // fly_live's runs and their merged report against one uninterrupted run_with.
     let world = wall_world();
     let keys = || {
-        let k = held(ScriptedKeys::default(), KeyCommand::Forward, 0.0, 4.0);
+        let k = held(ScriptedKeys::default(), KeyCommand::Forward, 0.0, 5.0);
         held(k, KeyCommand::Left, 2.0, 3.0)
     };
     let (live, _, _) = fly_keys(&world, keys(), KeyboardSettings::default(), true, 6.0);

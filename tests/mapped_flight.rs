@@ -150,6 +150,7 @@ fn certify_brings_the_field_up_to_date_around_the_reference() {
         position_w: start,
         velocity_w: Vector3::zeros(),
         q_w_b: Default::default(),
+        acceleration_w: None,
         based_on_s: 0.0,
     };
     // 2 m ahead, in the free space the first frame observes.
@@ -159,7 +160,7 @@ fn certify_brings_the_field_up_to_date_around_the_reference() {
         pipeline
             .certify(
                 0.0,
-                &reference,
+                &mav_model::PositionReference::new(reference, 0.0),
                 Some(&estimate),
                 &EstimatorHealth::Trusted,
                 perception,

@@ -85,9 +85,10 @@ where
 
 /// Settings of a [`PathCertifier`] and [`Gatekeeper`]. `Default`: 0.1 m of margin at the
 /// start of the path (the paper's `ε` in simulation: the estimator's error and the loop's
-/// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error),
-/// the Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6
-/// bisection steps.
+/// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error); a
+/// robot inside that margin may approach the boundary at 0.1 m/s down to 0.03 m; the
+/// Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6 bisection
+/// steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathSettings {
     /// Margin `h − d` required at the start of the path, m.
@@ -96,6 +97,15 @@ pub struct PathSettings {
     pub margin_growth_m_s: f64,
     /// Largest margin, m.
     pub max_margin_m: f64,
+    /// A robot already within the margin (the model erred, or the map grew towards it) may
+    /// fly paths whose clearance shrinks from where it is by at most this rate, m/s ...
+    pub approach_m_s: f64,
+    /// ... down to this clearance `h − d` (or its own, if less), m. A robot outside the safe
+    /// set (`h − d < 0`: the map grew into it) may fly paths that get no closer and end at
+    /// least `recovery_m` clearer than it is.
+    pub min_clearance_m: f64,
+    /// See `min_clearance_m`, m.
+    pub recovery_m: f64,
     /// A bound on `|h(a) − h(b)| / |a − b|` for the barrier; a sample with slack `s` covers
     /// every point within `s / lipschitz` of it, so the check reads the barrier only where
     /// the slack runs out. A distance field is 1-Lipschitz; trilinear interpolation of its
@@ -113,6 +123,9 @@ impl Default for PathSettings {
             margin_m: 0.1,
             margin_growth_m_s: 0.06,
             max_margin_m: 0.2,
+            approach_m_s: 0.1,
+            min_clearance_m: 0.08,
+            recovery_m: 0.02,
             lipschitz: 3f64.sqrt(),
             search_steps: 6,
         }
@@ -139,6 +152,9 @@ impl PathSettings {
         non_negative("margin_m", self.margin_m)?;
         non_negative("margin_growth_m_s", self.margin_growth_m_s)?;
         non_negative("max_margin_m", self.max_margin_m)?;
+        non_negative("approach_m_s", self.approach_m_s)?;
+        non_negative("min_clearance_m", self.min_clearance_m)?;
+        non_negative("recovery_m", self.recovery_m)?;
         if self.max_margin_m < self.margin_m {
             return Err(FilterError::InvalidSetting {
                 name: "max_margin_m",
@@ -255,11 +271,37 @@ impl PathCertifier {
     }
 
     /// Checks `path` (which `settled` says ends at rest): every point must keep
-    /// `min h − d ≥ margin(t) + lipschitz · g / 2`, `g` the largest move of an envelope point
-    /// between consecutive samples (so that nothing between samples is missed). The barrier
+    /// `min h − d ≥ min(margin(t), max(c₀ − approach · t, min(c₀, min_clearance))) + λ g / 2`,
+    /// `λ` the Lipschitz bound, `g` the largest move of an envelope point between consecutive
+    /// samples (so that nothing between samples is missed) and `c₀` the clearance
+    /// `min h − d − λ g / 2` at the path's start where that is less than `margin_m` (else no
+    /// cap): a robot within the margin already (the model erred, or the map grew towards it)
+    /// may still move away, along, or slowly closer, down to the floor; outside the safe set
+    /// (`c₀ < 0`) the path must also end `recovery_m` clearer than it starts. The barrier
     /// is read at a sample only where the slack of the last sample read does not cover it;
     /// the check stops at the first sample that fails.
     pub fn check(&self, path: &[PathPoint], settled: bool, barrier: &dyn Barrier<3>) -> PathCheck {
+        self.check_with(path, settled, barrier, true)
+    }
+
+    /// [`check`](Self::check) without the settings' margin (`h − d ≥ lipschitz · g / 2`
+    /// only): whether the predicted flight stays in the safe set at all.
+    pub fn check_in_safe_set(
+        &self,
+        path: &[PathPoint],
+        settled: bool,
+        barrier: &dyn Barrier<3>,
+    ) -> PathCheck {
+        self.check_with(path, settled, barrier, false)
+    }
+
+    fn check_with(
+        &self,
+        path: &[PathPoint],
+        settled: bool,
+        barrier: &dyn Barrier<3>,
+        with_margin: bool,
+    ) -> PathCheck {
         let fail = |at_s| PathCheck {
             certified: false,
             min_slack_m: f64::NEG_INFINITY,
@@ -290,10 +332,36 @@ impl PathCertifier {
             at_s: 0.0,
             evaluations: 0,
         };
+        // A robot already closer than the margin (the model erred, or the map grew) may fly
+        // paths that approach the boundary from where it is at a bounded rate, down to a
+        // floor (or its own clearance, if less; never below the safe set's edge).
+        let s = &self.settings;
+        let (c0, floor) = if with_margin {
+            let first = &path[0];
+            out.evaluations += self.body_points.len();
+            let c0 = self.clearance(&first.position, &first.rotation, barrier) - between;
+            if c0.is_nan() {
+                out.certified = false;
+                out.min_slack_m = f64::NEG_INFINITY;
+                return out;
+            }
+            if c0 < s.margin_m {
+                (c0, c0.min(s.min_clearance_m))
+            } else {
+                (f64::INFINITY, f64::INFINITY)
+            }
+        } else {
+            (0.0, 0.0)
+        };
         // The last sample read: (index, slack, margin there).
         let mut anchor: Option<(usize, f64, f64)> = None;
         for (i, p) in path.iter().enumerate() {
-            let margin = self.settings.margin_at(p.t_s) + between;
+            let margin = if with_margin {
+                let cap = (c0 - s.approach_m_s * p.t_s).max(floor);
+                s.margin_at(p.t_s).min(cap) + between
+            } else {
+                between
+            };
             if let Some((a, slack, margin_a)) = anchor
                 && l * moved(&path[a], p) + (margin - margin_a) <= slack
             {
@@ -311,6 +379,16 @@ impl PathCertifier {
                 return out;
             }
             anchor = Some((i, slack, margin));
+        }
+        // Outside the safe set already: only a flight that ends clearer than it starts.
+        if c0 < 0.0 {
+            let end = self.clearance(&last.position, &last.rotation, barrier) - between;
+            out.evaluations += self.body_points.len();
+            if end < c0 + s.recovery_m {
+                out.certified = false;
+                out.min_slack_m = out.min_slack_m.min(end - c0 - s.recovery_m);
+                out.at_s = last.t_s;
+            }
         }
         out
     }
@@ -355,6 +433,8 @@ pub struct GateVerdict {
 pub struct Gatekeeper {
     certifier: PathCertifier,
     path: Vec<PathPoint>,
+    /// Whether the last prediction came to rest.
+    settled: bool,
 }
 
 impl Gatekeeper {
@@ -371,6 +451,7 @@ impl Gatekeeper {
         Ok(Self {
             certifier: PathCertifier::new(settings, body_points, offset_m)?,
             path: Vec::with_capacity(1024),
+            settled: false,
         })
     }
 
@@ -395,8 +476,22 @@ impl Gatekeeper {
     ) -> PathCheck {
         let settled =
             reference.iter().all(|v| v.is_finite()) && predictor.predict(reference, &mut self.path);
+        self.settled = settled;
         let check = self.certifier.check(&self.path, settled, barrier);
         counts.0 += 1;
+        counts.1 += check.evaluations;
+        check
+    }
+
+    /// The last path predicted checked again, without the margin.
+    fn recheck_in_safe_set(
+        &self,
+        barrier: &dyn Barrier<3>,
+        counts: &mut (usize, usize),
+    ) -> PathCheck {
+        let check = self
+            .certifier
+            .check_in_safe_set(&self.path, self.settled, barrier);
         counts.1 += check.evaluations;
         check
     }
@@ -404,10 +499,13 @@ impl Gatekeeper {
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
     /// point of the segment from `committed` (the reference flown now) towards it (found by
     /// bisection, when `committed` itself still certifies; [`GateStatus::Committed`] when
-    /// nothing beyond it does); else the first of `fallbacks` (e.g. where the robot stops
-    /// braking now, where it is) that certifies; else [`GateStatus::NoSafeReference`] with
-    /// the candidate of the largest slack. A non-finite operator reference is never
-    /// certified.
+    /// nothing beyond it does); else `committed` again ([`GateStatus::Committed`]) when its
+    /// flight from here still stays in the safe set, margin aside (it was certified with the
+    /// margin when it was chosen: the margin is for the model's error, and a robot that
+    /// strays into it is still on a safe flight); else the first of `fallbacks` (e.g. where
+    /// the robot stops braking now, where it is) that certifies; else
+    /// [`GateStatus::NoSafeReference`] with the candidate of the largest slack. A non-finite
+    /// operator reference is never certified.
     ///
     /// # Errors
     /// [`FilterError::NonFinite`] when `committed` is not finite.
@@ -464,6 +562,11 @@ impl Gatekeeper {
             } else {
                 verdict(*committed, GateStatus::Committed, base, counts)
             });
+        }
+        // (The last path predicted is the committed reference's.)
+        let keep = self.recheck_in_safe_set(barrier, &mut counts);
+        if keep.certified {
+            return Ok(verdict(*committed, GateStatus::Committed, keep, counts));
         }
         let mut best = (*committed, base);
         for f in fallbacks {
@@ -632,6 +735,41 @@ mod tests {
             gate.certify(&far, &nan, &[], &mut predictor, &wall)
                 .is_err()
         );
+    }
+
+    #[test]
+    fn inside_the_margin_the_robot_may_move_away_or_along_but_not_closer() {
+        // A wall at x = 2 (truncated field), offset 0.2: the robot at x = 1.75 has a
+        // clearance of 0.05, inside the 0.1 m margin.
+        let wall = |p: &Vector3<f64>| ((2.0 - p.x).min(0.5), Vector3::new(-1.0, 0.0, 0.0));
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.2).unwrap();
+        let here = Vector3::new(1.75, 0.0, 0.0);
+        let mut path = Vec::new();
+        let mut fly = |to: Vector3<f64>| {
+            straight(here)(&to, &mut path);
+            certifier.check(&path, true, &wall).certified
+        };
+        assert!(fly(Vector3::new(1.0, 0.0, 0.0)), "away");
+        assert!(fly(Vector3::new(1.75, 1.0, 0.0)), "along");
+        // Closer: at most 0.1 m/s of approach, not below the floor... and this is beyond it.
+        assert!(
+            !fly(Vector3::new(1.78, 0.0, 0.0)),
+            "closer, below the floor"
+        );
+        // Outside the safe set (the map grew past it): only a flight that ends clearer.
+        let inside = Vector3::new(1.9, 0.0, 0.0);
+        let mut back = Vec::new();
+        straight(inside)(&Vector3::new(1.5, 0.0, 0.0), &mut back);
+        assert!(certifier.check(&back, true, &wall).certified, "recovers");
+        straight(inside)(&Vector3::new(1.9, 0.5, 0.0), &mut back);
+        assert!(
+            !certifier.check(&back, true, &wall).certified,
+            "stays outside"
+        );
+        // Deep in unknown space (a flat field): nothing certifies.
+        let unknown = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
+        assert!(!certifier.check(&back, true, &unknown).certified);
     }
 
     #[test]
