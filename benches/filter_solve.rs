@@ -248,9 +248,13 @@ fn trajectory(c: &mut Criterion) {
             .certify(&reference, &committed, &[], &mut paths, &hall_truncated)
             .unwrap();
         assert_eq!(v.status, expected, "{v:?}");
+        let path = gate.last_path();
         println!(
-            "trajectory {name}: {} flights checked, {} barrier reads",
-            v.checks, v.evaluations
+            "trajectory {name}: {} flights checked, {} barrier reads; the last flight {} samples, {:.2} s",
+            v.checks,
+            v.evaluations,
+            path.len(),
+            path.last().map_or(0.0, |p| p.t_s)
         );
         group.bench_function(name, |b| {
             b.iter(|| {

@@ -13,9 +13,9 @@
 //! `--state vio|vio-images|ground-truth` (the VIO of `vio-core` on simulated stereo features,
 //! the default; the same VIO on rendered stereo images through its image frontend, slower;
 //! or the true state),
-//! `--model lookahead|trajectory|paper` (`lookahead`, the default: the 6-state look-ahead CBF
-//! QP at every controller tick; `trajectory`: every reference certified at every tick by the
-//! flight it causes, passed untouched when that flight keeps the vehicle in known free space;
+//! `--model trajectory|lookahead|paper` (`trajectory`, the default: every reference certified
+//! at every controller tick by the flight it causes, passed untouched when that flight keeps
+//! the vehicle in known free space; `lookahead`: the 6-state look-ahead CBF QP at every tick;
 //! `paper`: the paper's 3-state CBF QP at 6 Hz, the default under `--table1`),
 //! `--filter-rate <Hz>` (the paper's position model at that rate, any rate dividing 60 Hz),
 //! `--duration S`, `--no-filter`, `--table1`,
@@ -67,7 +67,7 @@ struct Options {
 }
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state vio|vio-images|ground-truth] [--model lookahead|trajectory|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--state vio|vio-images|ground-truth] [--model trajectory|lookahead|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
 [--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
 
 /// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
@@ -183,12 +183,12 @@ fn load_world(name: &str) -> Result<World, String> {
     }
 }
 
-/// The flight settings for the options: the 6-state look-ahead QP at every controller tick
-/// (the default), every reference certified by its flight at every tick, or the paper's
+/// The flight settings for the options: every reference certified by its flight at every
+/// controller tick (the default), the 6-state look-ahead QP at every tick, or the paper's
 /// position model at 6 Hz (the default under `--table1`) or at the `--filter-rate` given.
 fn flight_settings(o: &Options) -> FlightSettings {
     let base = FlightSettings::default();
-    let default_model = if o.table1 { "paper" } else { "lookahead" };
+    let default_model = if o.table1 { "paper" } else { "trajectory" };
     let model = o.model.as_deref().unwrap_or(default_model);
     let (filter_model, filter_rate_hz) = match (o.filter_rate, model) {
         (Some(Some(hz)), _) => (FilterModel::Position, hz),

@@ -133,6 +133,10 @@ enum Kind {
         predictor: Box<LoopPredictor>,
         latency_s: f64,
         scratch: Vec<PredictedState>,
+        /// The paper's CBF QP on the perfect-tracking model, within the step bound: a second
+        /// candidate when the operator's reference fails, one that slides along the boundary
+        /// (the search along the segment towards the operator's reference cannot).
+        slide: Box<SafetyFilter<3, 3>>,
     },
     Position {
         filter: Box<SafetyFilter<3, 3>>,
@@ -195,6 +199,7 @@ impl Certifier {
                     )?),
                     latency_s: trajectory.latency_s,
                     scratch: Vec::with_capacity(1024),
+                    slide: Box::new(SafetyFilter::new(settings)?),
                 }
             }
             FilterModel::Position => {
@@ -303,6 +308,7 @@ impl Certifier {
         reference: &PositionReference,
         committed: &Vector3<f64>,
         barrier: &dyn Barrier<3>,
+        step_m: f64,
     ) -> Result<Verdict, PipelineError> {
         crate::extent::world_offsets(&self.body_points, &start.q_w_b, &mut self.offsets);
         let Kind::Trajectory {
@@ -310,6 +316,7 @@ impl Certifier {
             predictor,
             latency_s,
             scratch,
+            slide,
         } = &mut self.kind
         else {
             return Err(PipelineError::InvalidSetting {
@@ -338,13 +345,32 @@ impl Certifier {
             yaw_rad: reference.yaw_rad,
             scratch,
         };
-        let out = gate.certify(
+        let mut out = gate.certify(
             &reference.position_w,
             committed,
             &fallbacks,
             &mut paths,
             barrier,
         )?;
+        if out.status != GateStatus::Unchanged {
+            // The sliding candidate: the CBF QP's correction within the step bound, flown
+            // only if its own flight certifies and it is closer to the operator's reference.
+            slide.set_input_bounds(Some(InputBounds::around(&start.position_w, step_m)?));
+            slide.set_envelope(&self.offsets)?;
+            let model = LinearModel::perfect_tracking(0.1)?;
+            if let Ok(qp) = slide.filter(&start.position_w, &reference.position_w, barrier, &model)
+                && qp.status.is_certified()
+                && (qp.input - reference.position_w).norm()
+                    < (out.input - reference.position_w).norm()
+            {
+                let check = gate.check_reference(&qp.input, &mut paths, barrier);
+                if check.certified {
+                    out.input = qp.input;
+                    out.status = GateStatus::Corrected;
+                    out.chosen = check;
+                }
+            }
+        }
         let status = match out.status {
             GateStatus::Unchanged => FilterStatus::Unchanged,
             GateStatus::Corrected | GateStatus::Committed => FilterStatus::Corrected,

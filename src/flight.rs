@@ -26,12 +26,12 @@ pub enum MarginSource {
 }
 
 /// Settings of a [`Flight`]. `Default` is the paper's simulation (an RMF-Owl, position loop at
-/// 60 Hz, `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`) with the filter at every controller tick on
-/// the 6-state look-ahead model (0.5 s; the paper's 3-state model at 6 Hz is
-/// `filter_model: FilterModel::Position` with `filter_rate_hz: 6.0`), plus what this
-/// workspace adds: up to 4 sequential-QP refinements, a 0.2 m bound on the reference step and
-/// references that keep 0.1 m themselves. `filter_model: FilterModel::Trajectory` certifies
-/// every reference by the flight it causes instead.
+/// 60 Hz) with every reference certified at every controller tick by the flight it causes
+/// ([`FilterModel::Trajectory`]). The paper's filter is `filter_model:
+/// FilterModel::Position` with `filter_rate_hz: 6.0` (`ε = 0.1 m`, `p₁ = 0.45`, `p₂ =
+/// 10⁻³`, plus what this workspace adds to it: up to 4 sequential-QP refinements, a 0.2 m
+/// bound on the reference step and references that keep 0.1 m themselves);
+/// `FilterModel::Lookahead { horizon_s: 0.5 }` the 6-state look-ahead QP at every tick.
 #[derive(Clone, Debug)]
 pub struct FlightSettings {
     /// The vehicle.
@@ -89,7 +89,7 @@ impl Default for FlightSettings {
             vehicle: VehicleParams::rmf_owl(),
             control_rate_hz: 60.0,
             filter_rate_hz: 6.0,
-            filter_model: FilterModel::Lookahead { horizon_s: 0.5 },
+            filter_model: FilterModel::Trajectory,
             trajectory: TrajectorySettings::default(),
             max_reference_step_m: 0.2,
             dynamics_rate_hz: 1200.0,

@@ -10,13 +10,14 @@ use crate::certifier::{Certifier, FilterModel, TrajectorySettings};
 use crate::estimation::{EstimatorHealth, StateEstimate};
 use crate::{FailSafe, MarginSource, Perception, PipelineError, VehicleExtent};
 
-/// Settings of a [`SafetyPipeline`]. `Default`: the paper's filter (3-state model at 6 Hz,
-/// `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`) with 4 refinements, 26 envelope points on the
-/// RMF-Owl's body box, references within 0.2 m of the vehicle and themselves 0.1 m inside the
-/// safe set, a state at most 0.1 s and a map at most 0.5 s old. `filter_model:
-/// FilterModel::Trajectory` certifies references by the flight they cause instead
-/// ([`TrajectorySettings`]: the RMF-Owl's closed loop, 0.1 m of margin growing to 0.2 m along
-/// the predicted path), passing safe ones untouched.
+/// Settings of a [`SafetyPipeline`]. `Default`: references certified by the flight they
+/// cause ([`FilterModel::Trajectory`] with [`TrajectorySettings::default`]: the RMF-Owl's
+/// closed loop, 0.1 m of margin growing to 0.2 m along the predicted path, a sliding CBF QP
+/// candidate within 0.2 m of the vehicle), 26 envelope points on the RMF-Owl's body box, a
+/// state at most 0.1 s and a map at most 0.5 s old. The paper's filter is `filter_model:
+/// FilterModel::Position` (3-state model at 6 Hz, `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`, here
+/// with 4 refinements, references within `max_reference_step_m` (0.2 m) of the vehicle and
+/// `settle_margin_m` (0.1 m) inside the safe set).
 #[derive(Clone, Debug)]
 pub struct PipelineSettings {
     /// The filter; `None` passes the operator's references through (the filter still runs in
@@ -58,7 +59,7 @@ impl Default for PipelineSettings {
                 max_refinements: 4,
                 ..FilterSettings::default()
             }),
-            filter_model: FilterModel::Position,
+            filter_model: FilterModel::Trajectory,
             trajectory: TrajectorySettings::default(),
             identification_lag_ticks: 1,
             max_reference_step_m: 0.2,
@@ -107,16 +108,15 @@ pub struct Decision {
 /// ```
 /// use nalgebra::{Isometry3, Vector3};
 /// use teleop_safety::{
-///     EstimatorHealth, FilterModel, MappedPerception, Perception, PerceptionSettings,
-///     PipelineSettings, PositionReference, SafetyPipeline, StateEstimate,
+///     EstimatorHealth, MappedPerception, Perception, PerceptionSettings, PipelineSettings,
+///     PositionReference, SafetyPipeline, StateEstimate,
 /// };
 ///
 /// // The map knows only the free take-off area around the start.
 /// let start = Vector3::new(0.0, 0.0, 1.0);
 /// let mut perception = MappedPerception::without_camera(&start, PerceptionSettings::default())?;
-/// // Certified by the flight each reference causes.
-/// let settings = PipelineSettings { filter_model: FilterModel::Trajectory, ..Default::default() };
-/// let mut pipeline = SafetyPipeline::new(settings)?;
+/// // Each reference is certified by the flight it causes (the default).
+/// let mut pipeline = SafetyPipeline::new(PipelineSettings::default())?;
 /// let estimate = StateEstimate {
 ///     position_w: start,
 ///     velocity_w: Vector3::zeros(),
@@ -290,8 +290,13 @@ impl SafetyPipeline {
                 acceleration_w: estimate.acceleration_w,
             };
             let committed = self.last_applied.unwrap_or(estimate.position_w);
-            self.certifier
-                .certify_path(&start, reference, &committed, perception)?
+            self.certifier.certify_path(
+                &start,
+                reference,
+                &committed,
+                perception,
+                self.settings.max_reference_step_m,
+            )?
         } else {
             self.certifier.certify(
                 &state,

@@ -13,14 +13,13 @@ use teleop_safety::{
     PerceptionSettings, ScriptedOperator, StateEstimator, VioEstimator,
 };
 
-/// A 320 x 240 depth camera at 10 Hz keeps the debug-mode test fast (at 160 x 120 the map has
-/// too many holes for the vehicle to get anywhere).
+/// The 640 x 480 depth camera at 10 Hz: fewer frames keep the debug-mode test affordable; at
+/// 320 x 240 the map beyond the take-off area is too sparse for the references the trajectory
+/// certification lets through (at 160 x 120 for any).
 fn perception_settings() -> PerceptionSettings {
-    let base = PerceptionSettings::default();
     PerceptionSettings {
-        camera: base.camera.scaled(0.5),
         depth_rate_hz: 10.0,
-        ..base
+        ..PerceptionSettings::default()
     }
 }
 

@@ -106,6 +106,10 @@ pub struct PathSettings {
     pub min_clearance_m: f64,
     /// See `min_clearance_m`, m.
     pub recovery_m: f64,
+    /// Where the flight comes to rest, `h − d` must be at least this, whatever the start, m:
+    /// the robot never parks closer (its sensors need the stand-off: a depth camera sees
+    /// nothing nearer than its minimum range).
+    pub rest_clearance_m: f64,
     /// A bound on `|h(a) − h(b)| / |a − b|` for the barrier; a sample with slack `s` covers
     /// every point within `s / lipschitz` of it, so the check reads the barrier only where
     /// the slack runs out. A distance field is 1-Lipschitz; trilinear interpolation of its
@@ -126,6 +130,7 @@ impl Default for PathSettings {
             approach_m_s: 0.1,
             min_clearance_m: 0.08,
             recovery_m: 0.02,
+            rest_clearance_m: 0.1,
             lipschitz: 3f64.sqrt(),
             search_steps: 6,
         }
@@ -155,6 +160,7 @@ impl PathSettings {
         non_negative("approach_m_s", self.approach_m_s)?;
         non_negative("min_clearance_m", self.min_clearance_m)?;
         non_negative("recovery_m", self.recovery_m)?;
+        non_negative("rest_clearance_m", self.rest_clearance_m)?;
         if self.max_margin_m < self.margin_m {
             return Err(FilterError::InvalidSetting {
                 name: "max_margin_m",
@@ -314,8 +320,13 @@ impl PathCertifier {
         if !settled {
             return fail(last.t_s);
         }
+        // How far any envelope point moves between two samples: the translation plus the
+        // rotation's chord at the envelope's radius, `2 r sin(θ/2) ≤ 2 r |q_a ∓ q_b|` (the
+        // quaternion difference is `2 sin(θ/4)`; a few flops, where the angle costs an acos).
         let moved = |a: &PathPoint, b: &PathPoint| {
-            (a.position - b.position).norm() + self.radius_m * a.rotation.angle_to(&b.rotation)
+            let (qa, qb) = (a.rotation.coords, b.rotation.coords);
+            let dq = (qa - qb).norm().min((qa + qb).norm());
+            (a.position - b.position).norm() + 2.0 * self.radius_m * dq
         };
         let gap = path
             .windows(2)
@@ -379,6 +390,17 @@ impl PathCertifier {
                 return out;
             }
             anchor = Some((i, slack, margin));
+        }
+        // Where it comes to rest: at least the rest clearance.
+        if with_margin {
+            let end = self.clearance(&last.position, &last.rotation, barrier) - between;
+            out.evaluations += self.body_points.len();
+            if end < s.rest_clearance_m {
+                out.certified = false;
+                out.min_slack_m = out.min_slack_m.min(end - s.rest_clearance_m);
+                out.at_s = last.t_s;
+                return out;
+            }
         }
         // Outside the safe set already: only a flight that ends clearer than it starts.
         if c0 < 0.0 {
@@ -494,6 +516,18 @@ impl Gatekeeper {
             .check_in_safe_set(&self.path, self.settled, barrier);
         counts.1 += check.evaluations;
         check
+    }
+
+    /// Predicts and checks the flight to one `reference` (a candidate of the caller's own,
+    /// e.g. a CBF QP's correction that slides along a wall).
+    pub fn check_reference(
+        &mut self,
+        reference: &Vector3<f64>,
+        predictor: &mut dyn PathPredictor,
+        barrier: &dyn Barrier<3>,
+    ) -> PathCheck {
+        let mut counts = (0, 0);
+        self.check(reference, predictor, barrier, &mut counts)
     }
 
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
@@ -738,7 +772,7 @@ mod tests {
     }
 
     #[test]
-    fn inside_the_margin_the_robot_may_move_away_or_along_but_not_closer() {
+    fn inside_the_margin_the_robot_may_move_away_but_not_closer_or_park() {
         // A wall at x = 2 (truncated field), offset 0.2: the robot at x = 1.75 has a
         // clearance of 0.05, inside the 0.1 m margin.
         let wall = |p: &Vector3<f64>| ((2.0 - p.x).min(0.5), Vector3::new(-1.0, 0.0, 0.0));
@@ -751,7 +785,12 @@ mod tests {
             certifier.check(&path, true, &wall).certified
         };
         assert!(fly(Vector3::new(1.0, 0.0, 0.0)), "away");
-        assert!(fly(Vector3::new(1.75, 1.0, 0.0)), "along");
+        // Along the wall, the flight is no closer but ends where the vehicle may not park.
+        assert!(
+            !fly(Vector3::new(1.75, 1.0, 0.0)),
+            "along, parking within the rest clearance"
+        );
+        assert!(fly(Vector3::new(1.65, 1.0, 0.0)), "along and out");
         // Closer: at most 0.1 m/s of approach, not below the floor... and this is beyond it.
         assert!(
             !fly(Vector3::new(1.78, 0.0, 0.0)),
@@ -760,7 +799,7 @@ mod tests {
         // Outside the safe set (the map grew past it): only a flight that ends clearer.
         let inside = Vector3::new(1.9, 0.0, 0.0);
         let mut back = Vec::new();
-        straight(inside)(&Vector3::new(1.5, 0.0, 0.0), &mut back);
+        straight(inside)(&Vector3::new(1.6, 0.0, 0.0), &mut back);
         assert!(certifier.check(&back, true, &wall).certified, "recovers");
         straight(inside)(&Vector3::new(1.9, 0.5, 0.0), &mut back);
         assert!(

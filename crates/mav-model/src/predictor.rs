@@ -12,7 +12,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::controller::{attitude_from_thrust_direction, limit_xy};
+use crate::controller::limit_xy;
 use crate::params::positive;
 use crate::{
     ControllerSettings, GRAVITY_M_S2, MavModelError, PositionReference, QuadrotorState,
@@ -269,14 +269,11 @@ impl LoopPredictor {
         let c = &self.controller;
         let s = &self.settings;
         let period = 1.0 / c.position_rate_hz;
-        let h = period / s.substeps as f64;
-        let decay_xy = (-h / s.tilt_response_time_s).exp();
-        let decay = Vector3::new(decay_xy, decay_xy, (-h / s.thrust_response_time_s).exp());
-        let decay_rate = if s.rate_response_time_s > 0.0 {
-            (-h / s.rate_response_time_s).exp()
-        } else {
-            0.0
-        };
+        // Substeps while the vehicle moves; one step a period once it is slow and near the
+        // reference (the samples are then millimetres apart, and the lags exact at any step).
+        let fine = Step::new(s, period / s.substeps as f64);
+        let coarse = Step::new(s, period);
+        let tan_tilt = c.max_tilt_rad.tan();
         let g = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
 
         let mut p = start.position_w;
@@ -303,26 +300,36 @@ impl LoopPredictor {
         });
         let mut previous_v = v;
         let mut t = 0.0;
-        let attitude = |a: &Vector3<f64>, yaw: f64| {
+        // The heading, then the shortest tilt from the heading's frame to the thrust axis (a
+        // few flops, where the controller's own construction costs a matrix to quaternion):
+        // the same thrust axis and heading.
+        // `heading`: the yaw's half-angle and full-angle sines and cosines.
+        let attitude = |a: &Vector3<f64>, heading: &Heading| {
             let f = a + g;
-            let z = if f.norm_squared() > 1e-12 {
-                f.normalize()
-            } else {
-                Vector3::z()
-            };
-            attitude_from_thrust_direction(&z, yaw)
+            let n = f.norm();
+            if n.is_nan() || n <= 1e-9 {
+                return UnitQuaternion::from_euler_angles(0.0, 0.0, heading.yaw);
+            }
+            // The thrust axis in the heading's frame.
+            let (sy, cy) = heading.full;
+            let z = Vector3::new(cy * f.x + sy * f.y, -sy * f.x + cy * f.y, f.z) / n;
+            let tilt = nalgebra::Quaternion::new(1.0 + z.z, -z.y, z.x, 0.0);
+            let (s, c) = heading.half;
+            let q = nalgebra::Quaternion::new(c, 0.0, 0.0, s) * tilt;
+            UnitQuaternion::new_normalize(q)
         };
+        let mut heading = Heading::new(yaw);
         path.push(PredictedState {
             t_s: 0.0,
             position_w: p,
             velocity_w: v,
-            q_w_b: attitude(&a_cmd, yaw),
+            q_w_b: attitude(&a_cmd, &heading),
         });
         let lead_s = leading.map_or(0.0, |(_, d)| d.max(0.0));
         let max_t = s.max_duration_s + lead_s;
         loop {
             let current = match leading {
-                Some((r, _)) if t + 0.5 * h < lead_s => r,
+                Some((r, _)) if t + 0.5 * fine.h < lead_s => r,
                 _ => reference,
             };
             // The outer loops, as PositionController::run_position_loop computes them.
@@ -345,8 +352,8 @@ impl LoopPredictor {
             let (t_min, t_max) = self.thrust_range_m_s2;
             let mut force = acc_sp + g;
             force.z = force.z.clamp(t_min, t_max);
-            let xy_max = (force.z * c.max_tilt_rad.tan())
-                .min((t_max * t_max - force.z * force.z).max(0.0).sqrt());
+            let xy_max =
+                (force.z * tan_tilt).min((t_max * t_max - force.z * force.z).max(0.0).sqrt());
             limit_xy(&mut force, xy_max);
             let acc_final = force - g;
             for i in 0..3 {
@@ -359,14 +366,22 @@ impl LoopPredictor {
                 }
             }
             // The inner loops as a lag, the plant with its drag.
-            for _ in 0..s.substeps {
+            let slow = v.norm_squared() < 0.09
+                && (current.position_w - p).norm_squared() < 0.04
+                && a_cmd.norm_squared() < 1.0;
+            let (n, st) = if slow {
+                (1, &coarse)
+            } else {
+                (s.substeps, &fine)
+            };
+            let h = st.h;
+            for _ in 0..n {
                 // Horizontal: the attitude loop's lag, then the rate loop's; vertical: the
                 // motors'.
-                let mut step = (acc_final - a_att).component_mul(&(Vector3::repeat(1.0) - decay));
-                let jerk = s.max_jerk_m_s3 * h;
-                limit_xy(&mut step, jerk);
+                let mut step = (acc_final - a_att).component_mul(&st.gain);
+                limit_xy(&mut step, st.jerk);
                 a_att += step;
-                let mut a_next = a_att + (a_cmd - a_att) * decay_rate;
+                let mut a_next = a_att + (a_cmd - a_att) * st.decay_rate;
                 a_next.z = a_att.z;
                 let a_mid = 0.5 * (a_cmd + a_next);
                 a_cmd = a_next;
@@ -375,15 +390,18 @@ impl LoopPredictor {
                 p += 0.5 * (v + v_next) * h;
                 v = v_next;
                 let yaw_err = wrap_angle(current.yaw_rad - yaw);
-                let yaw_rate = (c.attitude_gain_1_s.z * yaw_err)
-                    .clamp(-c.max_rate_rad_s.z, c.max_rate_rad_s.z);
-                yaw = wrap_angle(yaw + yaw_rate * h);
+                if yaw_err != 0.0 {
+                    let yaw_rate = (c.attitude_gain_1_s.z * yaw_err)
+                        .clamp(-c.max_rate_rad_s.z, c.max_rate_rad_s.z);
+                    yaw = wrap_angle(yaw + yaw_rate * h);
+                    heading = Heading::new(yaw);
+                }
                 t += h;
                 path.push(PredictedState {
                     t_s: t,
                     position_w: p,
                     velocity_w: v,
-                    q_w_b: attitude(&a_cmd, yaw),
+                    q_w_b: attitude(&a_cmd, &heading),
                 });
             }
             let settled = t >= lead_s
@@ -395,6 +413,48 @@ impl LoopPredictor {
                     duration_s: t,
                 });
             }
+        }
+    }
+}
+
+/// One integration step of the lags.
+struct Step {
+    h: f64,
+    /// `1 − e^{−h/τ}` of the tilt (x, y) and the thrust (z).
+    gain: Vector3<f64>,
+    decay_rate: f64,
+    jerk: f64,
+}
+
+impl Step {
+    fn new(s: &PredictorSettings, h: f64) -> Self {
+        let tilt = 1.0 - (-h / s.tilt_response_time_s).exp();
+        Self {
+            h,
+            gain: Vector3::new(tilt, tilt, 1.0 - (-h / s.thrust_response_time_s).exp()),
+            decay_rate: if s.rate_response_time_s > 0.0 {
+                (-h / s.rate_response_time_s).exp()
+            } else {
+                0.0
+            },
+            jerk: s.max_jerk_m_s3 * h,
+        }
+    }
+}
+
+/// A heading with its sines and cosines.
+struct Heading {
+    yaw: f64,
+    half: (f64, f64),
+    full: (f64, f64),
+}
+
+impl Heading {
+    fn new(yaw: f64) -> Self {
+        Self {
+            yaw,
+            half: (0.5 * yaw).sin_cos(),
+            full: yaw.sin_cos(),
         }
     }
 }
@@ -575,6 +635,40 @@ mod tests {
         assert!(aligned < 0.10, "{aligned}");
         let (spatial, _) = moving_start_errors(2.0, 100, 16);
         assert!(spatial < 0.18, "{spatial}");
+    }
+
+    #[test]
+    fn the_predicted_attitude_has_the_thrust_axis_and_the_heading() {
+        let params = VehicleParams::rmf_owl();
+        let pred = predictor(&params);
+        let start = QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.4, &params);
+        let goal = PositionReference::new(Vector3::new(2.0, -1.0, 1.5), -2.0);
+        let mut path = Vec::new();
+        pred.predict(
+            &PredictorStart::of_state(&start, &params),
+            None,
+            &goal,
+            &mut path,
+        )
+        .unwrap();
+        for w in path.windows(2).skip(1) {
+            // The thrust axis points along the commanded acceleration plus gravity: tilted
+            // towards the acceleration, which the velocity change shows.
+            let z = w[1].q_w_b * Vector3::z();
+            assert!(z.z > 0.5, "{z:?}");
+            let x = w[1].q_w_b * Vector3::x();
+            let heading = x.y.atan2(x.x);
+            let reference = attitude_from(&z, heading);
+            assert!((reference * Vector3::z() - z).norm() < 1e-9);
+        }
+        let last = path.last().unwrap();
+        let x = last.q_w_b * Vector3::x();
+        assert!((x.y.atan2(x.x) - (-2.0)).abs() < 0.02, "{x:?}");
+        assert!((last.q_w_b * Vector3::z() - Vector3::z()).norm() < 0.02);
+    }
+
+    fn attitude_from(z: &Vector3<f64>, yaw: f64) -> UnitQuaternion<f64> {
+        crate::controller::attitude_from_thrust_direction(z, yaw)
     }
 
     #[test]
