@@ -61,13 +61,15 @@ struct Options {
     duration_s: Option<f64>,
     filter: bool,
     table1: bool,
+    /// `--campaign N`: N seeded episodes in random worlds, in parallel.
+    campaign: Option<usize>,
     operator: String,
     camera_scale: f64,
     out: PathBuf,
 }
 
 const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state vio|vio-images|ground-truth] [--model trajectory|lookahead|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] \
+[--state vio|vio-images|ground-truth] [--model trajectory|lookahead|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] [--campaign N] \
 [--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
 
 /// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
@@ -105,6 +107,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         duration_s: None,
         filter: true,
         table1: false,
+        campaign: None,
         operator: "scripted".into(),
         camera_scale: 1.0,
         out: PathBuf::from("teleop_out"),
@@ -165,6 +168,13 @@ fn parse(args: &[String]) -> Result<Options, String> {
             }
             "--no-filter" => o.filter = false,
             "--table1" => o.table1 = true,
+            "--campaign" => {
+                let v = value("--campaign")?;
+                o.campaign =
+                    Some(v.parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| {
+                        format!("--campaign: expected a positive count, got `{v}`")
+                    })?);
+            }
             "--operator" => o.operator = value("--operator")?,
             "--out" => o.out = PathBuf::from(value("--out")?),
             "--help" | "-h" => return Err(USAGE.into()),
@@ -437,6 +447,221 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
+/// One campaign episode: its settings and what happened.
+struct Episode {
+    seed: u64,
+    thin_posts: bool,
+    operator: &'static str,
+    speed_m_s: f64,
+    state: &'static str,
+    report: FlightReport,
+}
+
+/// The episode of `seed`: a random clutter world (posts down to 3 cm in a third of them,
+/// boxes, cylinders, spheres and beams at all heights), a random, straight-line or aggressive
+/// operator up to 3 m/s, the VIO state in a third, 20 s (`--duration`) of the default
+/// pipeline.
+fn episode(o: &Options, seed: u64) -> Result<Episode, Box<dyn std::error::Error + Send + Sync>> {
+    let start = worlds::START_POINT;
+    let thin_posts = seed % 3 == 1;
+    let world = worlds::random_clutter(&worlds::ClutterSettings {
+        seed,
+        half_extent_m: [12.0, 12.0],
+        count: 90,
+        min_size_m: if thin_posts { 0.015 } else { 0.1 },
+        max_size_m: 0.8,
+        clear_radius_m: 1.5,
+    });
+    let speed_m_s =
+        1.0 + 2.0 * ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64);
+    let (mut operator, name): (Box<dyn Operator>, &'static str) = match seed % 3 {
+        0 => (Box::new(RandomOperator::new(seed, 3.0, 1.0)), "random"),
+        1 => {
+            let settings = ScriptSettings {
+                speed_m_s,
+                lead_m: Some(speed_m_s.max(1.0)),
+                ..ScriptSettings::default()
+            };
+            let (op, _) = through_obstacles(&world, &start, seed, &settings);
+            (Box::new(op), "straight")
+        }
+        _ => {
+            let settings = ScriptSettings {
+                speed_m_s: 3.0,
+                lead_m: Some(3.0),
+                patience_s: Some(1.5),
+                ..ScriptSettings::default()
+            };
+            let (op, _) = through_obstacles(&world, &start, seed, &settings);
+            (Box::new(op), "aggressive")
+        }
+    };
+    // The VIO in a third of the episodes, independently of the operator.
+    let vio = (seed / 3).is_multiple_of(3);
+    let mut perception_settings = PerceptionSettings::default();
+    perception_settings.depth.seed = seed;
+    let mut perception = MappedPerception::new(&world, &start.coords, perception_settings)?;
+    let settings = FlightSettings {
+        seed,
+        ..flight_settings(o)
+    };
+    let mut flight = Flight::new(&world, settings)?;
+    let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
+    let mut estimator: Box<dyn StateEstimator> = if vio {
+        Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?)
+    } else {
+        Box::new(GroundTruthState::new())
+    };
+    let duration = o.duration_s.unwrap_or(20.0);
+    let report = flight.run_with(
+        operator.as_mut(),
+        &mut perception,
+        estimator.as_mut(),
+        duration,
+    )?;
+    Ok(Episode {
+        seed,
+        thin_posts,
+        operator: name,
+        // The random operator's 3 m jumps make the controller's 3 m/s limit its speed.
+        speed_m_s: if name == "straight" { speed_m_s } else { 3.0 },
+        state: if vio { "vio" } else { "ground-truth" },
+        report,
+    })
+}
+
+/// `--campaign N`: N seeded episodes (seeds `--seed` .. `--seed + N`) on all cores, one CSV
+/// row each (`campaign.csv`) and a summary with the worst cases by seed (`campaign.md`); an
+/// episode is flown again alone by its seed with `--campaign 1 --seed S`.
+fn campaign(o: &Options, n: usize) -> Result<(), Box<dyn std::error::Error>> {
+    use rayon::prelude::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    std::fs::create_dir_all(&o.out)?;
+    let done = AtomicUsize::new(0);
+    let wall = std::time::Instant::now();
+    let episodes: Vec<Result<Episode, String>> = (0..n as u64)
+        .into_par_iter()
+        .map(|k| {
+            let seed = o.seed + k;
+            let e = episode(o, seed).map_err(|e| format!("seed {seed}: {e}"));
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            eprint!(
+                "\rcampaign: {d} of {n} episodes ({:.0} s)",
+                wall.elapsed().as_secs_f64()
+            );
+            let _ = std::io::stderr().flush();
+            e
+        })
+        .collect();
+    eprintln!();
+    let mut csv = String::from(
+        "seed,thin_posts,operator,speed_m_s,state,distance_m,collision_steps,min_clearance_bound_m,\
+         unsafe_applied_references,h_min_m,fail_safe_ticks,free_space_ticks,free_space_untouched_ticks,\
+         mean_correction_m,real_time_factor\n",
+    );
+    let mut ok = Vec::new();
+    let mut failed = Vec::new();
+    for e in episodes {
+        match e {
+            Ok(e) => {
+                let s = &e.report.summary;
+                csv.push_str(&format!(
+                    "{},{},{},{:.2},{},{:.3},{},{:.4},{},{:.4},{},{},{},{:.4},{:.3}\n",
+                    e.seed,
+                    e.thin_posts,
+                    e.operator,
+                    e.speed_m_s,
+                    e.state,
+                    s.distance_m,
+                    s.collision_steps,
+                    s.min_clearance_bound_m,
+                    s.unsafe_applied_references,
+                    s.h_min_m,
+                    s.fail_safe_ticks,
+                    s.free_space_ticks,
+                    s.free_space_untouched_ticks,
+                    s.mean_correction_m,
+                    e.report.real_time_factor()
+                ));
+                ok.push(e);
+            }
+            Err(e) => failed.push(e),
+        }
+    }
+    std::fs::write(o.out.join("campaign.csv"), &csv)?;
+    let collisions: Vec<u64> = ok
+        .iter()
+        .filter(|e| e.report.summary.collision_steps > 0)
+        .map(|e| e.seed)
+        .collect();
+    let (free, untouched) = ok.iter().fold((0, 0), |(f, u), e| {
+        (
+            f + e.report.summary.free_space_ticks,
+            u + e.report.summary.free_space_untouched_ticks,
+        )
+    });
+    let vio = ok.iter().filter(|e| e.state == "vio").count();
+    let thin = ok.iter().filter(|e| e.thin_posts).count();
+    let mut by_clearance: Vec<&Episode> = ok.iter().collect();
+    by_clearance.sort_by(|a, b| {
+        a.report
+            .summary
+            .min_clearance_bound_m
+            .total_cmp(&b.report.summary.min_clearance_bound_m)
+    });
+    let mut md = format!(
+        "# Campaign: {} episodes (seeds {} to {})\n\n\
+         - episodes flown: {}, failed to run: {}\n\
+         - with true collisions: {} {:?}\n\
+         - with the VIO state: {vio}; with posts down to 3 cm: {thin}\n\
+         - distance flown: {:.0} m in total\n\
+         - untouched in free space: {untouched} of {free} ticks ({:.1} %)\n\
+         - wall time: {:.0} s\n\n\
+         ## The 10 closest approaches (replay one with `--campaign 1 --seed S`)\n\n\
+         | seed | operator | speed [m/s] | state | thin posts | min true clearance bound [m] | d [m] | fail-safe ticks |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        n,
+        o.seed,
+        o.seed + n as u64 - 1,
+        ok.len(),
+        failed.len(),
+        collisions.len(),
+        collisions,
+        ok.iter().map(|e| e.report.summary.distance_m).sum::<f64>(),
+        100.0 * untouched as f64 / free.max(1) as f64,
+        wall.elapsed().as_secs_f64(),
+    );
+    for e in by_clearance.iter().take(10) {
+        let s = &e.report.summary;
+        md.push_str(&format!(
+            "| {} | {} | {:.2} | {} | {} | {:.3} | {:.1} | {} |\n",
+            e.seed,
+            e.operator,
+            e.speed_m_s,
+            e.state,
+            e.thin_posts,
+            s.min_clearance_bound_m,
+            s.distance_m,
+            s.fail_safe_ticks
+        ));
+    }
+    for f in &failed {
+        md.push_str(&format!("\nfailed: {f}\n"));
+    }
+    std::fs::write(o.out.join("campaign.md"), &md)?;
+    println!("{md}");
+    if collisions.is_empty() && failed.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{} episodes collided, {} failed to run",
+            collisions.len(),
+            failed.len()
+        )
+        .into())
+    }
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let o = match parse(&args) {
@@ -446,7 +671,9 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let result = if o.table1 {
+    let result = if let Some(n) = o.campaign {
+        campaign(&o, n)
+    } else if o.table1 {
         table1(&o)
     } else {
         load_world(&o.world)
