@@ -4,17 +4,26 @@
 //! - `oracle`: the ground-truth barrier (no perception), the paper's 6 Hz position model;
 //! - `mapped`: the depth camera at 15 Hz (640 x 480), the occupancy map and the TESDF, so a
 //!   depth frame every fourth tick (the figure is the mean over ticks);
-//! - `lookahead`: the ground-truth barrier with the 6-state model at every tick.
+//! - `lookahead`: the ground-truth barrier with the 6-state model at every tick;
+//! - `trajectory`: the ground-truth barrier with the default certification of every reference
+//!   by its predicted flight (the `mapped` case flies the default too).
+//!
+//! And one certification alone (`certify_mapped/*`: `SafetyPipeline::certify` with the
+//! default trajectory certification on the mapped TESDF of a 4 s depot flight, the vehicle
+//! moving at about 1 m/s): its last reference, 1 m ahead in free space (it passes), and one
+//! through the wall ahead (corrected).
 //!
 //! `cargo bench --bench loop_step`. The real-time budget of a tick is 16.7 ms.
 
 #![allow(missing_docs, clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::Vector3;
 use sim_sensors::worlds;
 use teleop_safety::{
-    FilterModel, Flight, FlightSettings, GroundTruthBarrier, MappedPerception, PerceptionSettings,
-    RandomOperator,
+    EstimatorHealth, FilterModel, Flight, FlightSettings, GroundTruthBarrier, MappedPerception,
+    PerceptionSettings, PipelineSettings, PositionReference, RandomOperator, SafetyPipeline,
+    ScriptedOperator, StateEstimate,
 };
 
 fn ticks(c: &mut Criterion) {
@@ -27,6 +36,7 @@ fn ticks(c: &mut Criterion) {
     for (name, model) in [
         ("oracle", FilterModel::Position),
         ("lookahead", FilterModel::Lookahead { horizon_s: 0.5 }),
+        ("trajectory", FilterModel::Trajectory),
     ] {
         let settings = FlightSettings {
             start_w: start,
@@ -55,5 +65,68 @@ fn ticks(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, ticks);
+fn certify(c: &mut Criterion) {
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    // Down the open floor (22.5°: free for 13 m) at 1 m/s for 4 s, mapping as it goes.
+    let heading = Vector3::new(0.923_879_5, 0.382_683_4, 0.0);
+    let mut operator =
+        ScriptedOperator::new(vec![start, start + heading * 13.0], 1.0).with_lead(1.0);
+    let mut perception =
+        MappedPerception::new(&world, &start, PerceptionSettings::default()).unwrap();
+    let mut flight = Flight::new(
+        &world,
+        FlightSettings {
+            start_w: start,
+            ..FlightSettings::default()
+        },
+    )
+    .unwrap();
+    let report = flight.run(&mut operator, &mut perception, 4.0).unwrap();
+    let t_s = report.sim_time_s;
+    let state = *flight.state();
+    let estimate = StateEstimate::exact(t_s, &state);
+    let yaw = state.q_w_b.euler_angles().2;
+    let mut group = c.benchmark_group("certify_mapped");
+    // The operator's last reference of the flight (1 m ahead, flown untouched), and one 12 m
+    // ahead, through the wall.
+    let last = report.ticks.last().unwrap();
+    assert_eq!(last.applied_w, last.teleop_w);
+    for (name, target, unchanged) in [
+        ("passes", last.teleop_w, true),
+        ("corrected", state.position_w + heading * 12.0, false),
+    ] {
+        let reference = PositionReference::new(target, yaw);
+        let mut pipeline = SafetyPipeline::new(PipelineSettings::default())
+            .unwrap()
+            .with_hold(state.position_w, yaw);
+        let d = pipeline
+            .certify(
+                t_s,
+                &reference,
+                Some(&estimate),
+                &EstimatorHealth::Trusted,
+                &mut perception,
+            )
+            .unwrap();
+        assert_eq!(d.applied_w == reference.position_w, unchanged, "{d:?}");
+        // The same pipeline certifies again and again, as at 60 Hz with a steady reference.
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                pipeline
+                    .certify(
+                        t_s,
+                        &reference,
+                        Some(&estimate),
+                        &EstimatorHealth::Trusted,
+                        &mut perception,
+                    )
+                    .unwrap()
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, ticks, certify);
 criterion_main!(benches);
