@@ -245,7 +245,14 @@ fn trajectory(c: &mut Criterion) {
         ("corrected", wall, GateStatus::Corrected),
     ] {
         let v = gate
-            .certify(&reference, &committed, &[], &mut paths, &hall_truncated)
+            .certify(
+                &reference,
+                &committed,
+                true,
+                &[],
+                &mut paths,
+                &hall_truncated,
+            )
             .unwrap();
         assert_eq!(v.status, expected, "{v:?}");
         let path = gate.last_path();
@@ -262,6 +269,7 @@ fn trajectory(c: &mut Criterion) {
                     .certify(
                         black_box(&reference),
                         &committed,
+                        true,
                         &[],
                         &mut paths,
                         &hall_truncated,

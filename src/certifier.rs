@@ -307,6 +307,7 @@ impl Certifier {
         start: &PredictorStart,
         reference: &PositionReference,
         committed: &Vector3<f64>,
+        committed_certified: bool,
         barrier: &dyn Barrier<3>,
         step_m: f64,
     ) -> Result<Verdict, PipelineError> {
@@ -348,6 +349,7 @@ impl Certifier {
         let mut out = gate.certify(
             &reference.position_w,
             committed,
+            committed_certified,
             &fallbacks,
             &mut paths,
             barrier,
@@ -355,10 +357,16 @@ impl Certifier {
         if out.status != GateStatus::Unchanged {
             // The sliding candidate: the CBF QP's correction within the step bound, flown
             // only if its own flight certifies and it is closer to the operator's reference.
-            slide.set_input_bounds(Some(InputBounds::around(&start.position_w, step_m)?));
-            slide.set_envelope(&self.offsets)?;
-            let model = LinearModel::perfect_tracking(0.1)?;
-            if let Ok(qp) = slide.filter(&start.position_w, &reference.position_w, barrier, &model)
+            // (A candidate that cannot be built is skipped, never a failed tick.)
+            let ready = InputBounds::around(&start.position_w, step_m)
+                .map(|b| slide.set_input_bounds(Some(b)))
+                .and_then(|()| slide.set_envelope(&self.offsets))
+                .is_ok();
+            let model = LinearModel::perfect_tracking(0.1);
+            if ready
+                && let Ok(model) = model
+                && let Ok(qp) =
+                    slide.filter(&start.position_w, &reference.position_w, barrier, &model)
                 && qp.status.is_certified()
                 && (qp.input - reference.position_w).norm()
                     < (out.input - reference.position_w).norm()

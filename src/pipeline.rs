@@ -141,6 +141,9 @@ pub struct SafetyPipeline {
     settings: PipelineSettings,
     last_applied: Option<Vector3<f64>>,
     last_yaw_rad: Option<f64>,
+    /// Whether `last_applied` was certified when it was applied (a hold, a start position or
+    /// an infeasible tick's fallback was not).
+    last_certified: bool,
     /// Whether the last tick was a map-stale or infeasible hold: its reference
     /// (`last_applied`) is then where the hold stays.
     holding: bool,
@@ -203,6 +206,7 @@ impl SafetyPipeline {
             settings,
             last_applied: None,
             last_yaw_rad: None,
+            last_certified: false,
             holding: false,
         })
     }
@@ -259,6 +263,9 @@ impl SafetyPipeline {
             } else {
                 reference.yaw_rad
             };
+            // Holding the last reference keeps its certification; the operator's unfiltered
+            // reference has none.
+            self.last_certified &= filtering && self.last_applied == Some(applied);
             self.last_applied = Some(applied);
             self.last_yaw_rad = Some(yaw);
             return Ok(Decision {
@@ -294,6 +301,7 @@ impl SafetyPipeline {
                 &start,
                 reference,
                 &committed,
+                self.last_certified,
                 perception,
                 self.settings.max_reference_step_m,
             )?
@@ -357,6 +365,15 @@ impl SafetyPipeline {
         } else {
             reference.yaw_rad
         };
+        let certified = filtering && fail_safe.is_none() && verdict.status.is_certified();
+        // The last reference held again (an untrusted or stale estimate) keeps its
+        // certification; any other hold or fallback has none.
+        let kept = self.last_applied == Some(applied)
+            && matches!(
+                fail_safe,
+                Some(FailSafe::EstimatorUntrusted | FailSafe::StateStale)
+            );
+        self.last_certified = certified || (kept && self.last_certified);
         self.last_applied = Some(applied);
         self.last_yaw_rad = Some(yaw);
         Ok(Decision {
@@ -368,7 +385,7 @@ impl SafetyPipeline {
             teleop_h_m: self.certifier.envelope_h(reference_w, perception),
             applied_h_m: self.certifier.envelope_h(&applied, perception),
             teleop_violates_cbf: verdict.teleop_unsafe,
-            certified: filtering && fail_safe.is_none() && verdict.status.is_certified(),
+            certified,
         })
     }
 }

@@ -38,11 +38,11 @@
 //! // A point robot (one envelope point at its centre, offset 0.2 m: its radius).
 //! let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2)?;
 //! let safe = Vector3::new(1.0, 0.0, 0.0);
-//! let v = gate.certify(&safe, &position, &[], &mut predictor, &wall)?;
+//! let v = gate.certify(&safe, &position, true, &[], &mut predictor, &wall)?;
 //! assert_eq!((v.status, v.input), (GateStatus::Unchanged, safe));
 //! // Through the wall: corrected to the farthest certified point of the segment.
 //! let through = Vector3::new(4.0, 0.0, 0.0);
-//! let v = gate.certify(&through, &position, &[], &mut predictor, &wall)?;
+//! let v = gate.certify(&through, &position, true, &[], &mut predictor, &wall)?;
 //! assert_eq!(v.status, GateStatus::Corrected);
 //! assert!(v.input.x > 1.55 && v.input.x <= 2.0 - 0.2 - 0.1);
 //! # Ok::<(), cbf_filter::FilterError>(())
@@ -51,6 +51,9 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::{Barrier, FilterError};
+
+/// Slack below zero by no more than this counts as zero (floating-point rounding), m.
+const SLACK_TOLERANCE_M: f64 = 1e-9;
 
 /// One sample of a predicted path.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -86,7 +89,8 @@ where
 /// Settings of a [`PathCertifier`] and [`Gatekeeper`]. `Default`: 0.1 m of margin at the
 /// start of the path (the paper's `ε` in simulation: the estimator's error and the loop's
 /// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error); a
-/// robot inside that margin may approach the boundary at 0.1 m/s down to 0.03 m; the
+/// robot inside that margin may approach the boundary at 0.1 m/s down to 0.08 m, and comes to
+/// rest at least 0.1 m inside; the
 /// Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6 bisection
 /// steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -320,6 +324,14 @@ impl PathCertifier {
         if !settled {
             return fail(last.t_s);
         }
+        let finite = |p: &PathPoint| {
+            p.t_s.is_finite()
+                && p.position.iter().all(|v| v.is_finite())
+                && p.rotation.coords.iter().all(|v| v.is_finite())
+        };
+        if !path.iter().all(finite) {
+            return fail(0.0);
+        }
         // How far any envelope point moves between two samples: the translation plus the
         // rotation's chord at the envelope's radius, `2 r sin(θ/2) ≤ 2 r |q_a ∓ q_b|` (the
         // quaternion difference is `2 sin(θ/4)`; a few flops, where the angle costs an acos).
@@ -384,8 +396,9 @@ impl PathCertifier {
                 out.min_slack_m = slack;
                 out.at_s = p.t_s;
             }
-            // NaN slack (a non-finite barrier) fails too.
-            if slack.is_nan() || slack < 0.0 {
+            // NaN slack (a non-finite barrier) fails too; the tolerance absorbs the rounding of
+            // the start's own slack, `clearance − ((clearance − b) + b)`.
+            if slack.is_nan() || slack < -SLACK_TOLERANCE_M {
                 out.certified = false;
                 return out;
             }
@@ -498,6 +511,14 @@ impl Gatekeeper {
     ) -> PathCheck {
         let settled =
             reference.iter().all(|v| v.is_finite()) && predictor.predict(reference, &mut self.path);
+        // The flight ends at rest at the reference itself (the prediction stops within its
+        // settle distance): the reference is the last point checked.
+        if settled && let Some(last) = self.path.last().copied() {
+            self.path.push(PathPoint {
+                position: *reference,
+                ..last
+            });
+        }
         self.settled = settled;
         let check = self.certifier.check(&self.path, settled, barrier);
         counts.0 += 1;
@@ -533,8 +554,9 @@ impl Gatekeeper {
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
     /// point of the segment from `committed` (the reference flown now) towards it (found by
     /// bisection, when `committed` itself still certifies; [`GateStatus::Committed`] when
-    /// nothing beyond it does); else `committed` again ([`GateStatus::Committed`]) when its
-    /// flight from here still stays in the safe set, margin aside (it was certified with the
+    /// nothing beyond it does); else `committed` again ([`GateStatus::Committed`]) when it was
+    /// certified when it was chosen (`committed_certified`: a hold or a start position was
+    /// not) and its flight from here still stays in the safe set, margin aside (it was certified with the
     /// margin when it was chosen: the margin is for the model's error, and a robot that
     /// strays into it is still on a safe flight); else the first of `fallbacks` (e.g. where
     /// the robot stops braking now, where it is) that certifies; else
@@ -547,6 +569,7 @@ impl Gatekeeper {
         &mut self,
         operator: &Vector3<f64>,
         committed: &Vector3<f64>,
+        committed_certified: bool,
         fallbacks: &[Vector3<f64>],
         predictor: &mut dyn PathPredictor,
         barrier: &dyn Barrier<3>,
@@ -597,9 +620,10 @@ impl Gatekeeper {
                 verdict(*committed, GateStatus::Committed, base, counts)
             });
         }
-        // (The last path predicted is the committed reference's.)
+        // (The last path predicted is the committed reference's.) Kept only if it was certified
+        // when it was chosen.
         let keep = self.recheck_in_safe_set(barrier, &mut counts);
-        if keep.certified {
+        if committed_certified && keep.certified {
             return Ok(verdict(*committed, GateStatus::Committed, keep, counts));
         }
         let mut best = (*committed, base);
@@ -720,7 +744,7 @@ mod tests {
         let mut predictor = straight(here);
         let safe = Vector3::new(1.0, 0.3, 0.0);
         let v = gate
-            .certify(&safe, &here, &[], &mut predictor, &wall)
+            .certify(&safe, &here, true, &[], &mut predictor, &wall)
             .unwrap();
         assert_eq!(
             (v.status, v.input, v.checks),
@@ -730,7 +754,7 @@ mod tests {
         // length of the true boundary, which is where the margin at that time runs out.
         let far = Vector3::new(6.0, 0.0, 0.0);
         let v = gate
-            .certify(&far, &here, &[], &mut predictor, &wall)
+            .certify(&far, &here, true, &[], &mut predictor, &wall)
             .unwrap();
         assert_eq!(v.status, GateStatus::Corrected);
         let limit = 2.0 - 0.2 - 0.2; // the margin has grown to its cap by then
@@ -742,7 +766,7 @@ mod tests {
         // NaN from the operator: never certified, the committed reference is kept.
         let nan = Vector3::new(f64::NAN, 0.0, 0.0);
         let v = gate
-            .certify(&nan, &safe, &[], &mut predictor, &wall)
+            .certify(&nan, &safe, true, &[], &mut predictor, &wall)
             .unwrap();
         assert_eq!((v.status, v.input), (GateStatus::Committed, safe));
         // The committed reference is now beyond the wall (the map grew): the first fallback
@@ -753,6 +777,7 @@ mod tests {
             .certify(
                 &far,
                 &beyond,
+                true,
                 &[Vector3::new(5.0, 0.0, 0.0), stop],
                 &mut predictor,
                 &wall,
@@ -762,11 +787,11 @@ mod tests {
         // Nothing certifies: the least bad, flagged.
         let boxed = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
         let v = gate
-            .certify(&far, &beyond, &[stop], &mut predictor, &boxed)
+            .certify(&far, &beyond, true, &[stop], &mut predictor, &boxed)
             .unwrap();
         assert_eq!(v.status, GateStatus::NoSafeReference);
         assert!(
-            gate.certify(&far, &nan, &[], &mut predictor, &wall)
+            gate.certify(&far, &nan, true, &[], &mut predictor, &wall)
                 .is_err()
         );
     }
@@ -809,6 +834,45 @@ mod tests {
         // Deep in unknown space (a flat field): nothing certifies.
         let unknown = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
         assert!(!certifier.check(&back, true, &unknown).certified);
+    }
+
+    #[test]
+    fn only_a_reference_certified_when_chosen_is_kept() {
+        // The robot 0.05 m from a wall (inside the margin and the rest clearance), flying to
+        // where it is: that flight stays in the safe set but does not certify.
+        let wall = |p: &Vector3<f64>| ((2.0 - p.x).min(0.5), Vector3::new(-1.0, 0.0, 0.0));
+        let here = Vector3::new(1.75, 0.0, 0.0);
+        let far = Vector3::new(6.0, 0.0, 0.0);
+        let mut predictor = straight(here);
+        let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2).unwrap();
+        let v = gate
+            .certify(&far, &here, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!((v.status, v.input), (GateStatus::Committed, here));
+        // A hold or a start position was never certified: not kept.
+        let v = gate
+            .certify(&far, &here, false, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::NoSafeReference);
+        // With a fallback that moves away, that one.
+        let away = Vector3::new(1.4, 0.0, 0.0);
+        let v = gate
+            .certify(&far, &here, false, &[away], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!((v.status, v.input), (GateStatus::Corrected, away));
+    }
+
+    #[test]
+    fn a_path_with_a_non_finite_point_never_certifies() {
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+        // A barrier that says 0.5 (free) even at NaN, as `min`-based closures do.
+        let lenient = |p: &Vector3<f64>| (0.5f64.min(p.x), Vector3::zeros());
+        let mut path = Vec::new();
+        straight(Vector3::new(0.6, 0.0, 0.0))(&Vector3::new(1.0, 0.0, 0.0), &mut path);
+        assert!(certifier.check(&path, true, &lenient).certified);
+        path[3].position.y = f64::NAN;
+        assert!(!certifier.check(&path, true, &lenient).certified);
     }
 
     #[test]

@@ -5,8 +5,9 @@
 //! loops exactly as the controller does (position P, velocity limits, velocity PID, the
 //! acceleration, tilt and thrust limits, at `position_rate_hz`) on a point mass, and replaces
 //! the attitude loop, the rate loop and the motors by one first-order lag of the achieved
-//! acceleration behind its setpoint (`response_time_s`), with the plant's linear drag. A
-//! prediction of 2 s costs a few microseconds, three orders of magnitude less than the
+//! acceleration behind its setpoint (the tilt's lag with a jerk limit, then the rate loop's;
+//! the thrust's), with the plant's linear drag. A
+//! prediction of 2 s costs tens of microseconds, two to three orders of magnitude less than the
 //! 6-DoF [`ClosedLoop`](crate::ClosedLoop) it stands in for; how far it is from that loop is
 //! measured by the tests beside it (and bounded there: see [`PredictorSettings`]).
 
@@ -302,7 +303,8 @@ impl LoopPredictor {
         let mut t = 0.0;
         // The heading, then the shortest tilt from the heading's frame to the thrust axis (a
         // few flops, where the controller's own construction costs a matrix to quaternion):
-        // the same thrust axis and heading.
+        // the same thrust axis; its body x is twisted about it from the controller's by up to
+        // 4° at 30° of tilt (1.6 cm at the RMF-Owl's box corners, inside the margin).
         // `heading`: the yaw's half-angle and full-angle sines and cosines.
         let attitude = |a: &Vector3<f64>, heading: &Heading| {
             let f = a + g;
@@ -313,7 +315,9 @@ impl LoopPredictor {
             // The thrust axis in the heading's frame.
             let (sy, cy) = heading.full;
             let z = Vector3::new(cy * f.x + sy * f.y, -sy * f.x + cy * f.y, f.z) / n;
-            let tilt = nalgebra::Quaternion::new(1.0 + z.z, -z.y, z.x, 0.0);
+            // The thrust points up (its vertical part is at least the controller's minimum
+            // thrust), so `1 + z.z > 0` and the tilt is a rotation.
+            let tilt = nalgebra::Quaternion::new((1.0 + z.z).max(1e-9), -z.y, z.x, 0.0);
             let (s, c) = heading.half;
             let q = nalgebra::Quaternion::new(c, 0.0, 0.0, s) * tilt;
             UnitQuaternion::new_normalize(q)
