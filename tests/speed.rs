@@ -98,10 +98,11 @@ fn down_the_open_floor_at_2_m_s_the_vehicle_keeps_the_operators_speed() {
 
 #[test]
 fn at_3_m_s_straight_at_a_wall_the_vehicle_stops_before_it() {
-    // The same line, on into the wall 13.3 m down it, at 3 m/s with the reference 3 m ahead.
+    // The same line, on into the wall 13.3 m down it, at 3 m/s with the reference 3 m ahead,
+    // for 16 s (the vehicle flies at the speed the map ahead allows, about 1 m/s).
     let world = worlds::depot();
     let mut operator = ScriptedOperator::new(open_floor(18.0), 3.0).with_lead(3.0);
-    let report = fly(&world, &mut operator, &mut GroundTruthState::new(), 9.0);
+    let report = fly(&world, &mut operator, &mut GroundTruthState::new(), 16.0);
     let s = &report.summary;
     println!("wall at 3 m/s: {s:?}");
     assert_eq!(s.collision_steps, 0, "{s:?}");
@@ -114,21 +115,29 @@ fn at_3_m_s_straight_at_a_wall_the_vehicle_stops_before_it() {
         .map(|w| (w[1].position_w - w[0].position_w).norm() * 60.0)
         .fold(0.0, f64::max);
     assert!(v_max > 2.0, "top speed {v_max} m/s");
+    // It stopped before the wall: no progress along the line in the last second (it may
+    // slide along the wall, towards where the operator pushes), short of the wall.
     let last = report.ticks.last().unwrap();
     let second_before = &report.ticks[report.ticks.len() - 60];
-    assert!((last.position_w - second_before.position_w).norm() < 0.05);
+    let progress = (last.position_w - second_before.position_w).dot(&HEADING);
+    assert!(progress < 0.05, "still advancing: {progress} m in 1 s");
+    let along = (last.position_w - worlds::START_POINT.coords).dot(&HEADING);
+    assert!(
+        along > 11.0 && along < 13.3,
+        "stopped {along} m down the line"
+    );
 }
 
 #[test]
 fn turning_at_speed_into_unseen_space_the_vehicle_stops_at_the_edge_of_the_known_space() {
-    // 4 m down the open floor at 3 m/s, then a right angle to the left: into space the
-    // forward camera has not seen until it turns.
+    // 6 m down the open floor at 3 m/s with the reference 1.5 m ahead, then a right angle to
+    // the left: into space the forward camera has not seen until it turns.
     let world = worlds::depot();
-    let route = open_floor(4.0);
+    let route = open_floor(6.0);
     let left = Vector3::new(-HEADING.y, HEADING.x, 0.0);
     let waypoints = vec![route[0], route[1], route[1] + left * 6.0];
-    let mut operator = ScriptedOperator::new(waypoints, 3.0).with_lead(3.0);
-    let report = fly(&world, &mut operator, &mut GroundTruthState::new(), 6.0);
+    let mut operator = ScriptedOperator::new(waypoints, 3.0).with_lead(1.5);
+    let report = fly(&world, &mut operator, &mut GroundTruthState::new(), 10.0);
     let s = &report.summary;
     println!("turn at 3 m/s: {s:?}");
     assert_eq!(s.collision_steps, 0, "{s:?}");
@@ -139,4 +148,6 @@ fn turning_at_speed_into_unseen_space_the_vehicle_stops_at_the_edge_of_the_known
         s.unsafe_teleop_references > 0,
         "the operator did ask for unseen space"
     );
+    // It did get to the corner.
+    assert!(s.distance_m > 4.5, "{s:?}");
 }

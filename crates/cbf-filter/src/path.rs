@@ -90,7 +90,7 @@ where
 /// start of the path (the paper's `ε` in simulation: the estimator's error and the loop's
 /// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error); a
 /// robot inside that margin may approach the boundary at 0.1 m/s down to 0.08 m, and comes to
-/// rest at least 0.1 m inside; the
+/// rest at least 0.2 m inside; the
 /// Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6 bisection
 /// steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -134,7 +134,7 @@ impl Default for PathSettings {
             approach_m_s: 0.1,
             min_clearance_m: 0.08,
             recovery_m: 0.02,
-            rest_clearance_m: 0.1,
+            rest_clearance_m: 0.2,
             lipschitz: 3f64.sqrt(),
             search_steps: 6,
         }
@@ -707,14 +707,20 @@ mod tests {
                         - certifier.settings().margin_at(s * length)
                 })
                 .fold(f64::INFINITY, f64::min);
+            // Where it comes to rest, the rest clearance.
+            let rest = posts(&to).0 - 0.1 - certifier.settings().rest_clearance_m;
             if check.certified {
                 certified += 1;
                 assert!(worst >= -1e-9, "certified, but a point has slack {worst}");
+                assert!(rest >= -1e-9, "certified, but it rests with slack {rest}");
             } else {
                 refused += 1;
                 // Refused only where the finest samples come within the sampling term.
                 let between = 0.5 * 3f64.sqrt() * 0.01;
-                assert!(worst < between + 1e-3, "refused with slack {worst}");
+                assert!(
+                    worst < between + 1e-3 || rest < between + 1e-3,
+                    "refused with slack {worst}, {rest} at rest"
+                );
             }
         }
         assert!(certified > 200 && refused > 200, "{certified} {refused}");
@@ -757,7 +763,8 @@ mod tests {
             .certify(&far, &here, true, &[], &mut predictor, &wall)
             .unwrap();
         assert_eq!(v.status, GateStatus::Corrected);
-        let limit = 2.0 - 0.2 - 0.2; // the margin has grown to its cap by then
+        // Where it may rest: the rest clearance and the sampling term.
+        let limit = 2.0 - 0.2 - 0.2 - 0.5 * 3f64.sqrt() * 0.01;
         assert!(
             v.input.x <= limit + 1e-9 && v.input.x > limit - 6.0 / 64.0,
             "{v:?}"
@@ -815,7 +822,7 @@ mod tests {
             !fly(Vector3::new(1.75, 1.0, 0.0)),
             "along, parking within the rest clearance"
         );
-        assert!(fly(Vector3::new(1.65, 1.0, 0.0)), "along and out");
+        assert!(fly(Vector3::new(1.55, 1.0, 0.0)), "along and out");
         // Closer: at most 0.1 m/s of approach, not below the floor... and this is beyond it.
         assert!(
             !fly(Vector3::new(1.78, 0.0, 0.0)),
@@ -824,7 +831,7 @@ mod tests {
         // Outside the safe set (the map grew past it): only a flight that ends clearer.
         let inside = Vector3::new(1.9, 0.0, 0.0);
         let mut back = Vec::new();
-        straight(inside)(&Vector3::new(1.6, 0.0, 0.0), &mut back);
+        straight(inside)(&Vector3::new(1.5, 0.0, 0.0), &mut back);
         assert!(certifier.check(&back, true, &wall).certified, "recovers");
         straight(inside)(&Vector3::new(1.9, 0.5, 0.0), &mut back);
         assert!(
