@@ -127,14 +127,14 @@ impl StateEstimator for VioEstimator {
 
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
         self.last_imu = Some(sample.timestamp);
-        self.last_specific_force = Some(sample.accel_m_s2);
         // A rejected sample (gap, out of order) is the estimator's health, not a crash.
         let result = match &mut self.source {
             Source::Features(e) => e.push_imu(*sample),
             Source::Images(v) => v.push_imu(*sample),
         };
-        if let Err(e) = result {
-            self.error = Some(e.to_string());
+        match result {
+            Ok(_) => self.last_specific_force = Some(sample.accel_m_s2),
+            Err(e) => self.error = Some(e.to_string()),
         }
         Ok(())
     }
