@@ -240,20 +240,22 @@ fn trajectory(c: &mut Criterion) {
     let free = V3::new(-0.5, -1.0, 1.5);
     let wall = V3::new(4.0, -1.0, 1.5);
     let mut group = c.benchmark_group("trajectory_tick");
+    let mut tick = |gate: &mut Gatekeeper, reference: &V3| {
+        gate.certify(
+            reference,
+            &committed,
+            true,
+            &[],
+            &mut paths,
+            &hall_truncated,
+        )
+        .unwrap()
+    };
     for (name, reference, expected) in [
         ("passes", free, GateStatus::Unchanged),
         ("corrected", wall, GateStatus::Corrected),
     ] {
-        let v = gate
-            .certify(
-                &reference,
-                &committed,
-                true,
-                &[],
-                &mut paths,
-                &hall_truncated,
-            )
-            .unwrap();
+        let v = tick(&mut gate, &reference);
         assert_eq!(v.status, expected, "{v:?}");
         let path = gate.last_path();
         println!(
@@ -264,19 +266,7 @@ fn trajectory(c: &mut Criterion) {
             path.last().map_or(0.0, |p| p.t_s)
         );
         group.bench_function(name, |b| {
-            b.iter(|| {
-                let v = gate
-                    .certify(
-                        black_box(&reference),
-                        &committed,
-                        true,
-                        &[],
-                        &mut paths,
-                        &hall_truncated,
-                    )
-                    .unwrap();
-                black_box(v.input)
-            });
+            b.iter(|| black_box(tick(&mut gate, black_box(&reference)).input));
         });
     }
     group.finish();

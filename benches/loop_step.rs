@@ -100,30 +100,21 @@ fn certify(c: &mut Criterion) {
         let mut pipeline = SafetyPipeline::new(PipelineSettings::default())
             .unwrap()
             .with_hold(state.position_w, yaw);
-        let d = pipeline
-            .certify(
-                t_s,
-                &reference,
-                Some(&estimate),
-                &EstimatorHealth::Trusted,
-                &mut perception,
-            )
-            .unwrap();
+        let mut tick = |pipeline: &mut SafetyPipeline| {
+            pipeline
+                .certify(
+                    t_s,
+                    &reference,
+                    Some(&estimate),
+                    &EstimatorHealth::Trusted,
+                    &mut perception,
+                )
+                .unwrap()
+        };
+        let d = tick(&mut pipeline);
         assert_eq!(d.applied_w == reference.position_w, unchanged, "{d:?}");
         // The same pipeline certifies again and again, as at 60 Hz with a steady reference.
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                pipeline
-                    .certify(
-                        t_s,
-                        &reference,
-                        Some(&estimate),
-                        &EstimatorHealth::Trusted,
-                        &mut perception,
-                    )
-                    .unwrap()
-            });
-        });
+        group.bench_function(name, |b| b.iter(|| tick(&mut pipeline)));
     }
     group.finish();
 }
