@@ -68,7 +68,8 @@ fn ticks(c: &mut Criterion) {
 fn certify(c: &mut Criterion) {
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
-    // Down the open floor (22.5°: free for 13 m) at 1 m/s for 4 s, mapping as it goes.
+    // Out over the open floor along 22.5° at 1 m/s for 4 s, mapping as it goes (the first
+    // obstacle near this line, a shelf post 0.09 m from it, is 7.6 m down it).
     let heading = Vector3::new(0.923_879_5, 0.382_683_4, 0.0);
     let mut operator =
         ScriptedOperator::new(vec![start, start + heading * 13.0], 1.0).with_lead(1.0);
