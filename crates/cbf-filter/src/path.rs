@@ -7,8 +7,10 @@
 //! backup manoeuvre of a reference is the flight to it, which ends at rest. The
 //! [`Gatekeeper`] passes the operator's reference untouched when its flight certifies,
 //! otherwise returns the certified reference closest to it along the segment from the
-//! reference it flies now, and otherwise keeps that committed reference, whose flight was
-//! certified when it was chosen.
+//! reference it flies now, or the operator's reference moved out to the nearest place the
+//! robot could rest ([`PathCertifier::project`]) when that is closer and its flight
+//! certifies, and otherwise keeps that committed reference, whose flight was certified when
+//! it was chosen.
 //!
 //! Where the robot will go is the caller's [`PathPredictor`] (for a quadrotor:
 //! `mav_model::LoopPredictor`); how far the real robot may stray from the prediction is the
@@ -54,6 +56,10 @@ use crate::{Barrier, FilterError};
 
 /// Slack below zero by no more than this counts as zero (floating-point rounding), m.
 const SLACK_TOLERANCE_M: f64 = 1e-9;
+
+/// A projected reference aims this much beyond the clearance a resting robot needs, m (the
+/// check adds the Lipschitz term of its last step).
+const PROJECTION_EXTRA_M: f64 = 0.02;
 
 /// One sample of a predicted path.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -123,6 +129,12 @@ pub struct PathSettings {
     /// when the operator's fails (the answer is within `2^-steps` of the segment's length of
     /// the farthest certified point).
     pub search_steps: usize,
+    /// Gradient steps that move the operator's reference out of the unsafe band, to the
+    /// nearest place where a robot could rest (`h − d` up to the larger of
+    /// `rest_clearance_m` and `max_margin_m`, plus 0.02 m), when its flight fails: the
+    /// projected reference is flown instead of the segment's answer when its own flight
+    /// certifies and it is closer to the operator's (`0`: no projection).
+    pub projection_steps: usize,
 }
 
 impl Default for PathSettings {
@@ -137,6 +149,7 @@ impl Default for PathSettings {
             rest_clearance_m: 0.2,
             lipschitz: 3f64.sqrt(),
             search_steps: 6,
+            projection_steps: 4,
         }
     }
 }
@@ -177,6 +190,13 @@ impl PathSettings {
                 name: "lipschitz",
                 value: self.lipschitz,
                 requirement: "finite and >= 1",
+            });
+        }
+        if self.projection_steps > 30 {
+            return Err(FilterError::InvalidSetting {
+                name: "projection_steps",
+                value: self.projection_steps as f64,
+                requirement: "<= 30",
             });
         }
         if self.search_steps > 30 {
@@ -278,6 +298,49 @@ impl PathCertifier {
             worst = worst.min(h);
         }
         worst - self.offset_m
+    }
+
+    /// `reference` moved along the barrier's gradient at the envelope's worst point until a
+    /// robot resting there at `rotation` would keep `h − d ≥ target_m` (at most
+    /// [`PathSettings::projection_steps`] steps of at most 0.25 m each): the nearest such
+    /// place for a half-space, nearly so near a smooth surface. `None` where it gets there in
+    /// no step (already clear) or not at all (the barrier is flat: deep inside an obstacle or
+    /// unknown space, where a truncated field has no gradient; or not finite). The answer
+    /// is a candidate only: its flight must still be checked.
+    #[must_use]
+    pub fn project(
+        &self,
+        reference: &Vector3<f64>,
+        rotation: &UnitQuaternion<f64>,
+        target_m: f64,
+        barrier: &dyn Barrier<3>,
+    ) -> Option<Vector3<f64>> {
+        const MAX_STEP_M: f64 = 0.25;
+        // Below this gradient norm the field is flat (truncated): no direction to go.
+        const MIN_GRADIENT: f64 = 0.3;
+        let mut r = *reference;
+        for step in 0..=self.settings.projection_steps {
+            let mut worst = (f64::INFINITY, Vector3::zeros());
+            for e in &self.body_points {
+                let (h, g) = barrier.value_and_gradient(&(r + rotation * e));
+                if !(h.is_finite() && g.iter().all(|v| v.is_finite())) {
+                    return None;
+                }
+                if h < worst.0 {
+                    worst = (h, g);
+                }
+            }
+            let deficit = target_m - (worst.0 - self.offset_m);
+            if deficit <= SLACK_TOLERANCE_M {
+                return (step > 0).then_some(r);
+            }
+            let norm = worst.1.norm();
+            if step == self.settings.projection_steps || norm < MIN_GRADIENT {
+                return None;
+            }
+            r += worst.1 / norm * (deficit / norm).min(MAX_STEP_M);
+        }
+        None
     }
 
     /// Checks `path` (which `settled` says ends at rest): every point must keep
@@ -554,7 +617,10 @@ impl Gatekeeper {
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
     /// point of the segment from `committed` (the reference flown now) towards it (found by
     /// bisection, when `committed` itself still certifies; [`GateStatus::Committed`] when
-    /// nothing beyond it does); else `committed` again ([`GateStatus::Committed`]) when it was
+    /// nothing beyond it does), or instead the operator's reference projected out to where
+    /// the robot could rest ([`PathCertifier::project`], at the attitude its flight ends
+    /// with) when that is closer to it and its own flight certifies (also tried, when
+    /// `committed` fails, before keeping `committed`); else `committed` again ([`GateStatus::Committed`]) when it was
     /// certified when it was chosen (`committed_certified`: a hold or a start position was
     /// not) and its flight from here still stays in the safe set, margin aside (it was certified with the
     /// margin when it was chosen: the margin is for the model's error, and a robot that
@@ -592,6 +658,17 @@ impl Gatekeeper {
         if op.certified {
             return Ok(verdict(*operator, GateStatus::Unchanged, op, counts));
         }
+        // The operator's reference moved out to where the robot could rest, at the attitude
+        // its own flight would end with.
+        let projected = self
+            .path
+            .last()
+            .map(|end| end.rotation)
+            .and_then(|rotation| {
+                let s = &self.certifier.settings;
+                let target = s.rest_clearance_m.max(s.max_margin_m) + PROJECTION_EXTRA_M;
+                self.certifier.project(operator, &rotation, target, barrier)
+            });
         let base = self.check(committed, predictor, barrier, &mut counts);
         if base.certified {
             let (mut lo, mut hi) = (0.0, 1.0);
@@ -613,12 +690,30 @@ impl Gatekeeper {
                     hi = mid;
                 }
             }
+            let input = committed + (operator - committed) * lo;
+            if let Some(p) = projected
+                && (p - operator).norm() < (input - operator).norm()
+            {
+                let c = self.check(&p, predictor, barrier, &mut counts);
+                if c.certified {
+                    return Ok(verdict(p, GateStatus::Corrected, c, counts));
+                }
+            }
             return Ok(if lo > 0.0 {
-                let input = committed + (operator - committed) * lo;
                 verdict(input, GateStatus::Corrected, best, counts)
             } else {
                 verdict(*committed, GateStatus::Committed, base, counts)
             });
+        }
+        // A projected reference whose flight certifies is a certified flight from here: it
+        // comes before keeping a committed reference that only stays in the safe set.
+        if let Some(p) = projected {
+            let c = self.check(&p, predictor, barrier, &mut counts);
+            if c.certified {
+                return Ok(verdict(p, GateStatus::Corrected, c, counts));
+            }
+            // (The committed reference's path again, for the recheck below.)
+            let _ = self.check(committed, predictor, barrier, &mut counts);
         }
         // (The last path predicted is the committed reference's.) Kept only if it was certified
         // when it was chosen.
@@ -804,6 +899,82 @@ mod tests {
     }
 
     #[test]
+    fn a_reference_in_the_wall_is_projected_to_the_nearest_resting_place() {
+        // A wall at x = 2 (an exact distance field, truncated at 0.5 m outside it as a TESDF
+        // is). The nearest place to (2.5, 1) where a point robot of radius 0.2 keeps h − d ≥
+        // 0.22 is (1.58, 1): the analytic projection onto the half-space x ≤ 2 − 0.2 − 0.22.
+        let wall = |p: &Vector3<f64>| ((2.0 - p.x).min(0.5), Vector3::new(-1.0, 0.0, 0.0));
+        let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2).unwrap();
+        let here = Vector3::zeros();
+        let operator = Vector3::new(2.5, 1.0, 0.0);
+        let nearest = Vector3::new(2.0 - 0.2 - 0.22, 1.0, 0.0);
+        let id = UnitQuaternion::identity();
+        let p = gate
+            .certifier()
+            .project(&operator, &id, 0.22, &wall)
+            .unwrap();
+        assert!((p - nearest).norm() < 1e-9, "{p}");
+        // Already clear: nothing to do; 1.5 m deep: out of reach of 4 steps of 0.25 m.
+        assert_eq!(gate.certifier().project(&here, &id, 0.22, &wall), None);
+        let deep = Vector3::new(3.5, 0.0, 0.0);
+        assert_eq!(gate.certifier().project(&deep, &id, 0.22, &wall), None);
+        // Flat (deep in unknown space): no direction.
+        let flat = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
+        assert_eq!(gate.certifier().project(&here, &id, 0.22, &flat), None);
+        // The gate flies it: closer to the operator's than the segment's answer, whose
+        // point (1.58, 0.63) is 0.99 m from it.
+        let mut predictor = straight(here);
+        let v = gate
+            .certify(&operator, &here, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::Corrected);
+        assert!((v.input - nearest).norm() < 1e-9, "{v:?}");
+        // Brute force: the straight flight to it keeps the start's margin, 1 mm steps.
+        for k in 0..=1000 {
+            let x = v.input * (f64::from(k) / 1000.0);
+            assert!(wall(&x).0 - 0.2 >= 0.1, "{x}");
+        }
+        // A post on the way to the projected reference (but not on the segment): its flight
+        // fails, so the segment's answer is flown.
+        let post = |p: &Vector3<f64>| {
+            let d = ((p.x - 0.79).powi(2) + (p.y - 0.5).powi(2)).sqrt() - 0.015;
+            let (w, g) = wall(p);
+            if d < w {
+                let n = Vector3::new(p.x - 0.79, p.y - 0.5, 0.0);
+                (d.min(0.5), n / n.norm().max(1e-12))
+            } else {
+                (w, g)
+            }
+        };
+        let v = gate
+            .certify(&operator, &here, true, &[], &mut predictor, &post)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::Corrected);
+        let direction = operator.normalize();
+        assert!(
+            (v.input - direction * v.input.norm()).norm() < 1e-9,
+            "{v:?}"
+        );
+        // With no projection steps, the segment's answer as well.
+        let mut segment_only = Gatekeeper::new(
+            PathSettings {
+                projection_steps: 0,
+                ..PathSettings::default()
+            },
+            &[Vector3::zeros()],
+            0.2,
+        )
+        .unwrap();
+        let v = segment_only
+            .certify(&operator, &here, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert!(
+            (v.input - direction * v.input.norm()).norm() < 1e-9,
+            "{v:?}"
+        );
+    }
+
+    #[test]
     fn inside_the_margin_the_robot_may_move_away_but_not_closer_or_park() {
         // A wall at x = 2 (truncated field), offset 0.2: the robot at x = 1.75 has a
         // clearance of 0.05, inside the 0.1 m margin.
@@ -900,6 +1071,10 @@ mod tests {
             },
             PathSettings {
                 search_steps: 31,
+                ..PathSettings::default()
+            },
+            PathSettings {
+                projection_steps: 31,
                 ..PathSettings::default()
             },
         ] {
