@@ -361,6 +361,11 @@ fn print_summary(name: &str, trial: &Trial) {
     println!("  h_min (mapped TESDF)      {:8.3} m", s.h_min_m);
     println!("  mean |du|                 {:8.3} m", s.mean_correction_m);
     println!(
+        "  mean |du|, reference safe {:8.3} m ({:.0} % of the ticks)",
+        s.mean_correction_safe_teleop_m,
+        100.0 * s.safe_teleop_ticks as f64 / trial.report.ticks.len().max(1) as f64
+    );
+    println!(
         "  untouched in free space   {:8} of {} ticks ({:.1} %)",
         s.free_space_untouched_ticks,
         s.free_space_ticks,
@@ -416,18 +421,20 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | mean \\|du\\| where the operator's reference was safe [m] (share of ticks) | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (world, seed, r) in &rows {
         let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
         md.push_str(&format!(
-            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
+            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.3} ({:.0} %) | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
             fil.distance_m,
             raw.unsafe_teleop_references,
             raw.h_min_m,
             fil.unsafe_applied_references,
             fil.h_min_m,
             fil.mean_correction_m,
+            fil.mean_correction_safe_teleop_m,
+            100.0 * fil.safe_teleop_ticks as f64 / r[1].report.ticks.len().max(1) as f64,
             100.0 * fil.transparency(),
             fil.free_space_ticks,
             raw.unsafe_teleop_ticks,

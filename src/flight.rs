@@ -210,6 +210,13 @@ pub struct FlightSummary {
     pub h_min_m: f64,
     /// Mean correction `‖δu‖` over the ticks, m.
     pub mean_correction_m: f64,
+    /// Filter ticks at which the operator's reference was in the safe set (`min h − d ≥ 0`
+    /// over the envelope placed there).
+    pub safe_teleop_ticks: usize,
+    /// Mean correction over those ticks, m: what the filter changed of references it could
+    /// have flown as they were, apart from where their flights led (`mean_correction_m` also
+    /// counts the ticks at which the operator pushed into an obstacle or unknown space).
+    pub mean_correction_safe_teleop_m: f64,
     /// Filter ticks at which the vehicle and the operator's reference were both at least
     /// [`FREE_SPACE_CLEARANCE_M`] inside the safe set (`min h − d` over the envelope): the
     /// ticks at which a transparent filter leaves the reference alone.
@@ -469,6 +476,8 @@ impl<'w> Flight<'w> {
             unsafe_applied_ticks: 0,
             h_min_m: f64::INFINITY,
             mean_correction_m: 0.0,
+            safe_teleop_ticks: 0,
+            mean_correction_safe_teleop_m: 0.0,
             free_space_ticks: 0,
             free_space_untouched_ticks: 0,
             fail_safe_ticks: 0,
@@ -599,6 +608,9 @@ impl<'w> Flight<'w> {
         if !records.is_empty() {
             summary.mean_correction_m /= records.len() as f64;
         }
+        if summary.safe_teleop_ticks > 0 {
+            summary.mean_correction_safe_teleop_m /= summary.safe_teleop_ticks as f64;
+        }
         if estimated_ticks > 0 {
             summary.position_error_rms_m = (error_sq_sum / estimated_ticks as f64).sqrt();
         }
@@ -659,6 +671,10 @@ impl<'w> Flight<'w> {
             summary.free_space_untouched_ticks += usize::from(same);
         }
         summary.mean_correction_m += correction_m;
+        if decision.teleop_h_m >= 0.0 {
+            summary.safe_teleop_ticks += 1;
+            summary.mean_correction_safe_teleop_m += correction_m;
+        }
         let record = TickRecord {
             t_s,
             position_w: truth.position_w,

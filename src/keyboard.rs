@@ -807,6 +807,8 @@ fn append(total: &mut FlightReport, next: FlightReport) {
         unsafe_applied_ticks,
         h_min_m,
         mean_correction_m,
+        safe_teleop_ticks,
+        mean_correction_safe_teleop_m,
         free_space_ticks,
         free_space_untouched_ticks,
         fail_safe_ticks,
@@ -825,6 +827,13 @@ fn append(total: &mut FlightReport, next: FlightReport) {
     if n_a + n_b > 0.0 {
         a.mean_correction_m = (a.mean_correction_m * n_a + mean_correction_m * n_b) / (n_a + n_b);
     }
+    let (s_a, s_b) = (a.safe_teleop_ticks as f64, safe_teleop_ticks as f64);
+    if s_a + s_b > 0.0 {
+        a.mean_correction_safe_teleop_m = (a.mean_correction_safe_teleop_m * s_a
+            + mean_correction_safe_teleop_m * s_b)
+            / (s_a + s_b);
+    }
+    a.safe_teleop_ticks += safe_teleop_ticks;
     a.free_space_ticks += free_space_ticks;
     a.free_space_untouched_ticks += free_space_untouched_ticks;
     a.fail_safe_ticks += fail_safe_ticks;
@@ -1594,7 +1603,7 @@ mod tests {
             teleop_w: position_w,
             applied_w: position_w,
             h_m: 0.3 - t_s / 100.0,
-            teleop_h_m: 0.3,
+            teleop_h_m: 0.25 - t_s / 20.0,
             applied_h_m: 0.3,
             correction_m,
             status: None,
@@ -1611,6 +1620,7 @@ mod tests {
             .iter()
             .map(|t| (t.estimated_w.unwrap() - t.position_w).norm())
             .collect();
+        let safe: Vec<&TickRecord> = ticks.iter().filter(|t| t.teleop_h_m >= 0.0).collect();
         let summary = crate::FlightSummary {
             distance_m: n * 0.5,
             unsafe_teleop_references: ticks.len(),
@@ -1619,6 +1629,9 @@ mod tests {
             unsafe_applied_ticks: 1,
             h_min_m: ticks.iter().map(|t| t.h_m).fold(f64::INFINITY, f64::min),
             mean_correction_m: ticks.iter().map(|t| t.correction_m).sum::<f64>() / n,
+            safe_teleop_ticks: safe.len(),
+            mean_correction_safe_teleop_m: safe.iter().map(|t| t.correction_m).sum::<f64>()
+                / safe.len().max(1) as f64,
             free_space_ticks: ticks.len(),
             free_space_untouched_ticks: 1,
             fail_safe_ticks: 1,
@@ -1657,6 +1670,9 @@ mod tests {
         let (a, b) = (&merged.summary, &whole.summary);
         assert!((a.distance_m - b.distance_m).abs() < 1e-12);
         assert!((a.mean_correction_m - b.mean_correction_m).abs() < 1e-12);
+        // Six of the seven operator references are in the safe set, three in each run.
+        assert_eq!((a.safe_teleop_ticks, b.safe_teleop_ticks), (6, 6));
+        assert!((a.mean_correction_safe_teleop_m - b.mean_correction_safe_teleop_m).abs() < 1e-12);
         assert!((a.position_error_rms_m - b.position_error_rms_m).abs() < 1e-12);
         assert!((a.position_error_max_m - b.position_error_max_m).abs() < 1e-12);
         assert!((a.h_min_m - b.h_min_m).abs() < 1e-12);

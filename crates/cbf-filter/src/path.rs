@@ -125,9 +125,11 @@ pub struct PathSettings {
     /// the slack runs out. A distance field is 1-Lipschitz; trilinear interpolation of its
     /// samples changes by at most one sample spacing per spacing along each axis: `√3`.
     pub lipschitz: f64,
-    /// Bisection steps along the segment from the committed reference to the operator's
-    /// when the operator's fails (the answer is within `2^-steps` of the segment's length of
-    /// the farthest certified point).
+    /// Resolution of the search along the segment from the committed reference to the
+    /// operator's when the operator's fails: the answer is within `2^-steps` of the segment's
+    /// length of the farthest certified point (the search steps out from the committed end,
+    /// doubling, then bisects: one flight when the committed reference is the boundary
+    /// already, about `2 steps` when the boundary is far from it).
     pub search_steps: usize,
     /// Gradient steps that move the operator's reference out of the unsafe band, to the
     /// nearest place where a robot could rest (`h − d` up to the larger of
@@ -533,6 +535,8 @@ pub struct Gatekeeper {
     path: Vec<PathPoint>,
     /// Whether the last prediction came to rest.
     settled: bool,
+    /// The last answer of the search along a segment.
+    last_answer: Option<Vector3<f64>>,
 }
 
 impl Gatekeeper {
@@ -550,6 +554,7 @@ impl Gatekeeper {
             certifier: PathCertifier::new(settings, body_points, offset_m)?,
             path: Vec::with_capacity(1024),
             settled: false,
+            last_answer: None,
         })
     }
 
@@ -679,17 +684,59 @@ impl Gatekeeper {
             } else {
                 0
             };
-            for _ in 0..steps {
-                let mid = 0.5 * (lo + hi);
-                let candidate = committed + (operator - committed) * mid;
-                let c = self.check(&candidate, predictor, barrier, &mut counts);
+            // From the last search's answer, projected onto this segment (at 60 Hz the
+            // boundary hardly moves between ticks: when the committed reference is that
+            // answer, the search starts at the committed end; one or two flights decide in a
+            // steady state), stepping outwards or
+            // inwards with doubling steps until the boundary is bracketed, then bisection
+            // down to the resolution, 2^-steps of the segment.
+            let resolution = 0.5f64.powi(steps as i32);
+            let segment = operator - committed;
+            let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
+                let candidate = committed + segment * f;
+                gate.check(&candidate, predictor, barrier, counts)
+            };
+            let along = self.last_answer.map_or(0.0, |a| {
+                (a - committed).dot(&segment) / segment.norm_squared().max(f64::MIN_POSITIVE)
+            });
+            let anchor = (along.clamp(0.0, 1.0) / resolution).round() * resolution;
+            let mut outwards = true;
+            if steps > 0 && anchor > 0.0 && anchor < 1.0 {
+                let c = probe(anchor, self, &mut counts);
                 if c.certified {
-                    lo = mid;
-                    best = c;
+                    (lo, best) = (anchor, c);
+                } else {
+                    (hi, outwards) = (anchor, false);
+                }
+            }
+            let mut step = resolution;
+            while steps > 0 && hi - lo > step * (1.0 + 1e-9) {
+                let f = if outwards { lo + step } else { hi - step };
+                let c = probe(f, self, &mut counts);
+                match (c.certified, outwards) {
+                    (true, true) => (lo, best) = (f, c),
+                    (false, false) => hi = f,
+                    (true, false) => {
+                        (lo, best) = (f, c);
+                        break;
+                    }
+                    (false, true) => {
+                        hi = f;
+                        break;
+                    }
+                }
+                step *= 2.0;
+            }
+            while steps > 0 && hi - lo > resolution * (1.0 + 1e-9) {
+                let mid = 0.5 * (lo + hi);
+                let c = probe(mid, self, &mut counts);
+                if c.certified {
+                    (lo, best) = (mid, c);
                 } else {
                     hi = mid;
                 }
             }
+            self.last_answer = Some(committed + segment * lo);
             let input = committed + (operator - committed) * lo;
             if let Some(p) = projected
                 && (p - operator).norm() < (input - operator).norm()
@@ -865,6 +912,19 @@ mod tests {
             "{v:?}"
         );
         assert!(v.chosen.certified && !v.operator.certified);
+        // The next ticks, each from the last answer (as at 60 Hz, the reference flown now):
+        // the boundary is a step or two out, then the committed reference is the boundary
+        // and one probe decides (the operator's, the committed one's and the probe's flights;
+        // the projection of (6, 0, 0) is out of reach). Bisection took 8 flights a tick.
+        let v2 = gate
+            .certify(&far, &v.input, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert!(v2.checks < 8 && v2.input.x >= v.input.x, "{v2:?}");
+        let v3 = gate
+            .certify(&far, &v2.input, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!((v3.status, v3.checks), (GateStatus::Committed, 3), "{v3:?}");
+        assert!(v3.input.x <= limit + 1e-9, "{v3:?}");
         // NaN from the operator: never certified, the committed reference is kept.
         let nan = Vector3::new(f64::NAN, 0.0, 0.0);
         let v = gate
