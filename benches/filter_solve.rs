@@ -199,7 +199,9 @@ fn bench(c: &mut Criterion) {
 /// One tick of the trajectory certification in the hall (truncated at 0.5 m like a TESDF),
 /// the vehicle moving at 1.5 m/s along x: a reference 1.5 m ahead in free space (passes, one
 /// flight predicted and checked) and one beyond the far wall (corrected: the flights of the
-/// committed reference and of 6 bisection steps).
+/// operator's and the committed reference and of the search along the segment, which starts
+/// from the last tick's answer: the same tick repeated is the steady state of a 60 Hz loop
+/// with a steady reference).
 fn trajectory(c: &mut Criterion) {
     let hall_truncated = |p: &V3| {
         let (h, g) = hall(p);
@@ -255,8 +257,10 @@ fn trajectory(c: &mut Criterion) {
         ("passes", free, GateStatus::Unchanged),
         ("corrected", wall, GateStatus::Corrected),
     ] {
+        let first = tick(&mut gate, &reference);
         let v = tick(&mut gate, &reference);
-        assert_eq!(v.status, expected, "{v:?}");
+        assert_eq!((first.status, v.status), (expected, expected), "{v:?}");
+        assert_eq!(first.input, v.input);
         let path = gate.last_path();
         println!(
             "trajectory {name}: {} flights checked, {} barrier reads; the last flight {} samples, {:.2} s",

@@ -97,8 +97,8 @@ where
 /// latency), growing by 0.06 m per second of prediction up to 0.2 m (the model's error); a
 /// robot inside that margin may approach the boundary at 0.1 m/s down to 0.08 m, and comes to
 /// rest at least 0.2 m inside; the
-/// Lipschitz constant `√3` of a trilinear interpolant of distance samples, and 6 bisection
-/// steps.
+/// Lipschitz constant `√3` of a trilinear interpolant of distance samples, a search along
+/// the segment to `2^-6` of its length, and 4 projection steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathSettings {
     /// Margin `h − d` required at the start of the path, m.
@@ -620,8 +620,9 @@ impl Gatekeeper {
     }
 
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
-    /// point of the segment from `committed` (the reference flown now) towards it (found by
-    /// bisection, when `committed` itself still certifies; [`GateStatus::Committed`] when
+    /// point of the segment from `committed` (the reference flown now) towards it (searched
+    /// from the last answer outwards, then by bisection, to [`PathSettings::search_steps`],
+    /// when `committed` itself still certifies; [`GateStatus::Committed`] when
     /// nothing beyond it does), or instead the operator's reference projected out to where
     /// the robot could rest ([`PathCertifier::project`], at the attitude its flight ends
     /// with) when that is closer to it and its own flight certifies (also tried, when
