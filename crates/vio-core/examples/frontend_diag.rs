@@ -4,7 +4,7 @@
 //! track (its pixel vs the projection of the world point where it was first seen) and the
 //! stereo disparity error.
 //!
-//! `cargo run --release -p vio-core --example frontend_diag -- [depot|forest|bridge] [seconds] [seed] [raw|truth-stereo|truth-all] [every]`
+//! `cargo run --release -p vio-core --features sim --example frontend_diag -- [depot|forest|bridge] [seconds] [seed] [raw|truth-stereo|truth-all] [every]`
 //!
 //! `truth-stereo` replaces each right pixel by the true one (left pixel + true depth);
 //! `truth-all` also replaces the left pixel by the true projection of the track's first

@@ -1,7 +1,7 @@
 //! Flies the estimator through the built-in worlds (depot, forest, bridge) with simulated IMU
 //! and landmark observations, and prints accuracy, consistency and timing.
 //!
-//! `cargo run -p vio-core --release --example world_flights -- [seconds] [standstill|moving] [seed]`
+//! `cargo run -p vio-core --features sim --release --example world_flights -- [seconds] [standstill|moving] [seed]`
 
 #![allow(clippy::print_stdout)] // a command-line tool prints
 

@@ -235,7 +235,7 @@ fn short_flight_in_the_depot() {
 }
 
 /// The 60 s flights of issue 8 in the three worlds (slow in debug: run with
-/// `cargo test --release -p vio-core --test frontend_sim -- --ignored`).
+/// `cargo test --release -p vio-core --features sim --test frontend_sim -- --ignored`).
 #[test]
 #[ignore]
 fn sixty_second_flights_in_the_three_worlds() {
