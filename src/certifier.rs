@@ -290,7 +290,7 @@ impl Certifier {
             input: out.input,
             status: out.status,
             h_m: out.min_h() - self.margin_m,
-            teleop_unsafe: out.teleop_was_unsafe(),
+            teleop_unsafe: out.nominal_was_unsafe(),
         })
     }
 

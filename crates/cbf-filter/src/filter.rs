@@ -9,7 +9,7 @@ use crate::{
     Barrier, FilterError, FilterSettings, InputBounds, LinearModel, SettleConstraint, SolverKind,
 };
 
-/// What happened to the operator's input.
+/// What happened to the nominal input.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FilterStatus {
     /// The input already satisfied every constraint and is returned bit for bit.
@@ -17,7 +17,7 @@ pub enum FilterStatus {
     /// The input was unsafe and was replaced by the closest safe one.
     Corrected,
     /// No input satisfies every constraint. The returned input minimises the worst violation,
-    /// then the distance to the operator's; `worst_violation` (units of `h`, metres for a
+    /// then the distance to the nominal one; `worst_violation` (units of `h`, metres for a
     /// distance field) says by how much the CBF condition still fails. A vehicle should treat
     /// this as a fault (e.g. hold its last safe position).
     Infeasible {
@@ -45,8 +45,8 @@ pub struct ConstraintReport {
     pub required_change: f64,
     /// `Cᵢ u − (c₁ + c₂)ᵢ` at the certified input: `≥ 0` when the linearised condition holds.
     pub margin: f64,
-    /// The same at the operator's input: negative when it violated this constraint.
-    pub teleop_margin: f64,
+    /// The same at the nominal input: negative when it violated this constraint.
+    pub nominal_margin: f64,
     /// Lagrange multiplier of the constraint (`> 0` only when it is active).
     pub multiplier: f64,
     /// `true` when the constraint is in the solver's active set at the solution.
@@ -57,13 +57,13 @@ pub struct ConstraintReport {
 #[derive(Clone, Debug, PartialEq)]
 #[must_use = "the certified input is in `input`, and `status` says whether it could be certified"]
 pub struct Filtered<const M: usize> {
-    /// The certified input (the operator's own when [`FilterStatus::Unchanged`]).
+    /// The certified input (the nominal one when [`FilterStatus::Unchanged`]).
     pub input: SVector<f64, M>,
     /// What happened.
     pub status: FilterStatus,
     /// One report per envelope point, in the envelope's order.
     pub constraints: Vec<ConstraintReport>,
-    /// `‖input − u_teleop‖`.
+    /// `‖input − u_nominal‖`.
     pub correction_norm: f64,
     /// `true` when a box bound is active at `input`.
     pub bounds_active: bool,
@@ -75,8 +75,8 @@ pub struct Filtered<const M: usize> {
     /// point, and, with a [`SettleConstraint`] in force, at every settled one (`None` when
     /// refinement is off or the problem is infeasible).
     pub nonlinear_satisfied: Option<bool>,
-    /// See [`teleop_was_unsafe`](Self::teleop_was_unsafe).
-    pub teleop_unsafe: bool,
+    /// See [`nominal_was_unsafe`](Self::nominal_was_unsafe).
+    pub nominal_unsafe: bool,
     /// With a [`SettleConstraint`]: the smallest `h − d` over the envelope placed at the state
     /// the certified input settles at (`≥` the constraint's margin when it holds, up to what
     /// the refinements reach); `None` without one.
@@ -98,7 +98,7 @@ impl<const M: usize> Default for Filtered<M> {
             iterations: 0,
             refinements: 0,
             nonlinear_satisfied: None,
-            teleop_unsafe: false,
+            nominal_unsafe: false,
             settled_min_h: None,
             settle_relaxed: false,
         }
@@ -115,11 +115,11 @@ impl<const M: usize> Filtered<M> {
             .map(|(i, _)| i)
     }
 
-    /// `true` when the operator's input violated some envelope point's CBF condition: the
+    /// `true` when the nominal input violated some envelope point's CBF condition: the
     /// linearised one, or, with refinement on, the true one at the predicted next state (as
     /// opposed to being changed only by the input bounds or the [`SettleConstraint`]).
-    pub fn teleop_was_unsafe(&self) -> bool {
-        self.teleop_unsafe
+    pub fn nominal_was_unsafe(&self) -> bool {
+        self.nominal_unsafe
     }
 
     /// The smallest `h` over the envelope points.
@@ -233,7 +233,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         self.bounds.as_ref()
     }
 
-    /// Certifies `u_teleop` at state `x`: the closest input to it for which every envelope point
+    /// Certifies `u_nominal` at state `x`: the closest input to it for which every envelope point
     /// satisfies the linearised, noise-robust CBF condition (eq. 6 of the paper).
     ///
     /// # Errors
@@ -244,12 +244,12 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     pub fn filter<B: Barrier<N> + ?Sized>(
         &mut self,
         x: &SVector<f64, N>,
-        u_teleop: &SVector<f64, M>,
+        u_nominal: &SVector<f64, M>,
         barrier: &B,
         model: &LinearModel<N, M>,
     ) -> Result<Filtered<M>, FilterError> {
         let mut out = Filtered::default();
-        self.filter_into(x, u_teleop, barrier, model, &mut out)?;
+        self.filter_into(x, u_nominal, barrier, model, &mut out)?;
         Ok(out)
     }
 
@@ -262,12 +262,12 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     pub fn filter_into<B: Barrier<N> + ?Sized>(
         &mut self,
         x: &SVector<f64, N>,
-        u_teleop: &SVector<f64, M>,
+        u_nominal: &SVector<f64, M>,
         barrier: &B,
         model: &LinearModel<N, M>,
         out: &mut Filtered<M>,
     ) -> Result<(), FilterError> {
-        self.filter_once(x, u_teleop, barrier, model, out)?;
+        self.filter_once(x, u_nominal, barrier, model, out)?;
         out.settle_relaxed = false;
         // The settle margin yields to the CBF condition, down to 0: where both cannot hold
         // together, the settled state need only stay in the safe set.
@@ -279,7 +279,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 margin_m: 0.0,
                 ..settle
             });
-            let again = self.filter_once(x, u_teleop, barrier, model, out);
+            let again = self.filter_once(x, u_nominal, barrier, model, out);
             self.settle = Some(settle);
             again?;
             out.settle_relaxed = true;
@@ -290,7 +290,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     fn filter_once<B: Barrier<N> + ?Sized>(
         &mut self,
         x: &SVector<f64, N>,
-        u_teleop: &SVector<f64, M>,
+        u_nominal: &SVector<f64, M>,
         barrier: &B,
         model: &LinearModel<N, M>,
         out: &mut Filtered<M>,
@@ -298,9 +298,9 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         if !all_finite(x) {
             return Err(FilterError::NonFinite { what: "state" });
         }
-        if !all_finite(u_teleop) {
+        if !all_finite(u_nominal) {
             return Err(FilterError::NonFinite {
-                what: "teleoperation input",
+                what: "nominal input",
             });
         }
         model.validate()?;
@@ -334,7 +334,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 gradient_norm,
                 required_change,
                 margin: 0.0,
-                teleop_margin: 0.0,
+                nominal_margin: 0.0,
                 multiplier: 0.0,
                 active: false,
             });
@@ -345,12 +345,12 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
             self.rhs.push(*rhs);
         }
 
-        self.solve(u_teleop)?;
+        self.solve(u_nominal)?;
         out.iterations = self.solution.iterations;
         out.refinements = 0;
         out.nonlinear_satisfied = None;
         if self.settings.max_refinements > 0 {
-            self.refine(x, u_teleop, barrier, model, out)?;
+            self.refine(x, u_nominal, barrier, model, out)?;
         }
 
         let solution = &self.solution;
@@ -367,16 +367,16 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         }
         for (i, report) in out.constraints.iter_mut().enumerate() {
             report.margin = self.rows[i].dot(&solution.u) - self.rhs[i];
-            report.teleop_margin = self.rows[i].dot(u_teleop) - self.rhs[i];
+            report.nominal_margin = self.rows[i].dot(u_nominal) - self.rhs[i];
             report.multiplier = solution.multipliers[i];
             report.active = solution.multipliers[i] > 0.0;
         }
-        out.teleop_unsafe = out.constraints.iter().any(|c| c.teleop_margin < -1e-9)
+        out.nominal_unsafe = out.constraints.iter().any(|c| c.nominal_margin < -1e-9)
             || (self.settings.max_refinements > 0
-                && self.nonlinear_violated(x, u_teleop, barrier, model, &out.constraints)?);
+                && self.nonlinear_violated(x, u_nominal, barrier, model, &out.constraints)?);
         out.bounds_active = solution.lower_multipliers.iter().any(|m| *m > 0.0)
             || solution.upper_multipliers.iter().any(|m| *m > 0.0);
-        out.correction_norm = (solution.u - u_teleop).norm();
+        out.correction_norm = (solution.u - u_nominal).norm();
         out.settled_min_h = match &self.settle {
             Some(settle) => Some(self.settled_min_h(barrier, &settle.settle, &solution.u)?),
             None => None,
@@ -413,8 +413,8 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
         }
     }
 
-    fn solve(&mut self, u_teleop: &SVector<f64, M>) -> Result<(), FilterError> {
-        let problem = QpProblem::new(*u_teleop, &self.rows, &self.rhs, self.bounds.as_ref())?;
+    fn solve(&mut self, u_nominal: &SVector<f64, M>) -> Result<(), FilterError> {
+        let problem = QpProblem::new(*u_nominal, &self.rows, &self.rhs, self.bounds.as_ref())?;
         match self.settings.solver {
             SolverKind::ActiveSet => self.active_set.solve(&problem, &mut self.solution),
             SolverKind::Clarabel => self.clarabel.solve(&problem, &mut self.solution),
@@ -446,7 +446,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
     fn refine<B: Barrier<N> + ?Sized>(
         &mut self,
         x: &SVector<f64, N>,
-        u_teleop: &SVector<f64, M>,
+        u_nominal: &SVector<f64, M>,
         barrier: &B,
         model: &LinearModel<N, M>,
         out: &mut Filtered<M>,
@@ -525,7 +525,7 @@ impl<const N: usize, const M: usize> SafetyFilter<N, M> {
                 return Ok(());
             }
             round += 1;
-            self.solve(u_teleop)?;
+            self.solve(u_nominal)?;
             out.iterations += self.solution.iterations;
         }
     }
@@ -632,7 +632,7 @@ mod tests {
             .filter(&x, &Vector3::new(4.0, 2.0, 1.0), &wall, &model)
             .unwrap();
         assert_eq!(out.status, FilterStatus::Corrected);
-        assert!(out.teleop_was_unsafe());
+        assert!(out.nominal_was_unsafe());
         assert_eq!(out.active_constraints().collect::<Vec<_>>(), vec![0]);
         // Analytic: h(x⁺) − ε ≥ (1 − p1) h with x⁺ = 0.6 x + 0.4 u:
         //   1 − 0.3 − 0.4 u_x − 0.1 ≥ 0.55 · 0.5   =>   u_x ≤ 0.8125.
@@ -736,15 +736,15 @@ mod tests {
         assert!(out.bounds_active);
         assert_eq!(out.input, Vector3::new(-2.5, 0.5, 0.0));
         // That request also closed in on the wall faster than p1 allows ...
-        assert!(out.teleop_was_unsafe());
+        assert!(out.nominal_was_unsafe());
         // ... this one runs along it: safe, and changed only by the step bound.
         let out = filter
             .filter(&x, &Vector3::new(-3.0, 3.0, 0.0), &wall, &model)
             .unwrap();
         assert_eq!(out.status, FilterStatus::Corrected);
         assert_eq!(out.input, Vector3::new(-3.0, 0.5, 0.0));
-        assert!(!out.teleop_was_unsafe());
-        assert!(out.constraints[0].teleop_margin > 0.0);
+        assert!(!out.nominal_was_unsafe());
+        assert!(out.constraints[0].nominal_margin > 0.0);
     }
 
     #[test]
@@ -820,7 +820,7 @@ mod tests {
         };
         let mut filter = SafetyFilter::new(settings).unwrap();
         let out = filter.filter(&x, &teleop, &free_ball, &model).unwrap();
-        assert!(out.teleop_was_unsafe());
+        assert!(out.nominal_was_unsafe());
         // A cut with the flat gradient would read 0 ≥ deficit: infeasible.
         assert!(out.status.is_certified(), "{:?}", out.status);
         assert_eq!(out.refinements, 8);

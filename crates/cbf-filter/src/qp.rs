@@ -1,6 +1,6 @@
 //! The quadratic program behind the filter, and the two solvers that answer it.
 //!
-//! Every safety-filter tick is a Euclidean projection of the operator's input onto a polyhedron:
+//! Every safety-filter tick is a Euclidean projection of the nominal input onto a polyhedron:
 //!
 //! ```text
 //! minimise    ½ ‖u − u₀‖²
