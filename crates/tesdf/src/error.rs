@@ -38,24 +38,6 @@ pub enum TesdfError {
     /// A slice request that cannot be drawn (empty or huge extent, bad pixel size).
     #[error("invalid slice: {0}")]
     InvalidSlice(String),
-    /// A map file could not be read (missing, not a map, corrupt).
-    #[error("reading map {path}: {message}")]
-    MapFile {
-        /// The file.
-        path: std::path::PathBuf,
-        /// What failed.
-        message: String,
-    },
-    /// A query point that is not three finite numbers `x,y,z`.
-    #[error("{what}: {text:?} is not a point x,y,z: {reason}")]
-    InvalidPoint {
-        /// Where the point came from (an option, a file and line).
-        what: String,
-        /// The text.
-        text: String,
-        /// What is wrong with it.
-        reason: String,
-    },
     /// Reading or writing a file failed.
     #[error("{path}: {message}")]
     Io {

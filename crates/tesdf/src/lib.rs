@@ -5,16 +5,11 @@ mod error;
 mod field;
 mod hash;
 mod pending;
-mod points;
 mod query;
 mod slice;
 
 pub use error::TesdfError;
 pub use field::{MAX_TRUNCATION_VOXELS, Tesdf, TesdfSettings, UpdateStats, signed_value};
-pub use points::{
-    SAMPLE_TABLE_HEADER, load_map_file, parse_point, parse_points_csv, read_points_csv,
-    sample_table,
-};
 pub use query::{Cursor, Sample, SampleStatus};
 pub use slice::{
     RgbImage, SliceSpec, field_colour, occupancy_colour, render_slice, write_slice_png,

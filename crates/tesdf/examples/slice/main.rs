@@ -22,6 +22,8 @@ use occmap_octree::{MapSettings, OccupancyMap, OccupancySource};
 use sim_sensors::{DepthCamera, DepthSettings, World, look_at, worlds};
 use tesdf::{SliceSpec, Tesdf, TesdfSettings, write_slice_png};
 
+mod points;
+
 /// A map from simulated depth frames: the camera at the start point turning around once.
 /// A log-odds map (`occmap-octree`'s integrator) from simulated depth frames: the camera at
 /// the start point turning around once.
@@ -88,10 +90,10 @@ fn parse_args() -> Result<Args, String> {
             "--world" => args.world = Some(value()?),
             "--point" => args
                 .points
-                .push(tesdf::parse_point(&value()?, "--point").map_err(|e| e.to_string())?),
+                .push(points::parse_point(&value()?, "--point").map_err(|e| e.to_string())?),
             "--csv" => args
                 .points
-                .extend(tesdf::read_points_csv(value()?).map_err(|e| e.to_string())?),
+                .extend(points::read_points_csv(value()?).map_err(|e| e.to_string())?),
             "-h" | "--help" => return Err(USAGE.into()),
             _ if !a.starts_with("--") && args.map.is_none() => args.map = Some(a.into()),
             _ => return Err(format!("unknown argument {a}\n{USAGE}")),
@@ -122,7 +124,7 @@ fn report(map: &impl OccupancySource, args: &Args) -> Result<(), String> {
     write_slice_png(&field, map, &spec, &args.out).map_err(|e| e.to_string())?;
     eprintln!("wrote {}", args.out.display());
     if !args.points.is_empty() {
-        print!("{}", tesdf::sample_table(&field, &args.points));
+        print!("{}", points::sample_table(&field, &args.points));
     }
     Ok(())
 }
@@ -130,7 +132,7 @@ fn report(map: &impl OccupancySource, args: &Args) -> Result<(), String> {
 fn run() -> Result<(), String> {
     let args = parse_args()?;
     if let Some(path) = &args.map {
-        let map = tesdf::load_map_file(path).map_err(|e| e.to_string())?;
+        let map = points::load_map_file(path).map_err(|e| e.to_string())?;
         return report(&map, &args);
     }
     let world = match args.world.as_deref() {
