@@ -35,7 +35,7 @@ fn ticks(c: &mut Criterion) {
 
     for (name, model) in [
         ("oracle", FilterModel::Position),
-        ("lookahead", FilterModel::Lookahead { horizon_s: 0.5 }),
+        ("lookahead", FilterModel::LOOKAHEAD),
         ("trajectory", FilterModel::Trajectory),
     ] {
         let settings = FlightSettings {

@@ -203,10 +203,7 @@ fn flight_settings(o: &Options) -> FlightSettings {
     let (filter_model, filter_rate_hz) = match (o.filter_rate, model) {
         (Some(Some(hz)), _) => (FilterModel::Position, hz),
         (_, "paper") => (FilterModel::Position, 6.0),
-        (_, "lookahead") => (
-            FilterModel::Lookahead { horizon_s: 0.5 },
-            base.filter_rate_hz,
-        ),
+        (_, "lookahead") => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
         _ => (FilterModel::Trajectory, base.filter_rate_hz),
     };
     FlightSettings {

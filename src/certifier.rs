@@ -42,6 +42,12 @@ pub enum FilterModel {
     },
 }
 
+impl FilterModel {
+    /// The look-ahead QP with the horizon its flights were validated with (Table I, the
+    /// oracle flights): 0.5 s, 30 ticks at 60 Hz.
+    pub const LOOKAHEAD: Self = Self::Lookahead { horizon_s: 0.5 };
+}
+
 /// What the filter made of one reference.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Verdict {

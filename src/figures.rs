@@ -186,21 +186,12 @@ impl Canvas {
     /// [`PipelineError::Output`] if the file cannot be written.
     pub fn write_png(&self, path: impl AsRef<Path>) -> Result<(), PipelineError> {
         let path = path.as_ref();
-        let err = |e: &dyn std::fmt::Display| PipelineError::Output {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        };
-        let file = std::fs::File::create(path).map_err(|e| err(&e))?;
-        let mut encoder = png::Encoder::new(
-            std::io::BufWriter::new(file),
-            self.width as u32,
-            self.height as u32,
-        );
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(|e| err(&e))?;
-        writer.write_image_data(&self.rgb).map_err(|e| err(&e))?;
-        writer.finish().map_err(|e| err(&e))
+        sensor_types::png_io::write_png_rgb8(path, self.width, self.height, &self.rgb).map_err(
+            |e| PipelineError::Output {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            },
+        )
     }
 }
 

@@ -31,7 +31,7 @@ pub enum MarginSource {
 /// FilterModel::Position` with `filter_rate_hz: 6.0` (`ε = 0.1 m`, `p₁ = 0.45`, `p₂ =
 /// 10⁻³`, plus what this workspace adds to it: up to 4 sequential-QP refinements, a 0.2 m
 /// bound on the reference step and references that keep 0.1 m themselves);
-/// `FilterModel::Lookahead { horizon_s: 0.5 }` the 6-state look-ahead QP at every tick.
+/// [`FilterModel::LOOKAHEAD`] the 6-state look-ahead QP at every tick.
 #[derive(Clone, Debug)]
 pub struct FlightSettings {
     /// The vehicle.

@@ -1926,7 +1926,7 @@ mod tests {
         assert!((live_run_s(&s) - 16.0 / 60.0).abs() < 1e-12);
         s.filter_rate_hz = 1.0;
         assert!((live_run_s(&s) - 1.0).abs() < 1e-12);
-        s.filter_model = crate::FilterModel::Lookahead { horizon_s: 0.5 };
+        s.filter_model = crate::FilterModel::LOOKAHEAD;
         assert!((live_run_s(&s) - 0.25).abs() < 1e-12);
     }
 

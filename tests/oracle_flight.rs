@@ -203,7 +203,7 @@ fn in_open_free_space_the_reference_is_untouched() {
 #[test]
 fn the_lookahead_filter_at_60_hz_never_collides_either() {
     // The 6-state model over a 0.5 s horizon, certified at every controller tick.
-    let lookahead = FilterModel::Lookahead { horizon_s: 0.5 };
+    let lookahead = FilterModel::LOOKAHEAD;
     for (name, world) in [
         ("depot", worlds::depot()),
         ("forest", worlds::forest()),

@@ -82,14 +82,14 @@ fn encode(
     path: &Path,
     width: usize,
     height: usize,
-    depth: png::BitDepth,
+    (color, depth): (png::ColorType, png::BitDepth),
     bytes: &[u8],
 ) -> Result<(), DatasetError> {
     let file = File::create(path).map_err(|e| DatasetError::io(path, e))?;
     let w = u32::try_from(width).map_err(|e| png_err(path, e))?;
     let h = u32::try_from(height).map_err(|e| png_err(path, e))?;
     let mut encoder = png::Encoder::new(BufWriter::new(file), w, h);
-    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_color(color);
     encoder.set_depth(depth);
     let mut writer = encoder.write_header().map_err(|e| png_err(path, e))?;
     writer
@@ -104,7 +104,7 @@ pub fn write_png_gray8(path: &Path, image: &Image<u8>) -> Result<(), DatasetErro
         path,
         image.width(),
         image.height(),
-        png::BitDepth::Eight,
+        (png::ColorType::Grayscale, png::BitDepth::Eight),
         image.as_slice(),
     )
 }
@@ -120,7 +120,59 @@ pub fn write_png_gray16(path: &Path, image: &Image<u16>) -> Result<(), DatasetEr
         path,
         image.width(),
         image.height(),
-        png::BitDepth::Sixteen,
+        (png::ColorType::Grayscale, png::BitDepth::Sixteen),
         &bytes,
     )
+}
+
+/// Writes an 8-bit RGB PNG of `width x height` pixels from `rgb` (row-major, 3 bytes a
+/// pixel): the one writer of the workspace's pictures (figures, TESDF slices).
+///
+/// # Errors
+/// [`DatasetError`] if `rgb` does not hold `3 * width * height` bytes or the file cannot be
+/// written.
+pub fn write_png_rgb8(
+    path: &Path,
+    width: usize,
+    height: usize,
+    rgb: &[u8],
+) -> Result<(), DatasetError> {
+    if width.checked_mul(height).and_then(|n| n.checked_mul(3)) != Some(rgb.len()) {
+        return Err(png_err(
+            path,
+            format!("{} bytes for {width} x {height} RGB pixels", rgb.len()),
+        ));
+    }
+    encode(
+        path,
+        width,
+        height,
+        (png::ColorType::Rgb, png::BitDepth::Eight),
+        rgb,
+    )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_rgb_picture_round_trips_through_the_png_decoder() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rgb.png");
+        let rgb: Vec<u8> = (0..3 * 5 * 4).map(|i| (i * 7 % 256) as u8).collect();
+        write_png_rgb8(&path, 5, 4, &rgb).unwrap();
+        let decoder = png::Decoder::new(std::io::BufReader::new(File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut back = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut back).unwrap();
+        assert_eq!((info.width, info.height), (5, 4));
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        assert_eq!(&back[..info.buffer_size()], &rgb[..]);
+        // The wrong number of bytes is an error, and no file is left half written.
+        let short = dir.path().join("short.png");
+        assert!(write_png_rgb8(&short, 5, 4, &rgb[1..]).is_err());
+        assert!(!short.exists());
+    }
 }

@@ -192,12 +192,12 @@ impl ImuSimulator {
     }
 
     fn normal3(&mut self) -> Vector3<f64> {
-        let mut g = || {
-            let u1: f64 = 1.0 - self.rng.random::<f64>(); // (0, 1]
-            let u2: f64 = self.rng.random::<f64>();
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        };
-        Vector3::new(g(), g(), g())
+        let rng = &mut self.rng;
+        Vector3::new(
+            standard_normal(rng),
+            standard_normal(rng),
+            standard_normal(rng),
+        )
     }
 
     /// One sample of the true state `truth` at `timestamp`; advances the bias random walk.
@@ -239,6 +239,16 @@ impl ImuSimulator {
             })
             .collect()
     }
+}
+
+/// One sample of the standard normal distribution (Box-Muller, the cosine branch), from two
+/// uniform draws of `rng` in this order: `1 − u` (in `(0, 1]`, so the logarithm is finite),
+/// then `u`. The one normal sampler of the simulators and of the tests that simulate noise;
+/// the same seed gives the same numbers.
+pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

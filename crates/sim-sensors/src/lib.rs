@@ -24,7 +24,9 @@ mod world_tests;
 
 pub use depth::{DepthCamera, DepthSettings};
 pub use error::{SettingsError, WorldError};
-pub use imu::{ImuSettings, ImuSimulator, LissajousTrajectory, Trajectory, TrueState};
+pub use imu::{
+    ImuSettings, ImuSimulator, LissajousTrajectory, Trajectory, TrueState, standard_normal,
+};
 pub use obj::{ObjMesh, parse_obj};
 pub use pose::look_at;
 pub use recorder::{

@@ -100,23 +100,12 @@ impl RgbImage {
     /// Writes the picture as a PNG file.
     pub fn write_png(&self, path: impl AsRef<Path>) -> Result<(), TesdfError> {
         let path = path.as_ref();
-        let io = |message: String| TesdfError::Io {
-            path: path.to_path_buf(),
-            message: format!("writing: {message}"),
-        };
-        let file = std::fs::File::create(path).map_err(|e| io(e.to_string()))?;
-        let (w, h) = (
-            u32::try_from(self.width).map_err(|e| io(e.to_string()))?,
-            u32::try_from(self.height).map_err(|e| io(e.to_string()))?,
-        );
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(|e| io(e.to_string()))?;
-        writer
-            .write_image_data(&self.rgb)
-            .map_err(|e| io(e.to_string()))?;
-        writer.finish().map_err(|e| io(e.to_string()))
+        sensor_types::png_io::write_png_rgb8(path, self.width, self.height, &self.rgb).map_err(
+            |e| TesdfError::Io {
+                path: path.to_path_buf(),
+                message: format!("writing: {e}"),
+            },
+        )
     }
 }
 

@@ -527,12 +527,7 @@ mod tests {
         let mut acc = Matrix9::zeros();
         let sd_g = noise.gyro_noise_density / (1.0f64 / 200.0).sqrt();
         let sd_a = noise.accel_noise_density / (1.0f64 / 200.0).sqrt();
-        let mut normal = || {
-            use rand::Rng;
-            let u1: f64 = 1.0 - rng.random::<f64>();
-            let u2: f64 = rng.random::<f64>();
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        };
+        let mut normal = || sim_sensors::standard_normal(&mut rng);
         for _ in 0..runs {
             let mut p = Preintegration::new(Vector3::zeros(), Vector3::zeros(), noise, GAP);
             for x in &clean {

@@ -29,9 +29,7 @@ use crate::settings::EstimatorSettings;
 use crate::state::NavState;
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    sim_sensors::standard_normal(rng)
 }
 
 /// One surface patch of an object, in the object frame.

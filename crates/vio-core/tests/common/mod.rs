@@ -75,9 +75,7 @@ pub struct ObservationNoise {
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    sim_sensors::standard_normal(rng)
 }
 
 /// Projects the landmarks through the rig at the true pose, with pixel noise and outliers.
