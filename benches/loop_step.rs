@@ -40,7 +40,10 @@ fn ticks(c: &mut Criterion) {
     ] {
         let settings = FlightSettings {
             start_w: start,
-            filter_model: model,
+            pipeline: PipelineSettings {
+                filter_model: model,
+                ..PipelineSettings::default()
+            },
             ..FlightSettings::default()
         };
         let mut flight = Flight::new(&world, settings).unwrap();

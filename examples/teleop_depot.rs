@@ -36,6 +36,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use teleop_safety::PipelineSettings;
 
 use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
@@ -207,9 +208,12 @@ fn flight_settings(o: &Options) -> FlightSettings {
         _ => (FilterModel::Trajectory, base.filter_rate_hz),
     };
     FlightSettings {
-        filter_model,
         filter_rate_hz,
-        filter: if o.filter { base.filter } else { None },
+        pipeline: PipelineSettings {
+            filter_model,
+            filter: if o.filter { base.pipeline.filter } else { None },
+            ..base.pipeline.clone()
+        },
         start_w: worlds::START_POINT.coords,
         seed: o.seed,
         ..base

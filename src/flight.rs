@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use cbf_filter::{FilterSettings, FilterStatus};
+use cbf_filter::FilterStatus;
 use mav_model::{
     ClosedLoop, ControllerSettings, DynamicsSettings, PositionReference, QuadrotorState,
     VehicleParams,
@@ -14,7 +14,7 @@ use sim_sensors::{BodyBox, ImuSettings, ImuSimulator, StereoCamera, TrueState, W
 
 use crate::certifier::{FilterModel, TrajectorySettings};
 use crate::estimation::{GroundTruthState, StateEstimate, StateEstimator};
-use crate::{Operator, Perception, PipelineError, PipelineSettings, SafetyPipeline, VehicleExtent};
+use crate::{Operator, Perception, PipelineError, PipelineSettings, SafetyPipeline};
 
 /// Where the filter's noise bound `ε` comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -27,7 +27,7 @@ pub enum MarginSource {
 
 /// Settings of a [`Flight`]. `Default` is the paper's simulation (an RMF-Owl, position loop at
 /// 60 Hz) with every reference certified at every controller tick by the flight it causes
-/// ([`FilterModel::Trajectory`]). The paper's filter is `filter_model:
+/// ([`FilterModel::Trajectory`]). The paper's filter is `pipeline.filter_model:
 /// FilterModel::Position` with `filter_rate_hz: 6.0` (`ε = 0.1 m`, `p₁ = 0.45`, `p₂ =
 /// 10⁻³`, plus what this workspace adds to it: up to 4 sequential-QP refinements, a 0.2 m
 /// bound on the reference step and references that keep 0.1 m themselves);
@@ -42,36 +42,17 @@ pub struct FlightSettings {
     /// `control_rate_hz` divided by a whole number. The certified reference is held between
     /// filter ticks. (With [`FilterModel::Lookahead`] the filter runs at every control tick.)
     pub filter_rate_hz: f64,
-    /// The closed-loop model the filter uses.
-    pub filter_model: FilterModel,
-    /// The prediction's margins, search and latency for [`FilterModel::Trajectory`] (its
-    /// vehicle and controller are replaced by the flight's own).
-    pub trajectory: TrajectorySettings,
-    /// Largest distance of a certified reference from the current position per axis, m (a
-    /// box bound of the QP). Keep it at most `h_b − d` (0.5 − 0.29 m for the RMF-Owl): the
-    /// truncated barrier sees nothing farther than `h_b`, and the position-only model does
-    /// not know the momentum a far reference builds up. Measured in `tests/oracle_flight.rs`'
-    /// worlds: 0.2 m flies every scripted line without collision, 0.35 m and 0.5 m do not.
-    pub max_reference_step_m: f64,
     /// Rate of the dynamics and of the inner (attitude, rate) loops, Hz; a whole multiple of
     /// `control_rate_hz`. Collisions are checked at this rate.
     pub dynamics_rate_hz: f64,
-    /// The safety filter's settings; `None` flies the operator's references unfiltered (the
-    /// filter still runs in the shadow, to count the unsafe references).
-    pub filter: Option<FilterSettings>,
-    /// Where `ε` comes from.
-    pub margin: MarginSource,
+    /// The on-board pipeline's settings: the filter (`filter: None` flies the operator's
+    /// references unfiltered, the filter still running in the shadow to count the unsafe
+    /// ones), its model, margins, extent and fail-safe ages. The flight sets the parts that
+    /// describe its own vehicle and loop: `trajectory.vehicle` and `trajectory.controller`,
+    /// `body_box_m`, and `identification_lag_ticks` (one filter period).
+    pub pipeline: PipelineSettings,
     /// Where the vehicle starts (hovering), world frame, m.
     pub start_w: Vector3<f64>,
-    /// How the filter accounts for the vehicle's size.
-    pub extent: VehicleExtent,
-    /// The fail-safe holds the vehicle when the state estimate is older than this, s.
-    pub max_state_age_s: f64,
-    /// The fail-safe holds the vehicle when the map has not been updated for this long, s.
-    pub max_map_age_s: f64,
-    /// The certified reference keeps `h − d ≥` this itself, m (see
-    /// [`PipelineSettings::settle_margin_m`]); `None`: the paper's filter.
-    pub settle_margin_m: Option<f64>,
     /// The simulated IMU (used when the estimator asks for IMU data).
     pub imu: ImuSettings,
     /// Stereo frames per second (rendered, or tracked as features, when the estimator asks
@@ -89,20 +70,9 @@ impl Default for FlightSettings {
             vehicle: VehicleParams::rmf_owl(),
             control_rate_hz: 60.0,
             filter_rate_hz: 6.0,
-            filter_model: FilterModel::Trajectory,
-            trajectory: TrajectorySettings::default(),
-            max_reference_step_m: 0.2,
             dynamics_rate_hz: 1200.0,
-            filter: Some(FilterSettings {
-                max_refinements: 4,
-                ..FilterSettings::default()
-            }),
-            margin: MarginSource::Fixed(0.1),
+            pipeline: PipelineSettings::default(),
             start_w: Vector3::new(0.0, 0.0, 1.0),
-            extent: VehicleExtent::default(),
-            max_state_age_s: 0.1,
-            max_map_age_s: 0.5,
-            settle_margin_m: Some(0.1),
             imu: ImuSettings::default(),
             stereo_rate_hz: 20.0,
             landmarks_per_m2: 32.0,
@@ -316,7 +286,7 @@ impl<'w> Flight<'w> {
                 requirement: "a whole multiple of control_rate_hz",
             });
         }
-        let filter_ratio = match settings.filter_model {
+        let filter_ratio = match settings.pipeline.filter_model {
             FilterModel::Position => settings.control_rate_hz / settings.filter_rate_hz,
             FilterModel::Lookahead { .. } | FilterModel::Trajectory => 1.0,
         };
@@ -344,7 +314,7 @@ impl<'w> Flight<'w> {
             });
         }
         // Certification ticks between an identification sample and the state it predicts.
-        let lag = match settings.filter_model {
+        let lag = match settings.pipeline.filter_model {
             FilterModel::Position | FilterModel::Trajectory => 1.0,
             FilterModel::Lookahead { horizon_s } => horizon_s * settings.control_rate_hz,
         };
@@ -374,21 +344,14 @@ impl<'w> Flight<'w> {
         let half_extents_m = settings.vehicle.body_box_m / 2.0;
         let body_radius_m = half_extents_m.norm();
         let pipeline = SafetyPipeline::new(PipelineSettings {
-            filter: settings.filter,
-            filter_model: settings.filter_model,
             trajectory: TrajectorySettings {
                 vehicle: settings.vehicle.clone(),
                 controller,
-                ..settings.trajectory.clone()
+                ..settings.pipeline.trajectory.clone()
             },
             identification_lag_ticks: lag.round() as usize,
-            max_reference_step_m: settings.max_reference_step_m,
-            margin: settings.margin,
-            extent: settings.extent,
             body_box_m: settings.vehicle.body_box_m,
-            max_state_age_s: settings.max_state_age_s,
-            max_map_age_s: settings.max_map_age_s,
-            settle_margin_m: settings.settle_margin_m,
+            ..settings.pipeline.clone()
         })?
         .with_hold(settings.start_w, 0.0);
         Ok(Self {
@@ -634,7 +597,7 @@ impl<'w> Flight<'w> {
         perception: &mut dyn Perception,
         summary: &mut FlightSummary,
     ) -> Result<(TickRecord, (Vector3<f64>, f64)), PipelineError> {
-        let filtering = self.settings.filter.is_some();
+        let filtering = self.settings.pipeline.filter.is_some();
         let decision = self.pipeline.certify(
             t_s,
             &PositionReference::new(reference.position_w, reference.yaw_rad),

@@ -728,7 +728,7 @@ impl<S: KeySource> Operator for KeyboardOperator<S> {
 /// number of filter periods (so the filter keeps its phase across runs) of at least 0.25 s.
 #[must_use]
 pub fn live_run_s(settings: &FlightSettings) -> f64 {
-    let ticks_per_filter = match settings.filter_model {
+    let ticks_per_filter = match settings.pipeline.filter_model {
         crate::FilterModel::Position => {
             (settings.control_rate_hz / settings.filter_rate_hz).round()
         }
@@ -1916,17 +1916,15 @@ mod tests {
 
     #[test]
     fn run_lengths_are_whole_filter_periods() {
-        let mut s = FlightSettings {
-            filter_model: crate::FilterModel::Position,
-            ..FlightSettings::default()
-        };
+        let mut s = FlightSettings::default();
+        s.pipeline.filter_model = crate::FilterModel::Position;
         // 6 Hz at 60 Hz: 10 ticks a period, 15 wanted -> 2 periods, 1/3 s.
         assert!((live_run_s(&s) - 1.0 / 3.0).abs() < 1e-12);
         s.filter_rate_hz = 7.5;
         assert!((live_run_s(&s) - 16.0 / 60.0).abs() < 1e-12);
         s.filter_rate_hz = 1.0;
         assert!((live_run_s(&s) - 1.0).abs() < 1e-12);
-        s.filter_model = crate::FilterModel::LOOKAHEAD;
+        s.pipeline.filter_model = crate::FilterModel::LOOKAHEAD;
         assert!((live_run_s(&s) - 0.25).abs() < 1e-12);
     }
 

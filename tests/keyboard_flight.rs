@@ -7,6 +7,7 @@
 
 use nalgebra::{Point3, Vector3};
 use sim_sensors::{Object, World};
+use teleop_safety::PipelineSettings;
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, GroundTruthBarrier, GroundTruthState, KeyCommand,
     KeyInput, KeyboardOperator, KeyboardSettings, Reference, ScriptedKeys, fly_live, live_run_s,
@@ -23,10 +24,13 @@ fn start() -> Reference {
 
 fn settings(filtered: bool) -> FlightSettings {
     FlightSettings {
-        filter: if filtered {
-            FlightSettings::default().filter
-        } else {
-            None
+        pipeline: PipelineSettings {
+            filter: if filtered {
+                PipelineSettings::default().filter
+            } else {
+                None
+            },
+            ..PipelineSettings::default()
         },
         start_w: START,
         ..FlightSettings::default()

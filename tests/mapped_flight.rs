@@ -8,6 +8,7 @@
 use nalgebra::Vector3;
 use sensor_types::PinholeCamera;
 use sim_sensors::{World, worlds};
+use teleop_safety::PipelineSettings;
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, MappedPerception, PerceptionSettings, ScriptedOperator,
 };
@@ -29,10 +30,13 @@ fn fly(
 ) -> (FlightReport, usize) {
     let start = worlds::START_POINT.coords;
     let settings = FlightSettings {
-        filter: if filtered {
-            FlightSettings::default().filter
-        } else {
-            None
+        pipeline: PipelineSettings {
+            filter: if filtered {
+                PipelineSettings::default().filter
+            } else {
+                None
+            },
+            ..PipelineSettings::default()
         },
         start_w: start,
         ..FlightSettings::default()

@@ -8,6 +8,7 @@
 use cbf_filter::FilterStatus;
 use nalgebra::{Point3, Vector3};
 use sim_sensors::{Object, World, worlds};
+use teleop_safety::PipelineSettings;
 use teleop_safety::{
     FilterModel, Flight, FlightReport, FlightSettings, GroundTruthBarrier, MarginSource, Operator,
     RandomOperator, ScriptedOperator,
@@ -39,13 +40,16 @@ fn fly_with(
     duration_s: f64,
 ) -> FlightReport {
     let settings = FlightSettings {
-        filter: if filtered {
-            FlightSettings::default().filter
-        } else {
-            None
+        pipeline: PipelineSettings {
+            filter: if filtered {
+                PipelineSettings::default().filter
+            } else {
+                None
+            },
+            margin,
+            filter_model,
+            ..PipelineSettings::default()
         },
-        margin,
-        filter_model,
         start_w: worlds::START_POINT.coords,
         ..FlightSettings::default()
     };

@@ -7,6 +7,7 @@
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
+use teleop_safety::PipelineSettings;
 use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, Operator,
@@ -25,10 +26,13 @@ fn perception_settings() -> PerceptionSettings {
 
 fn settings(filtered: bool) -> FlightSettings {
     FlightSettings {
-        filter: if filtered {
-            FlightSettings::default().filter
-        } else {
-            None
+        pipeline: PipelineSettings {
+            filter: if filtered {
+                PipelineSettings::default().filter
+            } else {
+                None
+            },
+            ..PipelineSettings::default()
         },
         start_w: worlds::START_POINT.coords,
         ..FlightSettings::default()
