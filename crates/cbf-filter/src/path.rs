@@ -320,6 +320,9 @@ impl PathCertifier {
         const MAX_STEP_M: f64 = 0.25;
         // Below this gradient norm the field is flat (truncated): no direction to go.
         const MIN_GRADIENT: f64 = 0.3;
+        if self.settings.projection_steps == 0 || !reference.iter().all(|v| v.is_finite()) {
+            return None;
+        }
         let mut r = *reference;
         for step in 0..=self.settings.projection_steps {
             let mut worst = (f64::INFINITY, Vector3::zeros());
@@ -523,7 +526,8 @@ pub struct GateVerdict {
     pub chosen: PathCheck,
     /// Paths predicted and checked.
     pub checks: usize,
-    /// Barrier evaluations over all checks.
+    /// Barrier evaluations over all checks (the projection's few reads of the envelope are
+    /// not counted).
     pub evaluations: usize,
 }
 
@@ -737,8 +741,9 @@ impl Gatekeeper {
                     hi = mid;
                 }
             }
-            self.last_answer = Some(committed + segment * lo);
-            let input = committed + (operator - committed) * lo;
+            let input = committed + segment * lo;
+            // (A non-finite operator reference leaves nothing to start from.)
+            self.last_answer = input.iter().all(|v| v.is_finite()).then_some(input);
             if let Some(p) = projected
                 && (p - operator).norm() < (input - operator).norm()
             {
@@ -979,6 +984,9 @@ mod tests {
         assert_eq!(gate.certifier().project(&here, &id, 0.22, &wall), None);
         let deep = Vector3::new(3.5, 0.0, 0.0);
         assert_eq!(gate.certifier().project(&deep, &id, 0.22, &wall), None);
+        // Not a point: nothing (the wall's `min` would hide the NaN from the barrier).
+        let nan = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert_eq!(gate.certifier().project(&nan, &id, 0.22, &wall), None);
         // Flat (deep in unknown space): no direction.
         let flat = |_: &Vector3<f64>| (-0.5, Vector3::zeros());
         assert_eq!(gate.certifier().project(&here, &id, 0.22, &flat), None);
