@@ -623,6 +623,80 @@ impl Gatekeeper {
         self.check(reference, predictor, barrier, &mut counts)
     }
 
+    /// The farthest certified point of the segment from `committed` (whose flight certified:
+    /// `base`) towards `operator` (whose flight failed), as its fraction of the segment and
+    /// its check (`0` and `base` when nothing beyond `committed` certifies).
+    fn search_segment(
+        &mut self,
+        committed: &Vector3<f64>,
+        operator: &Vector3<f64>,
+        base: PathCheck,
+        predictor: &mut dyn PathPredictor,
+        barrier: &dyn Barrier<3>,
+        counts: &mut (usize, usize),
+    ) -> (f64, PathCheck) {
+        let (mut lo, mut hi) = (0.0, 1.0);
+        let mut best = base;
+        let finite = operator.iter().all(|v| v.is_finite());
+        let steps = if finite {
+            self.certifier.settings.search_steps
+        } else {
+            0
+        };
+        // From the last search's answer, projected onto this segment (at 60 Hz the boundary
+        // hardly moves between ticks: when the committed reference is that answer, the search
+        // starts at the committed end, and one or two flights decide in a steady state),
+        // stepping outwards or inwards with doubling steps until the boundary is bracketed,
+        // then bisection down to the resolution, 2^-steps of the segment.
+        let resolution = 0.5f64.powi(steps as i32);
+        let segment = operator - committed;
+        let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
+            let candidate = committed + segment * f;
+            gate.check(&candidate, predictor, barrier, counts)
+        };
+        let along = self.last_answer.map_or(0.0, |a| {
+            (a - committed).dot(&segment) / segment.norm_squared().max(f64::MIN_POSITIVE)
+        });
+        let anchor = (along.clamp(0.0, 1.0) / resolution).round() * resolution;
+        let mut outwards = true;
+        if steps > 0 && anchor > 0.0 && anchor < 1.0 {
+            let c = probe(anchor, self, counts);
+            if c.certified {
+                (lo, best) = (anchor, c);
+            } else {
+                (hi, outwards) = (anchor, false);
+            }
+        }
+        let mut step = resolution;
+        while steps > 0 && hi - lo > step * (1.0 + 1e-9) {
+            let f = if outwards { lo + step } else { hi - step };
+            let c = probe(f, self, counts);
+            match (c.certified, outwards) {
+                (true, true) => (lo, best) = (f, c),
+                (false, false) => hi = f,
+                (true, false) => {
+                    (lo, best) = (f, c);
+                    break;
+                }
+                (false, true) => {
+                    hi = f;
+                    break;
+                }
+            }
+            step *= 2.0;
+        }
+        while steps > 0 && hi - lo > resolution * (1.0 + 1e-9) {
+            let mid = 0.5 * (lo + hi);
+            let c = probe(mid, self, counts);
+            if c.certified {
+                (lo, best) = (mid, c);
+            } else {
+                hi = mid;
+            }
+        }
+        (lo, best)
+    }
+
     /// Certifies `operator`: unchanged when its flight certifies; else the farthest certified
     /// point of the segment from `committed` (the reference flown now) towards it (searched
     /// from the last answer outwards, then by bisection, to [`PathSettings::search_steps`],
@@ -681,67 +755,9 @@ impl Gatekeeper {
             });
         let base = self.check(committed, predictor, barrier, &mut counts);
         if base.certified {
-            let (mut lo, mut hi) = (0.0, 1.0);
-            let mut best = base;
-            let finite = operator.iter().all(|v| v.is_finite());
-            let steps = if finite {
-                self.certifier.settings.search_steps
-            } else {
-                0
-            };
-            // From the last search's answer, projected onto this segment (at 60 Hz the
-            // boundary hardly moves between ticks: when the committed reference is that
-            // answer, the search starts at the committed end; one or two flights decide in a
-            // steady state), stepping outwards or
-            // inwards with doubling steps until the boundary is bracketed, then bisection
-            // down to the resolution, 2^-steps of the segment.
-            let resolution = 0.5f64.powi(steps as i32);
-            let segment = operator - committed;
-            let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
-                let candidate = committed + segment * f;
-                gate.check(&candidate, predictor, barrier, counts)
-            };
-            let along = self.last_answer.map_or(0.0, |a| {
-                (a - committed).dot(&segment) / segment.norm_squared().max(f64::MIN_POSITIVE)
-            });
-            let anchor = (along.clamp(0.0, 1.0) / resolution).round() * resolution;
-            let mut outwards = true;
-            if steps > 0 && anchor > 0.0 && anchor < 1.0 {
-                let c = probe(anchor, self, &mut counts);
-                if c.certified {
-                    (lo, best) = (anchor, c);
-                } else {
-                    (hi, outwards) = (anchor, false);
-                }
-            }
-            let mut step = resolution;
-            while steps > 0 && hi - lo > step * (1.0 + 1e-9) {
-                let f = if outwards { lo + step } else { hi - step };
-                let c = probe(f, self, &mut counts);
-                match (c.certified, outwards) {
-                    (true, true) => (lo, best) = (f, c),
-                    (false, false) => hi = f,
-                    (true, false) => {
-                        (lo, best) = (f, c);
-                        break;
-                    }
-                    (false, true) => {
-                        hi = f;
-                        break;
-                    }
-                }
-                step *= 2.0;
-            }
-            while steps > 0 && hi - lo > resolution * (1.0 + 1e-9) {
-                let mid = 0.5 * (lo + hi);
-                let c = probe(mid, self, &mut counts);
-                if c.certified {
-                    (lo, best) = (mid, c);
-                } else {
-                    hi = mid;
-                }
-            }
-            let input = committed + segment * lo;
+            let (lo, best) =
+                self.search_segment(committed, operator, base, predictor, barrier, &mut counts);
+            let input = committed + (operator - committed) * lo;
             // (A non-finite operator reference leaves nothing to start from.)
             self.last_answer = input.iter().all(|v| v.is_finite()).then_some(input);
             if let Some(p) = projected
