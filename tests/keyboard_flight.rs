@@ -7,7 +7,6 @@
 
 use nalgebra::{Point3, Vector3};
 use sim_sensors::{Object, World};
-use teleop_safety::PipelineSettings;
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, GroundTruthBarrier, GroundTruthState, KeyCommand,
     KeyInput, KeyboardOperator, KeyboardSettings, Reference, ScriptedKeys, fly_live, live_run_s,
@@ -23,18 +22,14 @@ fn start() -> Reference {
 }
 
 fn settings(filtered: bool) -> FlightSettings {
-    FlightSettings {
-        pipeline: PipelineSettings {
-            filter: if filtered {
-                PipelineSettings::default().filter
-            } else {
-                None
-            },
-            ..PipelineSettings::default()
-        },
+    let mut settings = FlightSettings {
         start_w: START,
         ..FlightSettings::default()
+    };
+    if !filtered {
+        settings.pipeline.filter = None;
     }
+    settings
 }
 
 /// A key held from `from` to `to` as a terminal with release events reports it (press,

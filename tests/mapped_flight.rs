@@ -8,7 +8,6 @@
 use nalgebra::Vector3;
 use sensor_types::PinholeCamera;
 use sim_sensors::{World, worlds};
-use teleop_safety::PipelineSettings;
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, MappedPerception, PerceptionSettings, ScriptedOperator,
 };
@@ -29,18 +28,13 @@ fn fly(
     duration_s: f64,
 ) -> (FlightReport, usize) {
     let start = worlds::START_POINT.coords;
-    let settings = FlightSettings {
-        pipeline: PipelineSettings {
-            filter: if filtered {
-                PipelineSettings::default().filter
-            } else {
-                None
-            },
-            ..PipelineSettings::default()
-        },
+    let mut settings = FlightSettings {
         start_w: start,
         ..FlightSettings::default()
     };
+    if !filtered {
+        settings.pipeline.filter = None;
+    }
     let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
     let mut operator = ScriptedOperator::new(waypoints, 1.0);
     let mut flight = Flight::new(world, settings).unwrap();

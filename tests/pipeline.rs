@@ -7,7 +7,6 @@
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
-use teleop_safety::PipelineSettings;
 use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
     Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, Operator,
@@ -25,18 +24,14 @@ fn perception_settings() -> PerceptionSettings {
 }
 
 fn settings(filtered: bool) -> FlightSettings {
-    FlightSettings {
-        pipeline: PipelineSettings {
-            filter: if filtered {
-                PipelineSettings::default().filter
-            } else {
-                None
-            },
-            ..PipelineSettings::default()
-        },
+    let mut settings = FlightSettings {
         start_w: worlds::START_POINT.coords,
         ..FlightSettings::default()
+    };
+    if !filtered {
+        settings.pipeline.filter = None;
     }
+    settings
 }
 
 fn fly(
