@@ -364,7 +364,7 @@ fn print_summary(name: &str, trial: &Trial) {
     println!(
         "  mean |du|, reference safe {:8.3} m ({:.0} % of the ticks)",
         s.mean_correction_safe_teleop_m,
-        100.0 * s.safe_teleop_ticks as f64 / trial.report.ticks.len().max(1) as f64
+        100.0 * trial.report.safe_teleop_share()
     );
     println!(
         "  untouched in free space   {:8} of {} ticks ({:.1} %)",
@@ -435,7 +435,7 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
             fil.h_min_m,
             fil.mean_correction_m,
             fil.mean_correction_safe_teleop_m,
-            100.0 * fil.safe_teleop_ticks as f64 / r[1].report.ticks.len().max(1) as f64,
+            100.0 * r[1].report.safe_teleop_share(),
             100.0 * fil.transparency(),
             fil.free_space_ticks,
             raw.unsafe_teleop_ticks,

@@ -241,6 +241,13 @@ impl FlightReport {
     pub fn real_time_factor(&self) -> f64 {
         self.sim_time_s / self.wall_time_s.max(1e-9)
     }
+
+    /// The fraction of the filter ticks at which the operator's reference was in the safe set
+    /// ([`FlightSummary::safe_teleop_ticks`]; 0 without ticks).
+    #[must_use]
+    pub fn safe_teleop_share(&self) -> f64 {
+        self.summary.safe_teleop_ticks as f64 / self.ticks.len().max(1) as f64
+    }
 }
 
 /// A closed-loop flight in a simulated world: the vehicle and its sensors are simulated; the

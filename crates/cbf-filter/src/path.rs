@@ -635,14 +635,12 @@ impl Gatekeeper {
         barrier: &dyn Barrier<3>,
         counts: &mut (usize, usize),
     ) -> (f64, PathCheck) {
+        let steps = self.certifier.settings.search_steps;
+        if steps == 0 || !operator.iter().all(|v| v.is_finite()) {
+            return (0.0, base);
+        }
         let (mut lo, mut hi) = (0.0, 1.0);
         let mut best = base;
-        let finite = operator.iter().all(|v| v.is_finite());
-        let steps = if finite {
-            self.certifier.settings.search_steps
-        } else {
-            0
-        };
         // From the last search's answer, projected onto this segment (at 60 Hz the boundary
         // hardly moves between ticks: when the committed reference is that answer, the search
         // starts at the committed end, and one or two flights decide in a steady state),
@@ -659,7 +657,7 @@ impl Gatekeeper {
         });
         let anchor = (along.clamp(0.0, 1.0) / resolution).round() * resolution;
         let mut outwards = true;
-        if steps > 0 && anchor > 0.0 && anchor < 1.0 {
+        if anchor > 0.0 && anchor < 1.0 {
             let c = probe(anchor, self, counts);
             if c.certified {
                 (lo, best) = (anchor, c);
@@ -668,7 +666,7 @@ impl Gatekeeper {
             }
         }
         let mut step = resolution;
-        while steps > 0 && hi - lo > step * (1.0 + 1e-9) {
+        while hi - lo > step * (1.0 + 1e-9) {
             let f = if outwards { lo + step } else { hi - step };
             let c = probe(f, self, counts);
             match (c.certified, outwards) {
@@ -685,7 +683,7 @@ impl Gatekeeper {
             }
             step *= 2.0;
         }
-        while steps > 0 && hi - lo > resolution * (1.0 + 1e-9) {
+        while hi - lo > resolution * (1.0 + 1e-9) {
             let mid = 0.5 * (lo + hi);
             let c = probe(mid, self, counts);
             if c.certified {
