@@ -21,10 +21,10 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Vector3;
 use sim_sensors::worlds;
 use teleop_safety::{
-    EstimatorHealth, FilterModel, Flight, FlightSettings, GroundTruthBarrier, MappedPerception,
-    PerceptionSettings, PipelineSettings, PositionReference, RandomOperator, SafetyPipeline,
-    ScriptedOperator, StateEstimate,
+    EstimatorHealth, FilterModel, MappedPerception, PerceptionSettings, PipelineSettings,
+    PositionReference, SafetyPipeline, StateEstimate,
 };
+use teleop_sim::{Flight, FlightSettings, GroundTruthBarrier, RandomOperator, ScriptedOperator};
 
 fn ticks(c: &mut Criterion) {
     let world = worlds::depot();
@@ -59,8 +59,7 @@ fn ticks(c: &mut Criterion) {
         ..FlightSettings::default()
     };
     let mut flight = Flight::new(&world, settings).unwrap();
-    let mut perception =
-        MappedPerception::new(&world, &start, PerceptionSettings::default()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
     let mut operator = RandomOperator::new(3, 2.0, 1.5);
     group.bench_function("mapped", |b| {
         b.iter(|| flight.run(&mut operator, &mut perception, tick_s).unwrap());
@@ -76,8 +75,7 @@ fn certify(c: &mut Criterion) {
     let heading = Vector3::new(0.923_879_5, 0.382_683_4, 0.0);
     let mut operator =
         ScriptedOperator::new(vec![start, start + heading * 13.0], 1.0).with_lead(1.0);
-    let mut perception =
-        MappedPerception::new(&world, &start, PerceptionSettings::default()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
     let mut flight = Flight::new(
         &world,
         FlightSettings {

@@ -1,10 +1,9 @@
-//! Where the pipeline's state comes from: a state estimator fed by timestamped sensor data
-//! (the VIO of `vio-core` on a robot), or the simulator's ground truth.
+//! Where the pipeline's state comes from: a state estimator fed by the robot's timestamped
+//! sensor data (the VIO of `vio-core`, or the robot's own).
 
 use mav_model::QuadrotorState;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use sensor_types::{ImuSample, StereoRig, Timestamp};
-use sim_sensors::StereoFrame;
+use sensor_types::{GrayImage, ImuSample, Timestamp};
 use vio_core::StereoObservation;
 
 use crate::PipelineError;
@@ -64,23 +63,12 @@ pub enum EstimatorHealth {
     Untrusted(String),
 }
 
-/// A state estimator fed by timestamped sensor data. The simulator calls the `push_*` methods
-/// at the sensors' rates; the pipeline calls [`estimate`](Self::estimate) at the controller rate.
+/// A state estimator fed by the robot's timestamped sensor data. The robot's drivers (or a
+/// simulator standing in for them) call the `push_*` methods as the data arrives; the
+/// pipeline asks for [`estimate`](Self::estimate) and [`health`](Self::health) at each
+/// filter tick. An estimator that fuses its data elsewhere (an autopilot's EKF, motion
+/// capture) implements only those two; the `push_*` methods ignore data by default.
 pub trait StateEstimator {
-    /// Whether the simulator should produce IMU samples for it.
-    fn wants_imu(&self) -> bool {
-        false
-    }
-    /// Whether the simulator should render stereo frames for it (expensive).
-    fn wants_stereo(&self) -> bool {
-        false
-    }
-    /// The stereo rig and its pose in the body frame (left camera to body) if the estimator
-    /// takes stereo feature observations ([`push_features`](Self::push_features)); the
-    /// simulator then runs a feature tracker for it.
-    fn feature_camera(&self) -> Option<(StereoRig, Isometry3<f64>)> {
-        None
-    }
     /// One IMU sample.
     ///
     /// # Errors
@@ -88,15 +76,20 @@ pub trait StateEstimator {
     fn push_imu(&mut self, _sample: &ImuSample) -> Result<(), PipelineError> {
         Ok(())
     }
-    /// One stereo frame seen by the left camera at `t`.
+    /// One stereo pair taken at `t` (rectified or not, as the estimator's rig describes).
     ///
     /// # Errors
     /// As [`push_imu`](Self::push_imu).
-    fn push_stereo(&mut self, _t: Timestamp, _frame: &StereoFrame) -> Result<(), PipelineError> {
+    fn push_stereo(
+        &mut self,
+        _t: Timestamp,
+        _left: &GrayImage,
+        _right: &GrayImage,
+    ) -> Result<(), PipelineError> {
         Ok(())
     }
-    /// The stereo feature observations of the frame taken at `t` (from an image frontend, or
-    /// in simulation from a feature tracker over the true geometry).
+    /// The stereo feature observations of the frame taken at `t` (from an image frontend
+    /// that runs elsewhere, e.g. on the camera).
     ///
     /// # Errors
     /// As [`push_imu`](Self::push_imu).
@@ -107,55 +100,8 @@ pub trait StateEstimator {
     ) -> Result<(), PipelineError> {
         Ok(())
     }
-    /// Simulation only: the true state at `t_s` (ground-truth sources use it; an estimator
-    /// must ignore it).
-    fn push_truth(&mut self, _t_s: f64, _truth: &QuadrotorState) {}
     /// The state at `t_s`, if there is one.
     fn estimate(&self, t_s: f64) -> Option<StateEstimate>;
     /// Whether [`estimate`](Self::estimate) can be trusted.
     fn health(&self) -> EstimatorHealth;
-}
-
-/// The simulator's true state as the estimate (`--state ground-truth`): isolates control and
-/// mapping from estimation error.
-#[derive(Clone, Debug, Default)]
-pub struct GroundTruthState {
-    last: Option<StateEstimate>,
-}
-
-/// The acceleration between two estimates by the difference of their velocities (`None`
-/// when they are not apart in time).
-fn differenced(before: &StateEstimate, now: &StateEstimate) -> Option<Vector3<f64>> {
-    let dt = now.based_on_s - before.based_on_s;
-    (dt > 0.0 && dt.is_finite()).then(|| (now.velocity_w - before.velocity_w) / dt)
-}
-
-impl GroundTruthState {
-    /// No state until the first [`push_truth`](StateEstimator::push_truth).
-    #[must_use]
-    pub fn new() -> Self {
-        Self::default()
-    }
-}
-
-impl StateEstimator for GroundTruthState {
-    /// The true state; its acceleration is the velocity's change since the previous call
-    /// (what an IMU-rate estimator gives, half a tick late).
-    fn push_truth(&mut self, t_s: f64, truth: &QuadrotorState) {
-        let mut now = StateEstimate::exact(t_s, truth);
-        now.acceleration_w = self.last.as_ref().and_then(|b| differenced(b, &now));
-        self.last = Some(now);
-    }
-
-    fn estimate(&self, _t_s: f64) -> Option<StateEstimate> {
-        self.last
-    }
-
-    fn health(&self) -> EstimatorHealth {
-        if self.last.is_some() {
-            EstimatorHealth::Trusted
-        } else {
-            EstimatorHealth::Untrusted("no state yet".into())
-        }
-    }
 }

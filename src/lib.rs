@@ -1,31 +1,62 @@
-//! `teleop-safety`: the thin integration crate of the safe-teleoperation workspace.
+//! `teleop-safety`: the on-board integration of the safe-teleoperation workspace.
 //!
-//! It wires the workspace's crates into the closed loop of the perceptive safety filter
-//! (operator → safety filter → position controller → vehicle → sensors → VIO and map →
-//! TESDF → safety filter). The algorithms live in the crates under `crates/`; this crate holds
-//! only wiring, rates, operators and metrics (see `docs/architecture.md`).
+//! What a robot runs between its operator and its position controller: the perceptive safety
+//! filter of the paper, wired from the workspace's crates. The robot's drivers feed it what a
+//! robot has (IMU samples, stereo images or feature tracks, depth images, an estimate and its
+//! health); at each filter tick [`SafetyPipeline::certify`] turns the operator's reference
+//! into the reference to fly, or into a hold.
 //!
-//! This increment flies the vehicle with its true state against a barrier handed in by the
-//! caller: [`GroundTruthBarrier`] is the world's exact distance, as a perfect map would give
-//! it. The perception pipeline (VIO, occupancy map, TESDF) becomes another barrier source.
+//! - [`StateEstimator`]: where the state comes from ([`VioEstimator`]: the stereo VIO of
+//!   `vio-core`; or the robot's own, e.g. its autopilot's EKF).
+//! - [`Perception`]: the barrier `h(x)` the filter certifies against ([`MappedPerception`]:
+//!   depth images into the occupancy map of `occmap-octree`, and its TESDF from `tesdf`; or
+//!   any [`cbf_filter::Barrier`] the robot has, e.g. an analytic one).
+//! - [`SafetyPipeline`]: the certification ([`FilterModel`]: the flight each reference causes,
+//!   the default, or the paper's CBF QP), the vehicle's extent ([`VehicleExtent`]) and the
+//!   fail-safe ([`FailSafe`]: hold when the estimate is untrusted or stale, the map stale, or
+//!   the filter infeasible).
+//!
+//! The crate knows no simulator: `teleop-sim` drives it from simulated sensors, as a robot's
+//! drivers would, and its normal dependencies hold no renderer, no collision geometry and no
+//! terminal library.
 //!
 //! ```
-//! use nalgebra::Vector3;
-//! use teleop_safety::{Flight, FlightSettings, GroundTruthBarrier, ScriptedOperator};
-//! use sim_sensors::{Object, World};
-//! use nalgebra::Point3;
+//! use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+//! use sensor_types::{DepthImage, PinholeCamera};
+//! use teleop_safety::{
+//!     EstimatorHealth, MappedPerception, Perception, PerceptionSettings, PipelineSettings,
+//!     PositionReference, SafetyPipeline, StateEstimate,
+//! };
 //!
-//! // A wall 2 m ahead; the operator flies straight at it for 3 s.
-//! let world = World::new(vec![Object::cuboid(
-//!     Point3::new(3.0, 0.0, 1.0), Vector3::new(0.5, 2.0, 1.0), 0.0, 0)])?;
-//! let mut operator = ScriptedOperator::new(
-//!     vec![Vector3::new(0.0, 0.0, 1.0), Vector3::new(5.0, 0.0, 1.0)], 1.5);
-//! let mut barrier = GroundTruthBarrier::new(&world, 0.5);
-//! let mut flight = Flight::new(&world, FlightSettings::default())?;
-//! let report = flight.run(&mut operator, &mut barrier, 3.0)?;
-//! assert_eq!(report.summary.collision_steps, 0);
-//! assert!(report.summary.unsafe_teleop_ticks > 0);
-//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! // The robot stands at its take-off point; the map knows only the take-off area.
+//! let start = Vector3::new(0.0, 0.0, 1.0);
+//! let mut perception = MappedPerception::new(&start, PerceptionSettings::default())?;
+//! // Its depth camera looks along world x and sees a wall 2 m ahead (depth in metres).
+//! let camera = PinholeCamera::d455_like().scaled(0.25);
+//! let depth = DepthImage::new(camera.width, camera.height, 2.0);
+//! let look_along_x = UnitQuaternion::from_basis_unchecked(&[
+//!     -Vector3::y(), -Vector3::z(), Vector3::x(),
+//! ]);
+//! let t_w_c = Isometry3::from_parts(Translation3::from(start), look_along_x);
+//! perception.push_depth(0.0, &depth, &camera, &t_w_c)?;
+//! // Its estimator says where it is.
+//! let estimate = StateEstimate {
+//!     position_w: start,
+//!     velocity_w: Vector3::zeros(),
+//!     q_w_b: UnitQuaternion::identity(),
+//!     acceleration_w: None,
+//!     based_on_s: 0.0,
+//! };
+//! let mut pipeline = SafetyPipeline::new(PipelineSettings::default())?;
+//! // A reference 1 m ahead, in the free space the camera saw, flies as asked...
+//! let ahead = PositionReference::new(start + Vector3::new(1.0, 0.0, 0.0), 0.0);
+//! let d = pipeline.certify(0.0, &ahead, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
+//! assert_eq!(d.applied_w, ahead.position_w);
+//! // ...one through the wall stops short of it.
+//! let through = PositionReference::new(start + Vector3::new(3.0, 0.0, 0.0), 0.0);
+//! let d = pipeline.certify(1.0 / 60.0, &through, Some(&estimate), &EstimatorHealth::Trusted, &mut perception)?;
+//! assert!(d.applied_w.x < 2.0 - 0.19 && d.applied_h_m >= 0.0);
+//! # Ok::<(), teleop_safety::PipelineError>(())
 //! ```
 
 mod barriers;
@@ -33,37 +64,23 @@ mod certifier;
 mod error;
 mod estimation;
 mod extent;
-pub mod figures;
-mod flight;
-mod keyboard;
-mod operator;
-mod oracle;
 mod perception;
 mod pipeline;
-pub mod record;
-pub mod scenario;
 mod vio;
 
 pub use barriers::TesdfBarrier;
 pub use certifier::{FilterModel, TrajectorySettings};
 pub use error::PipelineError;
-pub use estimation::{EstimatorHealth, GroundTruthState, StateEstimate, StateEstimator};
+pub use estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 pub use extent::VehicleExtent;
-pub use flight::{
-    FREE_SPACE_CLEARANCE_M, FailSafe, FailSafeCounts, Flight, FlightReport, FlightSettings,
-    FlightSummary, MarginSource, TickRecord,
-};
-pub use keyboard::{
-    KeyCommand, KeyInput, KeyKind, KeySource, KeyboardCarrot, KeyboardError, KeyboardLink,
-    KeyboardOperator, KeyboardSettings, KeyboardStatus, ScriptedKeys, fly_live, live_run_s,
-};
-#[cfg(feature = "keyboard")]
-pub use keyboard::{TerminalKeys, key_input};
-pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, ScriptedOperator};
-pub use oracle::GroundTruthBarrier;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
-pub use pipeline::{Decision, PipelineSettings, SafetyPipeline};
+pub use pipeline::{Decision, FailSafe, MarginSource, PipelineSettings, SafetyPipeline};
 pub use vio::VioEstimator;
 
 pub use cbf_filter;
 pub use mav_model::PositionReference;
+
+/// The README's examples, run as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

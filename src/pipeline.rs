@@ -8,7 +8,29 @@ use nalgebra::Vector3;
 
 use crate::certifier::{Certifier, FilterModel, TrajectorySettings};
 use crate::estimation::{EstimatorHealth, StateEstimate};
-use crate::{FailSafe, MarginSource, Perception, PipelineError, VehicleExtent};
+use crate::{Perception, PipelineError, VehicleExtent};
+
+/// Where the filter's noise bound `ε` comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MarginSource {
+    /// A fixed bound in metres (the paper: 0.1 m in simulation).
+    Fixed(f64),
+    /// The online identifier's residual quantile (see `mav_model::ClosedLoopIdentifier`).
+    Identified,
+}
+
+/// Why the fail-safe held the vehicle at a filter tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FailSafe {
+    /// The filter found no input satisfying every constraint.
+    Infeasible,
+    /// The estimator's health said the state cannot be trusted (or there is none).
+    EstimatorUntrusted,
+    /// The state estimate was older than `max_state_age_s`.
+    StateStale,
+    /// The map was older than `max_map_age_s`.
+    MapStale,
+}
 
 /// Settings of a [`SafetyPipeline`]. `Default`: references certified by the flight they
 /// cause ([`FilterModel::Trajectory`] with [`TrajectorySettings::default`]: the RMF-Owl's
@@ -114,7 +136,7 @@ pub struct Decision {
 ///
 /// // The map knows only the free take-off area around the start.
 /// let start = Vector3::new(0.0, 0.0, 1.0);
-/// let mut perception = MappedPerception::without_camera(&start, PerceptionSettings::default())?;
+/// let mut perception = MappedPerception::new(&start, PerceptionSettings::default())?;
 /// // Each reference is certified by the flight it causes (the default).
 /// let mut pipeline = SafetyPipeline::new(PipelineSettings::default())?;
 /// let estimate = StateEstimate {
@@ -394,7 +416,7 @@ impl SafetyPipeline {
 mod tests {
     use super::*;
     use cbf_filter::Barrier;
-    use nalgebra::{Isometry3, UnitQuaternion};
+    use nalgebra::UnitQuaternion;
 
     /// Free space is the ball of radius `r` around the origin, as a truncated distance field
     /// sees it (`h = r − |p|` within ±0.5, flat beyond); `stale_after_s`: the map's newest
@@ -417,14 +439,6 @@ mod tests {
     }
 
     impl Perception for Ball {
-        fn sense(
-            &mut self,
-            _: f64,
-            _: &Isometry3<f64>,
-            _: Option<&Isometry3<f64>>,
-        ) -> Result<(), PipelineError> {
-            Ok(())
-        }
         fn last_update_s(&self) -> Option<f64> {
             Some(if self.fresh { f64::INFINITY } else { 0.0 })
         }

@@ -1,8 +1,7 @@
 //! The VIO of `vio-core` as the pipeline's state estimator.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use sensor_types::{ImuSample, StereoRig, Timestamp};
-use sim_sensors::StereoFrame;
+use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
 use vio_core::{
     Estimator, EstimatorSettings, NavState, StereoObservation, VioSettings, VisualInertialOdometry,
     lie::yaw_of,
@@ -12,10 +11,10 @@ use crate::PipelineError;
 use crate::estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 
 /// `vio-core`'s visual-inertial odometry as the pipeline's state: the sliding-window estimator
-/// fed by IMU samples and either stereo feature observations ([`VioEstimator::new`]; in
-/// simulation from `vio_core::sim::SimulatedTracker`: true projections of surface landmarks
-/// with pixel noise, outliers and occlusion) or stereo images through the image frontend
-/// ([`VioEstimator::from_images`]; in simulation rendered by `sim-sensors`).
+/// fed by IMU samples and either stereo feature observations ([`VioEstimator::new`], through
+/// [`push_features`](StateEstimator::push_features)) or stereo images through the image
+/// frontend ([`VioEstimator::from_images`], through
+/// [`push_stereo`](StateEstimator::push_stereo)).
 ///
 /// The estimator initialises itself while the vehicle stands at its known take-off pose;
 /// its world frame is then anchored there (position and yaw; gravity fixes the rest), as a
@@ -88,6 +87,20 @@ impl VioEstimator {
         }
     }
 
+    /// The stereo rig and its pose in the body frame (left camera to body) when the estimator
+    /// takes feature observations ([`VioEstimator::new`]); `None` when it takes images
+    /// ([`VioEstimator::from_images`]). Tells the robot's drivers (or a simulator) what to feed.
+    #[must_use]
+    pub fn feature_rig(&self) -> Option<(StereoRig, Isometry3<f64>)> {
+        match &self.source {
+            Source::Features(e) => {
+                let s = e.settings();
+                Some((s.rig, s.t_b_c))
+            }
+            Source::Images(_) => None,
+        }
+    }
+
     fn after_frame(&mut self) {
         if self.gauge.is_none()
             && self.estimator().status().is_trusted()
@@ -107,24 +120,6 @@ impl VioEstimator {
 }
 
 impl StateEstimator for VioEstimator {
-    fn wants_imu(&self) -> bool {
-        true
-    }
-
-    fn wants_stereo(&self) -> bool {
-        matches!(self.source, Source::Images(_))
-    }
-
-    fn feature_camera(&self) -> Option<(StereoRig, Isometry3<f64>)> {
-        match &self.source {
-            Source::Features(e) => {
-                let s = e.settings();
-                Some((s.rig, s.t_b_c))
-            }
-            Source::Images(_) => None,
-        }
-    }
-
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
         self.last_imu = Some(sample.timestamp);
         // A rejected sample (gap, out of order) is the estimator's health, not a crash.
@@ -157,11 +152,16 @@ impl StateEstimator for VioEstimator {
         Ok(())
     }
 
-    fn push_stereo(&mut self, t: Timestamp, frame: &StereoFrame) -> Result<(), PipelineError> {
+    fn push_stereo(
+        &mut self,
+        t: Timestamp,
+        left: &GrayImage,
+        right: &GrayImage,
+    ) -> Result<(), PipelineError> {
         let Source::Images(vio) = &mut self.source else {
             return Ok(());
         };
-        let outcome = vio.push_stereo_images(t, &frame.left, &frame.right);
+        let outcome = vio.push_stereo_images(t, left, right);
         self.error = (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings));
         self.after_frame();
         Ok(())

@@ -7,7 +7,7 @@
 
 use nalgebra::{Point3, Vector3};
 use sim_sensors::{Object, World};
-use teleop_safety::{
+use teleop_sim::{
     Flight, FlightReport, FlightSettings, GroundTruthBarrier, GroundTruthState, KeyCommand,
     KeyInput, KeyboardOperator, KeyboardSettings, Reference, ScriptedKeys, fly_live, live_run_s,
 };
@@ -212,7 +212,7 @@ fn flying_in_runs_is_the_same_flight_as_one_run() {
     assert!((a.distance_m - b.distance_m).abs() < 1e-9);
     assert!((a.mean_correction_m - b.mean_correction_m).abs() < 1e-9);
     assert!(a.mean_correction_m > 0.0, "the wall corrected something");
-    let same = |x: &teleop_safety::FlightSummary| {
+    let same = |x: &teleop_sim::FlightSummary| {
         (
             x.unsafe_teleop_references,
             x.unsafe_applied_references,
@@ -258,14 +258,11 @@ fn in_the_depot_the_mapped_filter_stops_a_person_at_the_wall_they_turned_to() {
     let fly = |filtered: bool| {
         let mut operator = KeyboardOperator::new(keyboard.clone(), start(), keys()).unwrap();
         let link = operator.link();
-        let base = PerceptionSettings::default();
-        let perception_settings = PerceptionSettings {
-            camera: base.camera.scaled(0.5),
-            depth_rate_hz: 10.0,
-            ..base
-        };
-        let mut perception = MappedPerception::new(&world, &START, perception_settings).unwrap();
-        let flight_settings = settings(filtered);
+        let mut perception = MappedPerception::new(&START, PerceptionSettings::default()).unwrap();
+        let mut flight_settings = settings(filtered);
+        let camera = &mut flight_settings.depth_camera;
+        camera.camera = camera.camera.scaled(0.5);
+        camera.rate_hz = 10.0;
         let run_s = live_run_s(&flight_settings);
         let mut flight = Flight::new(&world, flight_settings).unwrap();
         let report = fly_live(
@@ -313,11 +310,13 @@ fn a_fail_safe_hold_across_runs_keeps_the_heading() {
         truth: GroundTruthState,
         t_s: f64,
     }
-    impl teleop_safety::StateEstimator for Flaky {
+    impl teleop_sim::SimulatedEstimator for Flaky {
         fn push_truth(&mut self, t_s: f64, truth: &mav_model::QuadrotorState) {
             self.t_s = t_s;
             self.truth.push_truth(t_s, truth);
         }
+    }
+    impl teleop_safety::StateEstimator for Flaky {
         fn estimate(&self, t_s: f64) -> Option<teleop_safety::StateEstimate> {
             self.truth.estimate(t_s)
         }

@@ -5,20 +5,30 @@
 // Test code: a panic is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Vector3};
 use sensor_types::PinholeCamera;
-use sim_sensors::{World, worlds};
-use teleop_safety::{
-    Flight, FlightReport, FlightSettings, MappedPerception, PerceptionSettings, ScriptedOperator,
-};
+use sim_sensors::{DepthCamera, World, worlds};
+use teleop_safety::{MappedPerception, Perception, PerceptionSettings};
+use teleop_sim::{DepthCameraSettings, Flight, FlightReport, FlightSettings, ScriptedOperator};
 
 /// A 160 x 120 camera at 10 Hz keeps the debug-mode test fast.
-fn perception_settings() -> PerceptionSettings {
-    PerceptionSettings {
+fn depth_camera() -> DepthCameraSettings {
+    DepthCameraSettings {
         camera: PinholeCamera::d455_like().scaled(0.25),
-        depth_rate_hz: 10.0,
-        ..PerceptionSettings::default()
+        rate_hz: 10.0,
+        ..DepthCameraSettings::default()
     }
+}
+
+/// One depth frame of the test's camera taken by a body at `t_w_b`, placed at that pose.
+fn take_frame(world: &World, perception: &mut MappedPerception, t_w_b: &Isometry3<f64>) {
+    let s = depth_camera();
+    let mut camera = DepthCamera::new(s.camera, s.depth).unwrap();
+    let t_w_c = t_w_b * sensor_types::forward_camera_t_b_c(s.offset_m);
+    let depth = camera.render(world, &t_w_c);
+    perception
+        .push_depth(0.0, &depth, camera.camera(), &t_w_c)
+        .unwrap();
 }
 
 fn fly(
@@ -30,12 +40,13 @@ fn fly(
     let start = worlds::START_POINT.coords;
     let mut settings = FlightSettings {
         start_w: start,
+        depth_camera: depth_camera(),
         ..FlightSettings::default()
     };
     if !filtered {
         settings.pipeline.filter = None;
     }
-    let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
     let mut operator = ScriptedOperator::new(waypoints, 1.0);
     let mut flight = Flight::new(world, settings).unwrap();
     let report = flight
@@ -49,13 +60,12 @@ fn what_the_field_calls_safe_is_truly_free() {
     // After the first frames, every point the TESDF puts inside the safe set (h > 0) must be
     // free in the true world, at least h − one voxel away from any surface.
     use cbf_filter::Barrier;
-    use nalgebra::{Isometry3, Point3, Translation3};
-    use teleop_safety::Perception;
+    use nalgebra::{Point3, Translation3};
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
-    let mut perception = MappedPerception::new(&world, &start, perception_settings()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
     let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
-    perception.sense(0.0, &pose, Some(&pose)).unwrap();
+    take_frame(&world, &mut perception, &pose);
     assert_eq!(perception.frames(), 1);
     let (mut safe, mut unsafe_points) = (0, 0);
     for i in 0..60 {
@@ -88,7 +98,7 @@ fn unknown_space_is_not_entered() {
     let behind = start - Vector3::x() * 3.0;
     let (report, _) = fly(&world, vec![start, behind], true, 5.0);
     // It may use the start region it knows to be free, but not go beyond it.
-    let known_free = perception_settings().start_free_radius_m;
+    let known_free = PerceptionSettings::default().start_free_radius_m;
     for tick in &report.ticks {
         let gone = (tick.position_w - start).xy().norm();
         assert!(
@@ -102,17 +112,16 @@ fn unknown_space_is_not_entered() {
 #[test]
 fn reads_beyond_the_focus_radius_are_counted_and_read_as_unknown_until_completed() {
     use cbf_filter::Barrier;
-    use nalgebra::{Isometry3, Translation3};
-    use teleop_safety::Perception;
+    use nalgebra::Translation3;
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
-    let mut settings = perception_settings();
+    let mut settings = PerceptionSettings::default();
     // A small radius and no budget: what the camera sees beyond 0.5 m waits.
     settings.tesdf.focus_radius_m = 0.5;
     settings.tesdf.focus_block_budget = 0;
-    let mut perception = MappedPerception::new(&world, &start, settings).unwrap();
+    let mut perception = MappedPerception::new(&start, settings).unwrap();
     let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
-    perception.sense(0.0, &pose, Some(&pose)).unwrap();
+    take_frame(&world, &mut perception, &pose);
     assert!(perception.field().pending_blocks() > 0);
     // 2 m ahead of the camera, in the free space it has just observed.
     let ahead = start + Vector3::new(2.0, 0.0, 0.0);
@@ -133,13 +142,11 @@ fn reads_beyond_the_focus_radius_are_counted_and_read_as_unknown_until_completed
 
 #[test]
 fn certify_brings_the_field_up_to_date_around_the_reference() {
-    use nalgebra::{Isometry3, Translation3};
-    use teleop_safety::{
-        EstimatorHealth, Perception, PipelineSettings, SafetyPipeline, StateEstimate,
-    };
+    use nalgebra::Translation3;
+    use teleop_safety::{EstimatorHealth, PipelineSettings, SafetyPipeline, StateEstimate};
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
-    let mut settings = perception_settings();
+    let mut settings = PerceptionSettings::default();
     // A small radius and no budget: what the camera sees beyond 0.5 m waits.
     settings.tesdf.focus_radius_m = 0.5;
     settings.tesdf.focus_block_budget = 0;
@@ -153,7 +160,7 @@ fn certify_brings_the_field_up_to_date_around_the_reference() {
     };
     // 2 m ahead, in the free space the first frame observes.
     let reference = start + Vector3::new(2.0, 0.0, 0.0);
-    let certify = |perception: &mut MappedPerception<'_>| {
+    let certify = |perception: &mut MappedPerception| {
         let mut pipeline = SafetyPipeline::new(PipelineSettings::default()).unwrap();
         pipeline
             .certify(
@@ -165,8 +172,8 @@ fn certify_brings_the_field_up_to_date_around_the_reference() {
             )
             .unwrap()
     };
-    let mut perception = MappedPerception::new(&world, &start, settings.clone()).unwrap();
-    perception.sense(0.0, &pose, Some(&pose)).unwrap();
+    let mut perception = MappedPerception::new(&start, settings.clone()).unwrap();
+    take_frame(&world, &mut perception, &pose);
     let at = nalgebra::Point3::from(reference);
     assert_eq!(
         perception.field().sample(&at).status,
@@ -180,8 +187,8 @@ fn certify_brings_the_field_up_to_date_around_the_reference() {
     // (Unknown there would give -h_b - d: -0.5 m minus the body's radius.)
     assert!(refreshed.teleop_h_m > -0.5, "{refreshed:?}");
     // The same as with the whole field up to date.
-    let mut complete = MappedPerception::new(&world, &start, settings).unwrap();
-    complete.sense(0.0, &pose, Some(&pose)).unwrap();
+    let mut complete = MappedPerception::new(&start, settings).unwrap();
+    take_frame(&world, &mut complete, &pose);
     complete.complete_field().unwrap();
     let exact = certify(&mut complete);
     assert_eq!(refreshed.teleop_h_m.to_bits(), exact.teleop_h_m.to_bits());

@@ -8,10 +8,10 @@
 use cbf_filter::FilterStatus;
 use nalgebra::{Point3, Vector3};
 use sim_sensors::{Object, World, worlds};
-use teleop_safety::PipelineSettings;
-use teleop_safety::{
-    FilterModel, Flight, FlightReport, FlightSettings, GroundTruthBarrier, MarginSource, Operator,
-    RandomOperator, ScriptedOperator,
+use teleop_safety::{FilterModel, MarginSource, PipelineSettings};
+use teleop_sim::{
+    Flight, FlightReport, FlightSettings, GroundTruthBarrier, Operator, RandomOperator,
+    ScriptedOperator,
 };
 
 fn fly(

@@ -7,25 +7,23 @@
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
-use teleop_safety::scenario::{ScriptSettings, through_obstacles};
-use teleop_safety::{
-    Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, Operator,
-    PerceptionSettings, ScriptedOperator, StateEstimator, VioEstimator,
+use teleop_safety::{MappedPerception, PerceptionSettings, StateEstimator, VioEstimator};
+use teleop_sim::scenario::{ScriptSettings, through_obstacles};
+use teleop_sim::{
+    DepthCameraSettings, EstimatorInputs, Flight, FlightReport, FlightSettings, GroundTruthState,
+    Operator, ScriptedOperator, SimulatedEstimator,
 };
-
-/// The 640 x 480 depth camera at 10 Hz: fewer frames keep the debug-mode test affordable; at
-/// 320 x 240 the map beyond the take-off area is too sparse for the references the trajectory
-/// certification lets through (at 160 x 120 for any).
-fn perception_settings() -> PerceptionSettings {
-    PerceptionSettings {
-        depth_rate_hz: 10.0,
-        ..PerceptionSettings::default()
-    }
-}
 
 fn settings(filtered: bool) -> FlightSettings {
     let mut settings = FlightSettings {
         start_w: worlds::START_POINT.coords,
+        // The 640 x 480 depth camera at 10 Hz: fewer frames keep the debug-mode test
+        // affordable; at 320 x 240 the map beyond the take-off area is too sparse for the
+        // references the trajectory certification lets through (at 160 x 120 for any).
+        depth_camera: DepthCameraSettings {
+            rate_hz: 10.0,
+            ..DepthCameraSettings::default()
+        },
         ..FlightSettings::default()
     };
     if !filtered {
@@ -37,12 +35,12 @@ fn settings(filtered: bool) -> FlightSettings {
 fn fly(
     world: &World,
     operator: &mut dyn Operator,
-    estimator: &mut dyn StateEstimator,
+    estimator: &mut dyn SimulatedEstimator,
     filtered: bool,
     duration_s: f64,
 ) -> FlightReport {
     let start = worlds::START_POINT.coords;
-    let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
     let mut flight = Flight::new(world, settings(filtered)).unwrap();
     let report = flight
         .run_with(operator, &mut perception, estimator, duration_s)
@@ -180,6 +178,7 @@ fn without_a_state_estimate_the_vehicle_is_held() {
             teleop_safety::EstimatorHealth::Untrusted("blind".into())
         }
     }
+    impl SimulatedEstimator for Blind {}
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
     let mut operator = ScriptedOperator::new(vec![start, start + Vector3::x() * 3.0], 1.0);
@@ -200,10 +199,15 @@ fn imu_samples_keep_their_rate_across_consecutive_runs() {
     // gravity.
     #[derive(Default)]
     struct Recorder(Vec<sensor_types::ImuSample>);
-    impl StateEstimator for Recorder {
-        fn wants_imu(&self) -> bool {
-            true
+    impl SimulatedEstimator for Recorder {
+        fn inputs(&self) -> EstimatorInputs {
+            EstimatorInputs {
+                imu: true,
+                ..EstimatorInputs::default()
+            }
         }
+    }
+    impl StateEstimator for Recorder {
         fn push_imu(
             &mut self,
             sample: &sensor_types::ImuSample,
@@ -233,7 +237,7 @@ fn imu_samples_keep_their_rate_across_consecutive_runs() {
         ..settings(true)
     };
     let mut flight = Flight::new(&world, settings).unwrap();
-    let mut barrier = teleop_safety::GroundTruthBarrier::new(&world, 0.5);
+    let mut barrier = teleop_sim::GroundTruthBarrier::new(&world, 0.5);
     let mut operator = ScriptedOperator::new(vec![start], 0.0);
     let mut recorder = Recorder::default();
     for _ in 0..30 {

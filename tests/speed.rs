@@ -7,9 +7,9 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
-use teleop_safety::{
-    Flight, FlightReport, FlightSettings, GroundTruthState, MappedPerception, PerceptionSettings,
-    ScriptedOperator, StateEstimator, VioEstimator,
+use teleop_safety::{MappedPerception, PerceptionSettings, VioEstimator};
+use teleop_sim::{
+    Flight, FlightReport, FlightSettings, GroundTruthState, ScriptedOperator, SimulatedEstimator,
 };
 
 /// The open aisle of the depot along x at `y = -2.3`, between the pallets of the middle and
@@ -44,20 +44,16 @@ fn the_aisle_is_open() {
     }
 }
 
-/// The default 640 x 480 depth camera at 15 Hz: at 320 x 240 the map 2-4 m ahead is too
-/// sparse for references that far to certify.
-fn perception_settings() -> PerceptionSettings {
-    PerceptionSettings::default()
-}
-
 fn fly(
     world: &World,
     operator: &mut ScriptedOperator,
-    estimator: &mut dyn StateEstimator,
+    estimator: &mut dyn SimulatedEstimator,
     duration_s: f64,
 ) -> FlightReport {
     let start = worlds::START_POINT.coords;
-    let mut perception = MappedPerception::new(world, &start, perception_settings()).unwrap();
+    let mut perception = MappedPerception::new(&start, PerceptionSettings::default()).unwrap();
+    // The default 640 x 480 depth camera at 15 Hz: at 320 x 240 the map 2-4 m ahead is too
+    // sparse for references that far to certify.
     let settings = FlightSettings {
         start_w: start,
         ..FlightSettings::default()

@@ -1,6 +1,9 @@
 //! Pinhole camera with radial-tangential distortion, and stereo rigs.
 
-use nalgebra::{Isometry3, Matrix2, Point2, Point3, Translation3, Vector2, Vector3};
+use nalgebra::{
+    Isometry3, Matrix2, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
+    Vector3,
+};
 
 use crate::error::CameraError;
 
@@ -281,6 +284,17 @@ impl StereoRig {
     pub fn baseline_m(&self) -> f64 {
         self.t_l_r.translation.vector.norm()
     }
+}
+
+/// The camera's pose in the body frame for a forward-looking camera `offset_m` ahead of the
+/// body origin: camera z = body x, camera x = -body y, camera y = -body z.
+#[must_use]
+pub fn forward_camera_t_b_c(offset_m: f64) -> Isometry3<f64> {
+    let r = Matrix3::from_columns(&[-Vector3::y(), -Vector3::z(), Vector3::x()]);
+    Isometry3::from_parts(
+        Translation3::new(offset_m, 0.0, 0.0),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    )
 }
 
 #[cfg(test)]

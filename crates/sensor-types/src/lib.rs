@@ -14,7 +14,7 @@ mod yaml;
 #[cfg(test)]
 mod euroc_tests;
 
-pub use camera::{PinholeCamera, RadialTangential, StereoRig};
+pub use camera::{PinholeCamera, RadialTangential, StereoRig, forward_camera_t_b_c};
 pub use error::{CameraError, DatasetError, ImageError};
 pub use euroc::{
     CameraCalibration, CameraId, CameraStream, DepthStream, EurocDataset, EurocWriter,

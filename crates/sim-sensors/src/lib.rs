@@ -29,8 +29,8 @@ pub use imu::{
 };
 pub use obj::{ObjMesh, parse_obj};
 pub use pose::look_at;
-pub use recorder::{
-    RecordError, RecordSummary, RecorderSettings, forward_camera_t_b_c, record_run,
-};
+pub use recorder::{RecordError, RecordSummary, RecorderSettings, record_run};
+/// Re-exported from `sensor-types`, where the on-board code finds it too.
+pub use sensor_types::forward_camera_t_b_c;
 pub use stereo::{StereoCamera, StereoFrame, StereoSettings};
 pub use world::{BodyBox, Object, RayHit, SceneFile, SceneObject, SceneShape, ShapeKind, World};

@@ -2,11 +2,13 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Isometry3;
 use sensor_types::{
     CameraCalibration, CameraId, DatasetError, EurocWriter, GroundTruthState, ImuCalibration,
     PinholeCamera, Timestamp,
 };
+
+use sensor_types::forward_camera_t_b_c;
 
 use crate::depth::{DepthCamera, DepthSettings};
 use crate::error::SettingsError;
@@ -23,17 +25,6 @@ pub enum RecordError {
     /// A sensor setting is invalid.
     #[error(transparent)]
     Settings(#[from] SettingsError),
-}
-
-/// The camera's pose in the body frame for a forward-looking camera `offset_m` ahead of the
-/// body origin: camera z = body x, camera x = -body y, camera y = -body z.
-#[must_use]
-pub fn forward_camera_t_b_c(offset_m: f64) -> Isometry3<f64> {
-    let r = Matrix3::from_columns(&[-Vector3::y(), -Vector3::z(), Vector3::x()]);
-    Isometry3::from_parts(
-        Translation3::new(offset_m, 0.0, 0.0),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-    )
 }
 
 /// Settings of a recorded run.
@@ -167,7 +158,7 @@ pub fn record_run(
 mod tests {
     use super::*;
     use crate::imu::LissajousTrajectory;
-    use nalgebra::Point3;
+    use nalgebra::{Point3, Vector3};
     use sensor_types::EurocDataset;
 
     #[test]

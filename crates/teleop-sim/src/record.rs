@@ -5,7 +5,9 @@ use std::path::Path;
 
 use cbf_filter::FilterStatus;
 
-use crate::{FailSafe, FlightReport, PipelineError};
+use teleop_safety::FailSafe;
+
+use crate::{FlightReport, SimError};
 
 /// The CSV header of [`write_ticks_csv`].
 pub const TICKS_CSV_HEADER: &str = "t_s,x,y,z,est_x,est_y,est_z,teleop_x,teleop_y,teleop_z,\
@@ -31,8 +33,8 @@ fn fail_safe_name(reason: Option<FailSafe>) -> &'static str {
     }
 }
 
-fn output_error(path: &Path, e: &dyn std::fmt::Display) -> PipelineError {
-    PipelineError::Output {
+fn output_error(path: &Path, e: &dyn std::fmt::Display) -> SimError {
+    SimError::Output {
         path: path.display().to_string(),
         reason: e.to_string(),
     }
@@ -43,8 +45,8 @@ fn output_error(path: &Path, e: &dyn std::fmt::Display) -> PipelineError {
 /// status, the fail-safe reason, the true clearance bound and whether the body collided.
 ///
 /// # Errors
-/// [`PipelineError::Output`] if the file cannot be written.
-pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<(), PipelineError> {
+/// [`SimError::Output`] if the file cannot be written.
+pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<(), SimError> {
     let path = path.as_ref();
     let file = std::fs::File::create(path).map_err(|e| output_error(path, &e))?;
     let mut w = std::io::BufWriter::new(file);
@@ -88,8 +90,8 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
 /// Writes `value` as pretty JSON.
 ///
 /// # Errors
-/// [`PipelineError::Output`] if the file cannot be written.
-pub fn write_json(value: &serde_json::Value, path: impl AsRef<Path>) -> Result<(), PipelineError> {
+/// [`SimError::Output`] if the file cannot be written.
+pub fn write_json(value: &serde_json::Value, path: impl AsRef<Path>) -> Result<(), SimError> {
     let path = path.as_ref();
     let text = serde_json::to_string_pretty(value).map_err(|e| output_error(path, &e))?;
     std::fs::write(path, text + "\n").map_err(|e| output_error(path, &e))

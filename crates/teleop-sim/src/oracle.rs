@@ -3,6 +3,9 @@
 use cbf_filter::Barrier;
 use nalgebra::{Point3, Vector3};
 use sim_sensors::World;
+use teleop_safety::Perception;
+
+use crate::SimulatedPerception;
 
 /// The barrier a perfect, fully observed map would give: the world's exact signed distance,
 /// truncated at `±truncation_m` like the TESDF (zero gradient where truncated). There is no
@@ -44,6 +47,11 @@ impl Barrier<3> for GroundTruthBarrier<'_> {
         (d, gradient)
     }
 }
+
+/// The truth does not age and needs no sensor.
+impl Perception for GroundTruthBarrier<'_> {}
+
+impl SimulatedPerception for GroundTruthBarrier<'_> {}
 
 #[cfg(test)]
 mod tests {

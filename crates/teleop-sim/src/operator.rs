@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::PipelineError;
+use crate::SimError;
 
 /// A position and heading reference, in the world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,7 +29,7 @@ pub trait Operator {
 ///
 /// ```
 /// use nalgebra::Vector3;
-/// use teleop_safety::{Operator, ScriptedOperator};
+/// use teleop_sim::{Operator, ScriptedOperator};
 ///
 /// let mut op = ScriptedOperator::new(vec![Vector3::zeros(), Vector3::new(4.0, 0.0, 0.0)], 2.0);
 /// let r = op.reference(1.0, &Vector3::zeros());
@@ -263,14 +263,14 @@ impl ReplayOperator {
     /// Reads a CSV file.
     ///
     /// # Errors
-    /// [`PipelineError::ReferenceFile`] when it cannot be read or a line is malformed.
-    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, PipelineError> {
+    /// [`SimError::ReferenceFile`] when it cannot be read or a line is malformed.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, SimError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::ReferenceFile {
+        let text = std::fs::read_to_string(path).map_err(|e| SimError::ReferenceFile {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;
-        Self::from_csv(&text).map_err(|reason| PipelineError::ReferenceFile {
+        Self::from_csv(&text).map_err(|reason| SimError::ReferenceFile {
             path: path.display().to_string(),
             reason,
         })

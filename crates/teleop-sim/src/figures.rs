@@ -6,7 +6,7 @@ use std::path::Path;
 
 use occmap_octree::{Occupancy, OccupancySource};
 
-use crate::{PipelineError, TickRecord};
+use crate::{SimError, TickRecord};
 
 /// An RGB raster, row-major from the top-left.
 #[derive(Clone, Debug)]
@@ -183,11 +183,11 @@ impl Canvas {
     /// Writes the canvas as an 8-bit RGB PNG.
     ///
     /// # Errors
-    /// [`PipelineError::Output`] if the file cannot be written.
-    pub fn write_png(&self, path: impl AsRef<Path>) -> Result<(), PipelineError> {
+    /// [`SimError::Output`] if the file cannot be written.
+    pub fn write_png(&self, path: impl AsRef<Path>) -> Result<(), SimError> {
         let path = path.as_ref();
         sensor_types::png_io::write_png_rgb8(path, self.width, self.height, &self.rgb).map_err(
-            |e| PipelineError::Output {
+            |e| SimError::Output {
                 path: path.display().to_string(),
                 reason: e.to_string(),
             },

@@ -36,16 +36,19 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use teleop_safety::PipelineSettings;
 
 use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
-use teleop_safety::scenario::{ScriptSettings, through_obstacles};
 use teleop_safety::{
-    FilterModel, Flight, FlightReport, FlightSettings, GroundTruthState, KeyboardLink,
-    MappedPerception, Operator, PerceptionSettings, PipelineError, RandomOperator, ReplayOperator,
-    StateEstimator, VioEstimator, figures, record,
+    FilterModel, MappedPerception, PerceptionSettings, PipelineSettings, VioEstimator,
 };
+use teleop_sim::scenario::{ScriptSettings, through_obstacles};
+use teleop_sim::{
+    DepthCameraSettings, Flight, FlightReport, FlightSettings, GroundTruthState, KeyboardLink,
+    Operator, RandomOperator, ReplayOperator, SimError, SimulatedEstimator, figures, record,
+};
+
+mod terminal;
 use vio_core::{EstimatorSettings, VioSettings};
 
 #[derive(Clone, Debug)]
@@ -74,28 +77,29 @@ const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.jso
 [--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
 
 /// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
-#[cfg(feature = "keyboard")]
 const KEYBOARD_MAX_S: f64 = 600.0;
 
 /// The live keyboard operator on this terminal, and the key table.
-#[cfg(feature = "keyboard")]
 fn keyboard_operator(
     start: &nalgebra::Point3<f64>,
-) -> Result<
-    teleop_safety::KeyboardOperator<teleop_safety::TerminalKeys>,
-    teleop_safety::KeyboardError,
-> {
-    let keys = teleop_safety::TerminalKeys::open()?;
+) -> Result<teleop_sim::KeyboardOperator<terminal::TerminalKeys>, teleop_sim::KeyboardError> {
+    let keys = terminal::TerminalKeys::open()?;
     // Raw mode from here: lines end in "\r\n".
     eprint!(
         "keyboard: arrows or W/A/S/D move, R/F or PgUp/PgDn climb and sink, Q/E turn, \
          space holds, +/- change the speed, Esc (or Ctrl-C, X) ends the flight\r\n"
     );
-    let start = teleop_safety::Reference {
+    if !keys.reports_releases() {
+        eprint!(
+            "keyboard: this terminal reports no key releases: a key moves until shortly after \
+             its last auto-repeat\r\n"
+        );
+    }
+    let start = teleop_sim::Reference {
         position_w: start.coords,
         yaw_rad: 0.0,
     };
-    teleop_safety::KeyboardOperator::new(teleop_safety::KeyboardSettings::default(), start, keys)
+    teleop_sim::KeyboardOperator::new(teleop_sim::KeyboardSettings::default(), start, keys)
 }
 
 fn parse(args: &[String]) -> Result<Options, String> {
@@ -207,8 +211,12 @@ fn flight_settings(o: &Options) -> FlightSettings {
         (_, "lookahead") => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
         _ => (FilterModel::Trajectory, base.filter_rate_hz),
     };
+    let mut depth_camera = base.depth_camera.clone();
+    depth_camera.camera = depth_camera.camera.scaled(o.camera_scale);
+    depth_camera.depth.seed = o.seed;
     FlightSettings {
         filter_rate_hz,
+        depth_camera,
         pipeline: PipelineSettings {
             filter_model,
             filter: if o.filter { base.pipeline.filter } else { None },
@@ -232,7 +240,6 @@ struct Trial {
 fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::error::Error>> {
     let start = worlds::START_POINT;
     // With the keyboard operator: its link to the flight (quit, status line).
-    #[cfg_attr(not(feature = "keyboard"), allow(unused_mut))]
     let mut link: Option<KeyboardLink> = None;
     let (mut operator, script_s): (Box<dyn Operator>, f64) = match o.operator.as_str() {
         "scripted" => {
@@ -241,14 +248,11 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
             (Box::new(op), (2.0 * t + 5.0).min(60.0))
         }
         "random" => (Box::new(RandomOperator::new(o.seed, 3.0, 2.0)), 30.0),
-        #[cfg(feature = "keyboard")]
         "keyboard" => {
             let op = keyboard_operator(&start)?;
             link = Some(op.link());
             (Box::new(op), KEYBOARD_MAX_S)
         }
-        #[cfg(not(feature = "keyboard"))]
-        "keyboard" => return Err("built without the `keyboard` feature".into()),
         path => {
             let op = ReplayOperator::from_file(path)?;
             let t = op.duration_s() + 3.0;
@@ -256,10 +260,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         }
     };
     let duration = o.duration_s.unwrap_or(script_s);
-    let mut perception_settings = PerceptionSettings::default();
-    perception_settings.camera = perception_settings.camera.scaled(o.camera_scale);
-    perception_settings.depth.seed = o.seed;
-    let mut perception = MappedPerception::new(world, &start.coords, perception_settings)?;
+    let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
     let mut last_percent = None;
     let label = label.to_string();
     // A person flying sees the operator's status line instead of the progress bar.
@@ -274,20 +275,20 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         }
     });
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator: Box<dyn StateEstimator> = match o.state.as_str() {
+    let mut estimator: Box<dyn SimulatedEstimator> = match o.state.as_str() {
         "vio" => Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?),
         "vio-images" => Box::new(VioEstimator::from_images(VioSettings::default(), take_off)?),
         _ => Box::new(GroundTruthState::new()),
     };
     let report = match &link {
-        Some(link) => teleop_safety::fly_live(
+        Some(link) => teleop_sim::fly_live(
             &mut flight,
             operator.as_mut(),
             link,
             &mut perception,
             estimator.as_mut(),
             duration,
-            teleop_safety::live_run_s(&flight_settings(o)),
+            teleop_sim::live_run_s(&flight_settings(o)),
         )?,
         None => flight.run_with(
             operator.as_mut(),
@@ -315,9 +316,9 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
 fn write_outputs(
     dir: &Path,
     report: &FlightReport,
-    perception: &MappedPerception<'_>,
-) -> Result<(), PipelineError> {
-    let err = |e: std::io::Error| PipelineError::Output {
+    perception: &MappedPerception,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let err = |e: std::io::Error| SimError::Output {
         path: dir.display().to_string(),
         reason: e.to_string(),
     };
@@ -506,16 +507,17 @@ fn episode(o: &Options, seed: u64) -> Result<Episode, Box<dyn std::error::Error 
     };
     // The VIO in a third of the episodes, independently of the operator.
     let vio = (seed / 3).is_multiple_of(3);
-    let mut perception_settings = PerceptionSettings::default();
-    perception_settings.depth.seed = seed;
-    let mut perception = MappedPerception::new(&world, &start.coords, perception_settings)?;
+    let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
+    let mut depth_camera = DepthCameraSettings::default();
+    depth_camera.depth.seed = seed;
     let settings = FlightSettings {
         seed,
+        depth_camera,
         ..flight_settings(o)
     };
     let mut flight = Flight::new(&world, settings)?;
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator: Box<dyn StateEstimator> = if vio {
+    let mut estimator: Box<dyn SimulatedEstimator> = if vio {
         Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?)
     } else {
         Box::new(GroundTruthState::new())

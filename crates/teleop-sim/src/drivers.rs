@@ -1,0 +1,108 @@
+//! What the simulator feeds the on-board objects, as a robot's drivers would.
+//!
+//! The on-board traits ([`StateEstimator`], [`Perception`]) speak only of what a robot has.
+//! A simulated flight must also know which sensors to simulate for them (an IMU and stereo
+//! images are expensive to render and useless to the ground truth), and the ground-truth
+//! estimator must be told the truth. The two traits here add exactly that, on the harness
+//! side; they are implemented for the on-board types and for the harness's own.
+
+use mav_model::QuadrotorState;
+use nalgebra::{Isometry3, Vector3};
+use sensor_types::StereoRig;
+use teleop_safety::{
+    EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
+};
+
+/// The simulated sensors a state estimator takes.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EstimatorInputs {
+    /// IMU samples.
+    pub imu: bool,
+    /// Rendered stereo image pairs (expensive).
+    pub stereo_images: bool,
+    /// Stereo feature observations from the simulated tracker, for this rig mounted at this
+    /// pose (left camera to body).
+    pub features: Option<(StereoRig, Isometry3<f64>)>,
+}
+
+/// A state estimator as the simulator drives it.
+pub trait SimulatedEstimator: StateEstimator {
+    /// The simulated sensors to run for it (none by default).
+    fn inputs(&self) -> EstimatorInputs {
+        EstimatorInputs::default()
+    }
+    /// The true state at `t_s`, at every controller tick (ground-truth sources use it; an
+    /// estimator must ignore it, the default).
+    fn push_truth(&mut self, _t_s: f64, _truth: &QuadrotorState) {}
+}
+
+impl SimulatedEstimator for VioEstimator {
+    fn inputs(&self) -> EstimatorInputs {
+        let features = self.feature_rig();
+        EstimatorInputs {
+            imu: true,
+            stereo_images: features.is_none(),
+            features,
+        }
+    }
+}
+
+/// A barrier as the simulator drives it.
+pub trait SimulatedPerception: Perception {
+    /// Whether the simulator should render depth images for it (none by default).
+    fn wants_depth(&self) -> bool {
+        false
+    }
+}
+
+impl SimulatedPerception for MappedPerception {
+    fn wants_depth(&self) -> bool {
+        true
+    }
+}
+
+/// The simulator's true state as the estimate (`--state ground-truth`): isolates control and
+/// mapping from estimation error.
+#[derive(Clone, Debug, Default)]
+pub struct GroundTruthState {
+    last: Option<StateEstimate>,
+}
+
+/// The acceleration between two estimates by the difference of their velocities (`None`
+/// when they are not apart in time).
+fn differenced(before: &StateEstimate, now: &StateEstimate) -> Option<Vector3<f64>> {
+    let dt = now.based_on_s - before.based_on_s;
+    (dt > 0.0 && dt.is_finite()).then(|| (now.velocity_w - before.velocity_w) / dt)
+}
+
+impl GroundTruthState {
+    /// No state until the first [`push_truth`](SimulatedEstimator::push_truth).
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl StateEstimator for GroundTruthState {
+    fn estimate(&self, _t_s: f64) -> Option<StateEstimate> {
+        self.last
+    }
+
+    fn health(&self) -> EstimatorHealth {
+        if self.last.is_some() {
+            EstimatorHealth::Trusted
+        } else {
+            EstimatorHealth::Untrusted("no state yet".into())
+        }
+    }
+}
+
+impl SimulatedEstimator for GroundTruthState {
+    /// The true state; its acceleration is the velocity's change since the previous call
+    /// (what an IMU-rate estimator gives, half a tick late).
+    fn push_truth(&mut self, t_s: f64, truth: &QuadrotorState) {
+        let mut now = StateEstimate::exact(t_s, truth);
+        now.acceleration_w = self.last.as_ref().and_then(|b| differenced(b, &now));
+        self.last = Some(now);
+    }
+}

@@ -1,0 +1,27 @@
+#![doc = include_str!("../README.md")]
+
+mod drivers;
+mod error;
+pub mod figures;
+mod flight;
+mod keyboard;
+mod metrics;
+mod operator;
+mod oracle;
+pub mod record;
+pub mod scenario;
+mod sensors;
+
+pub use drivers::{EstimatorInputs, GroundTruthState, SimulatedEstimator, SimulatedPerception};
+pub use error::SimError;
+pub use flight::{Flight, FlightSettings};
+pub use keyboard::{
+    KeyCommand, KeyInput, KeyKind, KeySource, KeyboardCarrot, KeyboardError, KeyboardLink,
+    KeyboardOperator, KeyboardSettings, KeyboardStatus, ScriptedKeys, fly_live, live_run_s,
+};
+pub use metrics::{
+    FREE_SPACE_CLEARANCE_M, FailSafeCounts, FlightReport, FlightSummary, TickRecord,
+};
+pub use operator::{Operator, RandomOperator, Reference, ReplayOperator, ScriptedOperator};
+pub use oracle::GroundTruthBarrier;
+pub use sensors::DepthCameraSettings;
