@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 mod error;
+mod hash;
 mod integrate;
 #[cfg(test)]
 mod integrate_tests;
@@ -12,10 +13,9 @@ mod source;
 pub mod tum;
 
 pub use error::MapError;
+pub use hash::{BlockHashMap, BlockHashSet, BlockHasher};
 pub use integrate::IntegrationReport;
-pub use map::{
-    IndexHasher, NodeSummary, OccupancyMap, RayHit, SUPER_EDGE, SuperIndex, super_of_block,
-};
+pub use map::{NodeSummary, OccupancyMap, RayHit, SUPER_EDGE, SuperIndex, super_of_block};
 pub use mesh::Mesh;
 pub use settings::MapSettings;
 pub use source::{

@@ -2,14 +2,11 @@
 //! all 512 voxels) or densely, with min / max summaries per block and per super-block of
 //! `8^3` blocks; queries over them.
 
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
-
 use nalgebra::{Point3, Vector3};
 
 use crate::{
-    BLOCK_EDGE, BLOCK_VOXELS, BlockIndex, MapError, MapSettings, Occupancy, OccupancySource,
-    VoxelIndex, block_of_voxel, voxel_in_block,
+    BLOCK_EDGE, BLOCK_VOXELS, BlockHashMap, BlockIndex, MapError, MapSettings, Occupancy,
+    OccupancySource, VoxelIndex, block_of_voxel, voxel_in_block,
 };
 
 /// Blocks per super-block edge: a super-block holds `8 x 8 x 8` blocks (`64^3` voxels).
@@ -27,44 +24,6 @@ pub fn super_of_block(b: BlockIndex) -> SuperIndex {
     let e = SUPER_EDGE as i32;
     [b[0].div_euclid(e), b[1].div_euclid(e), b[2].div_euclid(e)]
 }
-
-/// A fast hasher for small integer keys (Fx-style multiply-rotate); the standard SipHash is
-/// several times slower on `[i32; 3]` keys and its DoS resistance is not needed here.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct IndexHasher(u64);
-
-impl IndexHasher {
-    fn add(&mut self, x: u64) {
-        self.0 = (self.0.rotate_left(5) ^ x).wrapping_mul(0x517c_c1b7_2722_0a95);
-    }
-}
-
-impl Hasher for IndexHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for chunk in bytes.chunks(4) {
-            let mut b = [0u8; 4];
-            b[..chunk.len()].copy_from_slice(chunk);
-            self.add(u64::from(u32::from_le_bytes(b)));
-        }
-    }
-    fn write_u32(&mut self, i: u32) {
-        self.add(u64::from(i));
-    }
-    fn write_i32(&mut self, i: i32) {
-        self.add(u64::from(i as u32));
-    }
-    fn write_u64(&mut self, i: u64) {
-        self.add(i);
-    }
-    fn write_usize(&mut self, i: usize) {
-        self.add(i as u64);
-    }
-}
-
-pub(crate) type IndexMap<V> = HashMap<[i32; 3], V, BuildHasherDefault<IndexHasher>>;
 
 /// The voxels of a block: coarse (one log-odds for all 512) or dense.
 #[derive(Clone, Debug, PartialEq)]
@@ -178,8 +137,8 @@ pub struct RayHit {
 #[derive(Clone, Debug)]
 pub struct OccupancyMap {
     pub(crate) settings: MapSettings,
-    pub(crate) blocks: IndexMap<Block>,
-    supers: IndexMap<NodeSummary>,
+    pub(crate) blocks: BlockHashMap<Block>,
+    supers: BlockHashMap<NodeSummary>,
     pub(crate) revision: u64,
 }
 
@@ -211,8 +170,8 @@ impl OccupancyMap {
         settings.validate()?;
         Ok(Self {
             settings,
-            blocks: IndexMap::default(),
-            supers: IndexMap::default(),
+            blocks: BlockHashMap::default(),
+            supers: BlockHashMap::default(),
             revision: 0,
         })
     }

@@ -6,8 +6,8 @@ use rayon::prelude::*;
 
 use crate::edt::{Edt, LANES, Lane, Ranges};
 use crate::error::TesdfError;
-use crate::hash::{Key, KeyMap};
 use crate::pending::{BlockSet, CHUNK_EDGE, Pending, chunk_of};
+use occmap_octree::BlockHashMap;
 
 /// Samples per stored block edge: the block's 8 voxels plus one apron voxel from the next block,
 /// so that every trilinear cell whose lower corner lies in the block reads one block only.
@@ -129,9 +129,9 @@ pub struct Tesdf {
     /// Voxel size of the source the field was built from; `None` before the first update.
     voxel_size_m: Option<f64>,
     /// Free-ness of every observed block's voxels, mirrored from the source at each update.
-    classes: KeyMap<Box<FreeMask>>,
+    classes: BlockHashMap<Box<FreeMask>>,
     /// Samples of every block whose `9^3` samples are not all `-h_b` and that is not pending.
-    pub(crate) blocks: KeyMap<Box<[f32; APRON_SAMPLES]>>,
+    pub(crate) blocks: BlockHashMap<Box<[f32; APRON_SAMPLES]>>,
     /// Blocks whose samples may have changed since they were last computed (see
     /// [`Tesdf::update_around`]); none of them is in `blocks`.
     pub(crate) pending: Pending,
@@ -151,8 +151,8 @@ impl Tesdf {
         Ok(Self {
             settings,
             voxel_size_m: None,
-            classes: KeyMap::default(),
-            blocks: KeyMap::default(),
+            classes: BlockHashMap::default(),
+            blocks: BlockHashMap::default(),
             pending: Pending::default(),
             last_revision: None,
             scratch: Scratch::default(),
@@ -202,7 +202,7 @@ impl Tesdf {
     /// The stored samples (`9^3`, index `x + 9 y + 81 z`, voxels `8 b ..= 8 b + 8` per axis) of a
     /// block, or `None` when the block is all `-h_b`.
     pub fn block_samples(&self, block: BlockIndex) -> Option<&[f32; APRON_SAMPLES]> {
-        self.blocks.get(&Key(block)).map(|b| &**b)
+        self.blocks.get(&block).map(|b| &**b)
     }
 
     /// The sample at a voxel centre, metres (`-h_b` where nothing is stored).
@@ -212,13 +212,13 @@ impl Tesdf {
         let edge = BLOCK_EDGE;
         let (x, y, z) = (i % edge, (i / edge) % edge, i / (edge * edge));
         self.blocks
-            .get(&Key(block))
+            .get(&block)
             .map_or(self.outside, |b| b[x + APRON_EDGE * (y + APRON_EDGE * z)])
     }
 
     /// Every stored block with its samples, in no particular order.
     pub fn blocks(&self) -> impl Iterator<Item = (BlockIndex, &[f32; APRON_SAMPLES])> {
-        self.blocks.iter().map(|(k, b)| (k.0, &**b))
+        self.blocks.iter().map(|(k, b)| (*k, &**b))
     }
 
     /// Brings the field up to date with `source`: on the first call (or after a change of
@@ -307,7 +307,7 @@ impl Tesdf {
         const UNOBSERVED: FreeMask = [0; BLOCK_VOXELS];
         for &b in &reported {
             let observed = source.block_occupancy(b, &mut states);
-            let key = Key(b);
+            let key = b;
             if observed {
                 for (m, s) in mask.iter_mut().zip(&states) {
                     *m = u8::from(*s == Occupancy::Free);
@@ -363,7 +363,7 @@ impl Tesdf {
                         targets.push(b);
                         self.pending.remove(b);
                     } else {
-                        self.blocks.remove(&Key(b));
+                        self.blocks.remove(&b);
                         self.pending.insert(b);
                     }
                 }
@@ -497,7 +497,7 @@ impl Tesdf {
     /// Stores the samples of `targets` computed into `out` (drops the all `-h_b` blocks).
     fn store(&mut self, targets: &[BlockIndex], out: &RegionOutput) {
         for (i, b) in targets.iter().enumerate() {
-            let key = Key(*b);
+            let key = *b;
             if out.outside[i] {
                 self.blocks.remove(&key);
                 continue;
@@ -537,7 +537,7 @@ impl Scratch {
     /// over their bounding box plus the margin; returns the region's voxel count.
     fn compute(
         &mut self,
-        classes: &KeyMap<Box<FreeMask>>,
+        classes: &BlockHashMap<Box<FreeMask>>,
         targets: &[BlockIndex],
         g: &Geometry,
         out: &mut RegionOutput,
@@ -556,7 +556,7 @@ type FreeMask = [u8; BLOCK_VOXELS];
 /// See [`Scratch::compute`].
 fn compute_region<L: Lane>(
     edt: &mut Edt<L>,
-    classes: &KeyMap<Box<FreeMask>>,
+    classes: &BlockHashMap<Box<FreeMask>>,
     targets: &[BlockIndex],
     g: &Geometry,
     out: &mut RegionOutput,
@@ -619,7 +619,7 @@ fn compute_region<L: Lane>(
 /// buffer was reset).
 fn fill_classes(
     free: &mut [u8],
-    classes: &KeyMap<Box<FreeMask>>,
+    classes: &BlockHashMap<Box<FreeMask>>,
     origin: VoxelIndex,
     dims: [usize; 3],
 ) {
@@ -631,7 +631,7 @@ fn fill_classes(
     for bz in b_lo[2]..=b_hi[2] {
         for by in b_lo[1]..=b_hi[1] {
             for bx in b_lo[0]..=b_hi[0] {
-                let Some(mask) = classes.get(&Key([bx, by, bz])) else {
+                let Some(mask) = classes.get(&[bx, by, bz]) else {
                     continue;
                 };
                 let base = [bx * edge, by * edge, bz * edge];

@@ -3,7 +3,6 @@
 mod edt;
 mod error;
 mod field;
-mod hash;
 mod pending;
 mod query;
 mod slice;

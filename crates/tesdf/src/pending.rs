@@ -3,15 +3,15 @@
 
 use occmap_octree::BlockIndex;
 
-use crate::hash::{Key, KeyMap, KeySet};
+use occmap_octree::{BlockHashMap, BlockHashSet};
 
 /// Pending blocks. Invariant: `blocks` and the union of `by_chunk`'s lists are the same set, and
 /// no list is empty.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Pending {
-    blocks: KeySet,
+    blocks: BlockHashSet,
     /// Chunk (see [`chunk_of`]) to its pending blocks.
-    by_chunk: KeyMap<Vec<BlockIndex>>,
+    by_chunk: BlockHashMap<Vec<BlockIndex>>,
 }
 
 /// Blocks per chunk edge (the chunk also groups the distance transforms of an update).
@@ -32,7 +32,7 @@ impl Pending {
     }
 
     pub(crate) fn contains(&self, b: BlockIndex) -> bool {
-        self.blocks.contains(&Key(b))
+        self.blocks.contains(&b)
     }
 
     pub(crate) fn clear(&mut self) {
@@ -42,15 +42,15 @@ impl Pending {
 
     /// Marks `b` pending (no-op when it is).
     pub(crate) fn insert(&mut self, b: BlockIndex) {
-        if self.blocks.insert(Key(b)) {
-            self.by_chunk.entry(Key(chunk_of(b))).or_default().push(b);
+        if self.blocks.insert(b) {
+            self.by_chunk.entry(chunk_of(b)).or_default().push(b);
         }
     }
 
     /// Un-marks `b` (no-op when it is not pending).
     pub(crate) fn remove(&mut self, b: BlockIndex) {
-        if self.blocks.remove(&Key(b)) {
-            let chunk = Key(chunk_of(b));
+        if self.blocks.remove(&b) {
+            let chunk = chunk_of(b);
             if let Some(list) = self.by_chunk.get_mut(&chunk) {
                 list.retain(|&x| x != b);
                 if list.is_empty() {
@@ -81,20 +81,20 @@ impl Pending {
         let span: i128 = (0..3)
             .map(|k| (i128::from(hi[k]) - i128::from(lo[k]) + 1).max(0))
             .product();
-        let mut take = |chunk: [i32; 3], by_chunk: &mut KeyMap<Vec<BlockIndex>>| {
-            let Some(list) = by_chunk.get_mut(&Key(chunk)) else {
+        let mut take = |chunk: [i32; 3], by_chunk: &mut BlockHashMap<Vec<BlockIndex>>| {
+            let Some(list) = by_chunk.get_mut(&chunk) else {
                 return;
             };
             list.retain(|&b| {
                 let due = near(b);
                 if due {
-                    self.blocks.remove(&Key(b));
+                    self.blocks.remove(&b);
                     out.push(b);
                 }
                 !due
             });
             if list.is_empty() {
-                by_chunk.remove(&Key(chunk));
+                by_chunk.remove(&chunk);
             }
         };
         if span <= 0 {
@@ -105,7 +105,7 @@ impl Pending {
             let mut chunks: Vec<[i32; 3]> = self
                 .by_chunk
                 .keys()
-                .map(|k| k.0)
+                .copied()
                 .filter(|c| (0..3).all(|k| lo[k] <= c[k] && c[k] <= hi[k]))
                 .collect();
             chunks.sort_unstable();
@@ -138,7 +138,7 @@ impl Pending {
         let mut chunks: Vec<(f64, [i32; 3])> = self
             .by_chunk
             .keys()
-            .map(|k| (chunk_key(k.0), k.0))
+            .map(|k| (chunk_key(*k), *k))
             .collect();
         chunks.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
         let mut left = n;
@@ -146,7 +146,7 @@ impl Pending {
             if left == 0 {
                 break;
             }
-            let Some(list) = self.by_chunk.get_mut(&Key(chunk)) else {
+            let Some(list) = self.by_chunk.get_mut(&chunk) else {
                 continue;
             };
             if list.len() > left {
@@ -156,17 +156,17 @@ impl Pending {
                         .then_with(|| a.cmp(b))
                 });
                 for b in list.drain(..left) {
-                    self.blocks.remove(&Key(b));
+                    self.blocks.remove(&b);
                     out.push(b);
                 }
                 left = 0;
             } else {
                 left -= list.len();
                 for &b in list.iter() {
-                    self.blocks.remove(&Key(b));
+                    self.blocks.remove(&b);
                 }
                 out.append(list);
-                self.by_chunk.remove(&Key(chunk));
+                self.by_chunk.remove(&chunk);
             }
         }
     }
@@ -178,7 +178,7 @@ impl Pending {
 #[derive(Debug, Default)]
 pub(crate) struct BlockSet {
     /// Chunk to its index in `masks`.
-    slots: KeyMap<usize>,
+    slots: BlockHashMap<usize>,
     /// Per chunk, in the order of first insertion: the chunk and its mask (bit
     /// `x + 8 y + 64 z` of the block at chunk-local `(x, y, z)`).
     masks: Vec<([i32; 3], [u64; 8])>,
@@ -197,7 +197,7 @@ impl BlockSet {
             Some((c, slot)) if c == chunk => slot,
             _ => {
                 let next = self.masks.len();
-                let slot = *self.slots.entry(Key(chunk)).or_insert(next);
+                let slot = *self.slots.entry(chunk).or_insert(next);
                 if slot == next {
                     self.masks.push((chunk, [0; 8]));
                 }
@@ -245,7 +245,7 @@ mod tests {
         for (chunk, list) in &p.by_chunk {
             assert!(!list.is_empty());
             for b in list {
-                assert_eq!(chunk_of(*b), chunk.0);
+                assert_eq!(chunk_of(*b), *chunk);
                 assert!(p.contains(*b));
             }
         }

@@ -3,7 +3,6 @@
 use nalgebra::{Point3, Vector3};
 
 use crate::field::{APRON_EDGE, APRON_SAMPLES, Tesdf};
-use crate::hash::Key;
 
 /// Where a queried point lies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -82,7 +81,7 @@ impl<'a> Cursor<'a> {
     #[inline]
     fn load(&mut self, key: [i32; 3]) {
         self.key = key;
-        self.block = self.field.blocks.get(&Key(key)).map(|b| &**b);
+        self.block = self.field.blocks.get(&key).map(|b| &**b);
         if self.block.is_none() {
             self.missing = if self.field.pending.contains(key) {
                 SampleStatus::Pending
