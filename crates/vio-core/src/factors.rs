@@ -8,12 +8,13 @@ use sensor_types::{PinholeCamera, StereoRig};
 
 use crate::lie::{hat, so3_exp, so3_log, so3_right_jacobian, so3_right_jacobian_inverse};
 use crate::preintegration::{Preintegration, gravity_w};
-use crate::state::NavState;
+use crate::state::{NavState, STATE_DIM};
 
-/// A 15x15 matrix over one keyframe's error state (or the IMU residual).
-pub type Matrix15 = SMatrix<f64, 15, 15>;
-/// A 15-vector.
-pub type Vector15 = SVector<f64, 15>;
+/// A 15x15 matrix over one keyframe's error state (or the IMU residual); 15 is `STATE_DIM`,
+/// the error-state dimension of a [`NavState`].
+pub type Matrix15 = SMatrix<f64, STATE_DIM, STATE_DIM>;
+/// A 15-vector (`STATE_DIM`).
+pub type Vector15 = SVector<f64, STATE_DIM>;
 
 /// Residual and Jacobians of an IMU factor between keyframes `i` and `j`.
 #[derive(Clone, Debug, PartialEq)]
@@ -315,7 +316,7 @@ mod tests {
     }
 
     fn perturb(s: &NavState, k: usize, h: f64) -> NavState {
-        let mut d = [0.0; 15];
+        let mut d = [0.0; STATE_DIM];
         d[k] = h;
         s.boxplus(&d)
     }
@@ -352,7 +353,7 @@ mod tests {
         ]);
         let r = f.evaluate(&i, &j);
         let h = 1e-6;
-        for k in 0..15 {
+        for k in 0..STATE_DIM {
             let num_i = (f.evaluate(&perturb(&i, k, h), &j).residual
                 - f.evaluate(&perturb(&i, k, -h), &j).residual)
                 / (2.0 * h);

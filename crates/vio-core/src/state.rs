@@ -5,6 +5,9 @@ use sensor_types::Timestamp;
 
 use crate::lie::so3_exp;
 
+/// Dimension of the error state of one [`NavState`], `(δθ, δp, δv, δb_g, δb_a)`.
+pub(crate) const STATE_DIM: usize = 15;
+
 /// The full state of the body at one instant: pose, velocity and IMU biases.
 ///
 /// Error-state convention (used by the factors and the estimator): the 15-vector
@@ -39,7 +42,7 @@ impl NavState {
 
     /// Applies a 15-dimensional error-state increment (see the type docs).
     #[must_use]
-    pub fn boxplus(&self, delta: &[f64; 15]) -> Self {
+    pub fn boxplus(&self, delta: &[f64; STATE_DIM]) -> Self {
         let v = |i: usize| Vector3::new(delta[i], delta[i + 1], delta[i + 2]);
         let r =
             self.t_w_b.rotation * nalgebra::UnitQuaternion::from_rotation_matrix(&so3_exp(&v(0)));
@@ -55,13 +58,13 @@ impl NavState {
 
     /// The error-state increment `d` with `other.boxplus(d) == self`.
     #[must_use]
-    pub fn boxminus(&self, other: &Self) -> [f64; 15] {
+    pub fn boxminus(&self, other: &Self) -> [f64; STATE_DIM] {
         let dr = (other.t_w_b.rotation.inverse() * self.t_w_b.rotation).scaled_axis();
         let dp = self.t_w_b.translation.vector - other.t_w_b.translation.vector;
         let dv = self.velocity_w - other.velocity_w;
         let dbg = self.gyro_bias - other.gyro_bias;
         let dba = self.accel_bias - other.accel_bias;
-        let mut out = [0.0; 15];
+        let mut out = [0.0; STATE_DIM];
         for (k, part) in [dr, dp, dv, dbg, dba].iter().enumerate() {
             out[3 * k..3 * k + 3].copy_from_slice(part.as_slice());
         }
@@ -101,13 +104,13 @@ mod tests {
             gyro_bias: Vector3::new(0.01, 0.0, -0.01),
             accel_bias: Vector3::new(0.1, -0.1, 0.05),
         };
-        let mut d = [0.0; 15];
+        let mut d = [0.0; STATE_DIM];
         for (i, x) in d.iter_mut().enumerate() {
             *x = 0.05 * (i as f64 - 7.0);
         }
         let t = s.boxplus(&d);
         let back = t.boxminus(&s);
-        for i in 0..15 {
+        for i in 0..STATE_DIM {
             assert!(
                 (back[i] - d[i]).abs() < 1e-12,
                 "{i}: {} vs {}",
