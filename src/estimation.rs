@@ -26,7 +26,8 @@ pub struct StateEstimate {
 }
 
 impl StateEstimate {
-    /// The estimate of a true state (what a perfect estimator gives).
+    /// A full vehicle state taken as the estimate, with no acceleration (a source that
+    /// measures the whole state, such as motion capture or a simulator's truth).
     #[must_use]
     pub fn exact(t_s: f64, truth: &QuadrotorState) -> Self {
         Self {

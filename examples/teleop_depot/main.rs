@@ -34,28 +34,26 @@
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
-use teleop_safety::{
-    FilterModel, MappedPerception, PerceptionSettings, PipelineSettings, VioEstimator,
-};
+use teleop_safety::{FilterModel, MappedPerception, PerceptionSettings, PipelineSettings};
+use teleop_sim::campaign::Campaign;
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
 use teleop_sim::{
-    DepthCameraSettings, Flight, FlightReport, FlightSettings, GroundTruthState, KeyboardLink,
-    Operator, RandomOperator, ReplayOperator, SimError, SimulatedEstimator, figures, record,
+    Flight, FlightReport, FlightSettings, KeyboardLink, Operator, RandomOperator, ReplayOperator,
+    StateSource, record, table1,
 };
 
 mod terminal;
-use vio_core::{EstimatorSettings, VioSettings};
 
 #[derive(Clone, Debug)]
 struct Options {
     world: String,
     seed: u64,
-    state: String,
+    state: StateSource,
     /// `None`: every controller tick, or the paper's 6 Hz under `--table1`; `Some(None)`:
     /// every tick (`tick`); `Some(Some(hz))`: the paper's position model at `hz`.
     filter_rate: Option<Option<f64>>,
@@ -106,7 +104,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
     let mut o = Options {
         world: "depot".into(),
         seed: 1,
-        state: "vio".into(),
+        state: StateSource::Vio,
         filter_rate: None,
         model: None,
         duration_s: None,
@@ -140,12 +138,9 @@ fn parse(args: &[String]) -> Result<Options, String> {
             }
             "--state" => {
                 let v = value("--state")?;
-                if !["vio", "vio-images", "ground-truth"].contains(&v.as_str()) {
-                    return Err(format!(
-                        "--state: expected vio, vio-images or ground-truth, got `{v}`"
-                    ));
-                }
-                o.state = v;
+                o.state = StateSource::from_name(&v).ok_or_else(|| {
+                    format!("--state: expected vio, vio-images or ground-truth, got `{v}`")
+                })?;
             }
             "--filter-rate" => {
                 let v = value("--filter-rate")?;
@@ -275,11 +270,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         }
     });
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator: Box<dyn SimulatedEstimator> = match o.state.as_str() {
-        "vio" => Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?),
-        "vio-images" => Box::new(VioEstimator::from_images(VioSettings::default(), take_off)?),
-        _ => Box::new(GroundTruthState::new()),
-    };
+    let mut estimator = o.state.estimator(take_off)?;
     let report = match &link {
         Some(link) => teleop_sim::fly_live(
             &mut flight,
@@ -304,44 +295,13 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         (perception.pending_reads(), perception.farthest_read_m());
     // The pictures show the whole map: the field brought up to date everywhere.
     perception.complete_field()?;
-    write_outputs(&o.out, &report, &perception)?;
+    record::write_mapped_flight(&o.out, &report, &perception, start.z)?;
     Ok(Trial {
         report,
         frames: perception.frames(),
         pending_reads,
         farthest_read_m,
     })
-}
-
-fn write_outputs(
-    dir: &Path,
-    report: &FlightReport,
-    perception: &MappedPerception,
-) -> Result<(), Box<dyn std::error::Error>> {
-    let err = |e: std::io::Error| SimError::Output {
-        path: dir.display().to_string(),
-        reason: e.to_string(),
-    };
-    std::fs::create_dir_all(dir).map_err(err)?;
-    record::write_ticks_csv(report, dir.join("ticks.csv"))?;
-    record::write_json(&record::summary_json(report), dir.join("summary.json"))?;
-    figures::barrier_and_correction(&report.ticks).write_png(dir.join("fig6_h_du.png"))?;
-    let z = worlds::START_POINT.z;
-    figures::top_down(&report.ticks, perception.map(), z)
-        .write_png(dir.join("fig7_top_down.png"))?;
-    if let Some(spec) = tesdf::SliceSpec::around_observed(perception.map(), z) {
-        tesdf::write_slice_png(
-            perception.field(),
-            perception.map(),
-            &spec,
-            dir.join("fig3_tesdf_slice.png"),
-        )?;
-    }
-    perception
-        .map()
-        .extract_mesh()
-        .write_ply_file(dir.join("map.ply"))?;
-    Ok(())
 }
 
 fn print_summary(name: &str, trial: &Trial) {
@@ -398,275 +358,75 @@ fn print_summary(name: &str, trial: &Trial) {
 
 /// The paper's protocol: three worlds, three trials each (seeds 1-3), filter on and off.
 fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
-    let mut rows = Vec::new();
-    for world_name in ["depot", "forest", "bridge"] {
+    let mut trials = Vec::new();
+    for world_name in table1::WORLDS {
         let world = load_world(world_name)?;
-        for seed in 1..=3u64 {
+        for seed in table1::SEEDS {
             let mut results = Vec::new();
             for filter in [false, true] {
+                let kind = if filter { "filtered" } else { "raw" };
                 let trial_o = Options {
                     seed,
                     filter,
-                    out: o.out.join(format!(
-                        "{world_name}_{seed}_{}",
-                        if filter { "filtered" } else { "raw" }
-                    )),
+                    out: o.out.join(format!("{world_name}_{seed}_{kind}")),
                     ..o.clone()
                 };
-                let label = format!(
-                    "{world_name} #{seed} {}",
-                    if filter { "filtered" } else { "raw" }
-                );
-                results.push(fly(&trial_o, &world, &label)?);
+                results.push(fly(
+                    &trial_o,
+                    &world,
+                    &format!("{world_name} #{seed} {kind}"),
+                )?);
             }
-            rows.push((world_name, seed, results));
+            let (filtered, raw) = (results.remove(1), results.remove(0));
+            trials.push(table1::Trial {
+                world: world_name.to_string(),
+                seed,
+                raw: raw.report,
+                filtered: filtered.report,
+                farthest_read_m: filtered.farthest_read_m,
+                pending_reads: filtered.pending_reads,
+            });
         }
     }
-    let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | mean \\|du\\| where the operator's reference was safe [m] (share of ticks) | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-    for (world, seed, r) in &rows {
-        let (raw, fil) = (&r[0].report.summary, &r[1].report.summary);
-        md.push_str(&format!(
-            "| {world} | {seed} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.3} ({:.0} %) | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |\n",
-            fil.distance_m,
-            raw.unsafe_teleop_references,
-            raw.h_min_m,
-            fil.unsafe_applied_references,
-            fil.h_min_m,
-            fil.mean_correction_m,
-            fil.mean_correction_safe_teleop_m,
-            100.0 * r[1].report.safe_teleop_share(),
-            100.0 * fil.transparency(),
-            fil.free_space_ticks,
-            raw.unsafe_teleop_ticks,
-            fil.unsafe_applied_ticks,
-            fil.fail_safe_ticks,
-            raw.collision_steps,
-            fil.collision_steps,
-            fil.min_clearance_bound_m,
-            r[1].report.real_time_factor(),
-            r[1].farthest_read_m,
-            r[1].pending_reads,
-        ));
-    }
+    let md = table1::markdown(&trials);
     std::fs::create_dir_all(&o.out)?;
     std::fs::write(o.out.join("table1.md"), &md)?;
     println!("{md}");
     Ok(())
 }
 
-/// One campaign episode: its settings and what happened.
-struct Episode {
-    seed: u64,
-    thin_posts: bool,
-    operator: &'static str,
-    speed_m_s: f64,
-    state: &'static str,
-    report: FlightReport,
-}
-
-/// The episode of `seed`: a random clutter world (posts down to 3 cm in a third of them,
-/// boxes, cylinders, spheres and beams at all heights), a random, straight-line or aggressive
-/// operator up to 3 m/s, the VIO state in a third, 20 s (`--duration`) of the default
-/// pipeline.
-fn episode(o: &Options, seed: u64) -> Result<Episode, Box<dyn std::error::Error + Send + Sync>> {
-    let start = worlds::START_POINT;
-    let thin_posts = seed % 3 == 1;
-    let world = worlds::random_clutter(&worlds::ClutterSettings {
-        seed,
-        half_extent_m: [12.0, 12.0],
-        count: 90,
-        min_size_m: if thin_posts { 0.015 } else { 0.1 },
-        max_size_m: 0.8,
-        clear_radius_m: 1.5,
-    });
-    let speed_m_s =
-        1.0 + 2.0 * ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64);
-    let (mut operator, name): (Box<dyn Operator>, &'static str) = match seed % 3 {
-        0 => (Box::new(RandomOperator::new(seed, 3.0, 1.0)), "random"),
-        1 => {
-            let settings = ScriptSettings {
-                speed_m_s,
-                lead_m: Some(speed_m_s.max(1.0)),
-                ..ScriptSettings::default()
-            };
-            let (op, _) = through_obstacles(&world, &start, seed, &settings);
-            (Box::new(op), "straight")
-        }
-        _ => {
-            let settings = ScriptSettings {
-                speed_m_s: 3.0,
-                lead_m: Some(3.0),
-                patience_s: Some(1.5),
-                ..ScriptSettings::default()
-            };
-            let (op, _) = through_obstacles(&world, &start, seed, &settings);
-            (Box::new(op), "aggressive")
-        }
-    };
-    // The VIO in a third of the episodes, independently of the operator.
-    let vio = (seed / 3).is_multiple_of(3);
-    let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
-    let mut depth_camera = DepthCameraSettings::default();
-    depth_camera.depth.seed = seed;
-    let settings = FlightSettings {
-        seed,
-        depth_camera,
-        ..flight_settings(o)
-    };
-    let mut flight = Flight::new(&world, settings)?;
-    let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator: Box<dyn SimulatedEstimator> = if vio {
-        Box::new(VioEstimator::new(EstimatorSettings::default(), take_off)?)
-    } else {
-        Box::new(GroundTruthState::new())
-    };
-    let duration = o.duration_s.unwrap_or(20.0);
-    let report = flight.run_with(
-        operator.as_mut(),
-        &mut perception,
-        estimator.as_mut(),
-        duration,
-    )?;
-    Ok(Episode {
-        seed,
-        thin_posts,
-        operator: name,
-        // The random operator's 3 m jumps make the controller's 3 m/s limit its speed.
-        speed_m_s: if name == "straight" { speed_m_s } else { 3.0 },
-        state: if vio { "vio" } else { "ground-truth" },
-        report,
-    })
-}
-
 /// `--campaign N`: N seeded episodes (seeds `--seed` .. `--seed + N`) on all cores, one CSV
 /// row each (`campaign.csv`) and a summary with the worst cases by seed (`campaign.md`); an
 /// episode is flown again alone by its seed with `--campaign 1 --seed S`.
 fn campaign(o: &Options, n: usize) -> Result<(), Box<dyn std::error::Error>> {
-    use rayon::prelude::*;
-    use std::sync::atomic::{AtomicUsize, Ordering};
     std::fs::create_dir_all(&o.out)?;
-    let done = AtomicUsize::new(0);
     let wall = std::time::Instant::now();
-    let episodes: Vec<Result<Episode, String>> = (0..n as u64)
-        .into_par_iter()
-        .map(|k| {
-            let seed = o.seed + k;
-            let e = episode(o, seed).map_err(|e| format!("seed {seed}: {e}"));
-            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+    let campaign = Campaign::run(
+        o.seed,
+        n,
+        &flight_settings(o),
+        o.duration_s.unwrap_or(20.0),
+        |d| {
             eprint!(
                 "\rcampaign: {d} of {n} episodes ({:.0} s)",
                 wall.elapsed().as_secs_f64()
             );
             let _ = std::io::stderr().flush();
-            e
-        })
-        .collect();
+        },
+    );
     eprintln!();
-    let mut csv = String::from(
-        "seed,thin_posts,operator,speed_m_s,state,distance_m,collision_steps,min_clearance_bound_m,\
-         unsafe_applied_references,h_min_m,fail_safe_ticks,free_space_ticks,free_space_untouched_ticks,\
-         mean_correction_m,real_time_factor\n",
-    );
-    let mut ok = Vec::new();
-    let mut failed = Vec::new();
-    for e in episodes {
-        match e {
-            Ok(e) => {
-                let s = &e.report.summary;
-                csv.push_str(&format!(
-                    "{},{},{},{:.2},{},{:.3},{},{:.4},{},{:.4},{},{},{},{:.4},{:.3}\n",
-                    e.seed,
-                    e.thin_posts,
-                    e.operator,
-                    e.speed_m_s,
-                    e.state,
-                    s.distance_m,
-                    s.collision_steps,
-                    s.min_clearance_bound_m,
-                    s.unsafe_applied_references,
-                    s.h_min_m,
-                    s.fail_safe_ticks,
-                    s.free_space_ticks,
-                    s.free_space_untouched_ticks,
-                    s.mean_correction_m,
-                    e.report.real_time_factor()
-                ));
-                ok.push(e);
-            }
-            Err(e) => failed.push(e),
-        }
-    }
-    std::fs::write(o.out.join("campaign.csv"), &csv)?;
-    let collisions: Vec<u64> = ok
-        .iter()
-        .filter(|e| e.report.summary.collision_steps > 0)
-        .map(|e| e.seed)
-        .collect();
-    let (free, untouched) = ok.iter().fold((0, 0), |(f, u), e| {
-        (
-            f + e.report.summary.free_space_ticks,
-            u + e.report.summary.free_space_untouched_ticks,
-        )
-    });
-    let vio = ok.iter().filter(|e| e.state == "vio").count();
-    let thin = ok.iter().filter(|e| e.thin_posts).count();
-    let mut by_clearance: Vec<&Episode> = ok.iter().collect();
-    by_clearance.sort_by(|a, b| {
-        a.report
-            .summary
-            .min_clearance_bound_m
-            .total_cmp(&b.report.summary.min_clearance_bound_m)
-    });
-    let mut md = format!(
-        "# Campaign: {} episodes (seeds {} to {})\n\n\
-         - episodes flown: {}, failed to run: {}\n\
-         - with true collisions: {} {:?}\n\
-         - with the VIO state: {vio}; with posts down to 3 cm: {thin}\n\
-         - distance flown: {:.0} m in total\n\
-         - untouched in free space: {untouched} of {free} ticks ({:.1} %)\n\
-         - wall time: {:.0} s\n\n\
-         ## The 10 closest approaches (replay one with `--campaign 1 --seed S`)\n\n\
-         | seed | operator | speed [m/s] | state | thin posts | min true clearance bound [m] | d [m] | fail-safe ticks |\n\
-         |---|---|---|---|---|---|---|---|\n",
-        n,
-        o.seed,
-        o.seed + n as u64 - 1,
-        ok.len(),
-        failed.len(),
-        collisions.len(),
-        collisions,
-        ok.iter().map(|e| e.report.summary.distance_m).sum::<f64>(),
-        100.0 * untouched as f64 / free.max(1) as f64,
-        wall.elapsed().as_secs_f64(),
-    );
-    for e in by_clearance.iter().take(10) {
-        let s = &e.report.summary;
-        md.push_str(&format!(
-            "| {} | {} | {:.2} | {} | {} | {:.3} | {:.1} | {} |\n",
-            e.seed,
-            e.operator,
-            e.speed_m_s,
-            e.state,
-            e.thin_posts,
-            s.min_clearance_bound_m,
-            s.distance_m,
-            s.fail_safe_ticks
-        ));
-    }
-    for f in &failed {
-        md.push_str(&format!("\nfailed: {f}\n"));
-    }
+    std::fs::write(o.out.join("campaign.csv"), campaign.csv())?;
+    let md = campaign.markdown();
     std::fs::write(o.out.join("campaign.md"), &md)?;
     println!("{md}");
-    if collisions.is_empty() && failed.is_empty() {
+    let collisions = campaign.collided_seeds();
+    if collisions.is_empty() && campaign.failed.is_empty() {
         Ok(())
     } else {
         Err(format!(
             "{} episodes collided, {} failed to run",
             collisions.len(),
-            failed.len()
+            campaign.failed.len()
         )
         .into())
     }

@@ -12,6 +12,9 @@ use sensor_types::StereoRig;
 use teleop_safety::{
     EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
 };
+use vio_core::{EstimatorSettings, VioSettings};
+
+use crate::SimError;
 
 /// The simulated sensors a state estimator takes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -104,5 +107,55 @@ impl SimulatedEstimator for GroundTruthState {
         let mut now = StateEstimate::exact(t_s, truth);
         now.acceleration_w = self.last.as_ref().and_then(|b| differenced(b, &now));
         self.last = Some(now);
+    }
+}
+
+/// Where a simulated flight's state comes from (`--state` of `examples/teleop_depot`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StateSource {
+    /// `vio-core`'s estimator on simulated stereo feature tracks and IMU samples.
+    Vio,
+    /// The same VIO behind its image frontend, on rendered stereo images (slower).
+    VioImages,
+    /// The true state ([`GroundTruthState`]).
+    GroundTruth,
+}
+
+impl StateSource {
+    /// Its name on the command line and in the records: `vio`, `vio-images`, `ground-truth`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vio => "vio",
+            Self::VioImages => "vio-images",
+            Self::GroundTruth => "ground-truth",
+        }
+    }
+
+    /// The source of a name (see [`name`](Self::name)).
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Vio, Self::VioImages, Self::GroundTruth]
+            .into_iter()
+            .find(|s| s.name() == name)
+    }
+
+    /// A new estimator of this kind with its default settings, the VIO anchored at the
+    /// take-off pose `take_off_w` (body to world).
+    ///
+    /// # Errors
+    /// The estimator's settings errors.
+    pub fn estimator(
+        self,
+        take_off_w: Isometry3<f64>,
+    ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
+        Ok(match self {
+            Self::Vio => Box::new(VioEstimator::new(EstimatorSettings::default(), take_off_w)?),
+            Self::VioImages => Box::new(VioEstimator::from_images(
+                VioSettings::default(),
+                take_off_w,
+            )?),
+            Self::GroundTruth => Box::new(GroundTruthState::new()),
+        })
     }
 }

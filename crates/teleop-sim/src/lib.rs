@@ -1,5 +1,6 @@
 #![doc = include_str!("../README.md")]
 
+pub mod campaign;
 mod drivers;
 mod error;
 pub mod figures;
@@ -11,8 +12,11 @@ mod oracle;
 pub mod record;
 pub mod scenario;
 mod sensors;
+pub mod table1;
 
-pub use drivers::{EstimatorInputs, GroundTruthState, SimulatedEstimator, SimulatedPerception};
+pub use drivers::{
+    EstimatorInputs, GroundTruthState, SimulatedEstimator, SimulatedPerception, StateSource,
+};
 pub use error::SimError;
 pub use flight::{Flight, FlightSettings};
 pub use keyboard::{

@@ -1,13 +1,14 @@
-//! A flight's record on disk: a CSV of every filter tick and `summary.json`.
+//! A flight's record on disk: a CSV of every filter tick, `summary.json`, the figures and the
+//! map's mesh.
 
 use std::io::Write;
 use std::path::Path;
 
 use cbf_filter::FilterStatus;
 
-use teleop_safety::FailSafe;
+use teleop_safety::{FailSafe, MappedPerception};
 
-use crate::{FlightReport, SimError};
+use crate::{FlightReport, SimError, figures};
 
 /// The CSV header of [`write_ticks_csv`].
 pub const TICKS_CSV_HEADER: &str = "t_s,x,y,z,est_x,est_y,est_z,teleop_x,teleop_y,teleop_z,\
@@ -139,4 +140,37 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
         "wall_time_s": report.wall_time_s,
         "real_time_factor": report.real_time_factor(),
     })
+}
+/// Writes everything a mapped flight leaves behind into `dir` (created if missing):
+/// `ticks.csv` ([`write_ticks_csv`]), `summary.json` ([`summary_json`]), `fig6_h_du.png`
+/// (h − d and |δu| over time), `fig7_top_down.png` (the path over the map at height `z_m`),
+/// `fig3_tesdf_slice.png` (the field at that height, around what was observed; none when
+/// nothing was) and `map.ply` (the map's surface mesh). The slice shows the field as it is:
+/// call [`MappedPerception::complete_field`] first for the whole map.
+///
+/// # Errors
+/// [`SimError::Output`] when a file cannot be written.
+pub fn write_mapped_flight(
+    dir: &Path,
+    report: &FlightReport,
+    perception: &MappedPerception,
+    z_m: f64,
+) -> Result<(), SimError> {
+    std::fs::create_dir_all(dir).map_err(|e| output_error(dir, &e))?;
+    write_ticks_csv(report, dir.join("ticks.csv"))?;
+    write_json(&summary_json(report), dir.join("summary.json"))?;
+    figures::barrier_and_correction(&report.ticks).write_png(dir.join("fig6_h_du.png"))?;
+    figures::top_down(&report.ticks, perception.map(), z_m)
+        .write_png(dir.join("fig7_top_down.png"))?;
+    if let Some(spec) = tesdf::SliceSpec::around_observed(perception.map(), z_m) {
+        let path = dir.join("fig3_tesdf_slice.png");
+        tesdf::write_slice_png(perception.field(), perception.map(), &spec, &path)
+            .map_err(|e| output_error(&path, &e))?;
+    }
+    let path = dir.join("map.ply");
+    perception
+        .map()
+        .extract_mesh()
+        .write_ply_file(&path)
+        .map_err(|e| output_error(&path, &e))
 }

@@ -135,11 +135,8 @@ impl Pending {
         if n == 0 || self.is_empty() {
             return;
         }
-        let mut chunks: Vec<(f64, [i32; 3])> = self
-            .by_chunk
-            .keys()
-            .map(|k| (chunk_key(*k), *k))
-            .collect();
+        let mut chunks: Vec<(f64, [i32; 3])> =
+            self.by_chunk.keys().map(|k| (chunk_key(*k), *k)).collect();
         chunks.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
         let mut left = n;
         for (_, chunk) in chunks {
