@@ -9,20 +9,7 @@
 //! cargo run --release --example teleop_depot -- --operator keyboard  # fly it yourself
 //! ```
 //!
-//! Options: `--world depot|forest|bridge|<scene.json>`, `--seed N`,
-//! `--state vio|vio-images|ground-truth` (the VIO of `vio-core` on simulated stereo features,
-//! the default; the same VIO on rendered stereo images through its image frontend, slower;
-//! or the true state),
-//! `--model trajectory|lookahead|paper` (`trajectory`, the default: every reference certified
-//! at every controller tick by the flight it causes, passed untouched when that flight keeps
-//! the vehicle in known free space; `lookahead`: the 6-state look-ahead CBF QP at every tick;
-//! `paper`: the paper's 3-state CBF QP at 6 Hz, the default under `--table1`),
-//! `--filter-rate <Hz>` (the paper's position model at that rate, any rate dividing 60 Hz),
-//! `--duration S`, `--no-filter`, `--table1`,
-//! `--operator scripted|random|keyboard|<references.csv>` (`keyboard`: a person flies it
-//! from the terminal, paced to the wall clock, until Esc or for at most `--duration`, default
-//! 10 minutes; the keys are in the README), `--camera-scale F` (depth image scale,
-//! 1 = 640 x 480), `--out DIR` (default `teleop_out`).
+//! `--help` describes every option, with its units and default.
 //!
 //! Writes to the out folder: `ticks.csv` (every filter tick), `summary.json`, `fig6_h_du.png`
 //! (h − d and |δu| over time), `fig7_top_down.png` (the trajectory, teleop references in red,
@@ -33,7 +20,8 @@
 // A command-line program: it prints its results.
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
-use std::io::Write;
+use clap::{ArgAction, Parser, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -49,30 +37,112 @@ use teleop_sim::{
 
 mod terminal;
 
-#[derive(Clone, Debug)]
+/// Fly a simulated world with the perceptive safety filter and write what happened.
+///
+/// The vehicle (an RMF-Owl under a PX4-style controller) flies the operator's references
+/// through the on-board safety pipeline: the VIO state, the depth camera's occupancy map and
+/// its TESDF, and the certification of every reference. The summary (the paper's Table I
+/// metrics and the ground truth's) goes to stdout; the records and figures to `--out`.
+/// Set RUST_LOG (e.g. RUST_LOG=info) for more of the libraries' messages; warnings are shown.
+#[derive(Clone, Debug, Parser)]
+#[command(version, about, long_about = None)]
 struct Options {
+    /// The world: depot, forest, bridge, or a scene file (JSON).
+    #[arg(long, default_value = "depot", value_name = "NAME|FILE")]
     world: String,
+    /// Seed of the operator's script, the sensors' noise and the feature tracker; the same
+    /// seed gives the same flight.
+    #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Where the state comes from: vio (the VIO of vio-core on simulated stereo feature
+    /// tracks), vio-images (the same VIO on rendered stereo images through its image
+    /// frontend; slower) or ground-truth (the true state).
+    #[arg(long, default_value = "vio", value_parser = parse_state, value_name = "vio|vio-images|ground-truth")]
     state: StateSource,
-    /// `None`: every controller tick, or the paper's 6 Hz under `--table1`; `Some(None)`:
-    /// every tick (`tick`); `Some(Some(hz))`: the paper's position model at `hz`.
-    filter_rate: Option<Option<f64>>,
-    /// `--model`: `trajectory`, `lookahead` or `paper`; `None`: trajectory, or the paper's
-    /// under `--table1`.
-    model: Option<String>,
+    /// How references are certified: trajectory (each by the flight it causes, at every
+    /// controller tick; the default), lookahead (the 6-state look-ahead CBF QP at every tick)
+    /// or paper (the paper's 3-state CBF QP at 6 Hz; the default under --table1).
+    #[arg(long, value_enum)]
+    model: Option<Model>,
+    /// The paper's position model at this rate, Hz (60 divided by a whole number), or
+    /// `tick` for every controller tick.
+    #[arg(long, value_parser = parse_filter_rate, value_name = "HZ|tick")]
+    filter_rate: Option<FilterRate>,
+    /// Simulated seconds to fly [default: as long as the script needs, at most 60 s; 20 s an
+    /// episode under --campaign; 10 minutes for the keyboard].
+    #[arg(long = "duration", value_parser = parse_positive, value_name = "S")]
     duration_s: Option<f64>,
+    /// Fly the operator's references unfiltered (the filter still counts in the shadow).
+    #[arg(long = "no-filter", action = ArgAction::SetFalse)]
     filter: bool,
+    /// The paper's Table I protocol: three worlds, three trials, the filter off and on; one
+    /// sub-folder a trial and table1.md.
+    #[arg(long, conflicts_with = "campaign")]
     table1: bool,
-    /// `--campaign N`: N seeded episodes in random worlds, in parallel.
-    campaign: Option<usize>,
+    /// N seeded episodes in random clutter worlds (seeds --seed onwards) on all cores:
+    /// campaign.csv and campaign.md; exits non-zero if any episode touched the geometry.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..), value_name = "N")]
+    campaign: Option<u64>,
+    /// Where the references come from: scripted (the paper's script through the obstacles),
+    /// random (a seeded random walk), keyboard (you, from this terminal; the keys are in the
+    /// README) or a CSV file of `t_s,x,y,z[,yaw]` lines.
+    #[arg(
+        long,
+        default_value = "scripted",
+        value_name = "scripted|random|keyboard|FILE"
+    )]
     operator: String,
+    /// Scale of the depth images, in (0, 1] (1 = 640 x 480).
+    #[arg(long, default_value_t = 1.0, value_parser = parse_camera_scale, value_name = "F")]
     camera_scale: f64,
+    /// The folder for the outputs (created if missing).
+    #[arg(long, default_value = "teleop_out", value_name = "DIR")]
     out: PathBuf,
 }
 
-const USAGE: &str = "usage: teleop_depot [--world depot|forest|bridge|<scene.json>] [--seed N] \
-[--state vio|vio-images|ground-truth] [--model trajectory|lookahead|paper] [--filter-rate tick|<Hz>] [--duration S] [--no-filter] [--table1] [--campaign N] \
-[--operator scripted|random|keyboard|<references.csv>] [--camera-scale F] [--out DIR]";
+/// `--model`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Model {
+    /// Each reference certified by the flight it causes.
+    Trajectory,
+    /// The 6-state look-ahead CBF QP at every tick.
+    Lookahead,
+    /// The paper's 3-state CBF QP at 6 Hz.
+    Paper,
+}
+
+/// `--filter-rate`: every controller tick, or the paper's position model at a rate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum FilterRate {
+    EveryTick,
+    Hz(f64),
+}
+
+fn parse_state(v: &str) -> Result<StateSource, String> {
+    StateSource::from_name(v).ok_or_else(|| "expected vio, vio-images or ground-truth".into())
+}
+
+fn parse_positive(v: &str) -> Result<f64, String> {
+    v.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .ok_or_else(|| "expected a positive number".into())
+}
+
+fn parse_filter_rate(v: &str) -> Result<FilterRate, String> {
+    if v == "tick" {
+        Ok(FilterRate::EveryTick)
+    } else {
+        parse_positive(v).map(FilterRate::Hz)
+    }
+}
+
+fn parse_camera_scale(v: &str) -> Result<f64, String> {
+    parse_positive(v)
+        .ok()
+        .filter(|f| *f <= 1.0)
+        .ok_or_else(|| "expected a number in (0, 1]".into())
+}
 
 /// The longest keyboard flight without `--duration`, s (the person ends it with Esc).
 const KEYBOARD_MAX_S: f64 = 600.0;
@@ -100,90 +170,6 @@ fn keyboard_operator(
     teleop_sim::KeyboardOperator::new(teleop_sim::KeyboardSettings::default(), start, keys)
 }
 
-fn parse(args: &[String]) -> Result<Options, String> {
-    let mut o = Options {
-        world: "depot".into(),
-        seed: 1,
-        state: StateSource::Vio,
-        filter_rate: None,
-        model: None,
-        duration_s: None,
-        filter: true,
-        table1: false,
-        campaign: None,
-        operator: "scripted".into(),
-        camera_scale: 1.0,
-        out: PathBuf::from("teleop_out"),
-    };
-    let mut it = args.iter();
-    while let Some(flag) = it.next() {
-        let mut value = |name: &str| {
-            it.next()
-                .cloned()
-                .ok_or_else(|| format!("{name} needs a value"))
-        };
-        let number = |name: &str, v: String| {
-            v.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite() && *x > 0.0)
-                .ok_or_else(|| format!("{name}: expected a positive number, got `{v}`"))
-        };
-        match flag.as_str() {
-            "--world" => o.world = value("--world")?,
-            "--seed" => {
-                let v = value("--seed")?;
-                o.seed = v
-                    .parse()
-                    .map_err(|_| format!("--seed: expected a whole number, got `{v}`"))?;
-            }
-            "--state" => {
-                let v = value("--state")?;
-                o.state = StateSource::from_name(&v).ok_or_else(|| {
-                    format!("--state: expected vio, vio-images or ground-truth, got `{v}`")
-                })?;
-            }
-            "--filter-rate" => {
-                let v = value("--filter-rate")?;
-                o.filter_rate = Some(if v == "tick" {
-                    None
-                } else {
-                    Some(number("--filter-rate", v)?)
-                });
-            }
-            "--model" => {
-                let v = value("--model")?;
-                if !["trajectory", "lookahead", "paper"].contains(&v.as_str()) {
-                    return Err(format!(
-                        "--model: expected trajectory, lookahead or paper, got `{v}`"
-                    ));
-                }
-                o.model = Some(v);
-            }
-            "--duration" => o.duration_s = Some(number("--duration", value("--duration")?)?),
-            "--camera-scale" => {
-                o.camera_scale = number("--camera-scale", value("--camera-scale")?)?;
-                if o.camera_scale > 1.0 {
-                    return Err("--camera-scale: at most 1".into());
-                }
-            }
-            "--no-filter" => o.filter = false,
-            "--table1" => o.table1 = true,
-            "--campaign" => {
-                let v = value("--campaign")?;
-                o.campaign =
-                    Some(v.parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| {
-                        format!("--campaign: expected a positive count, got `{v}`")
-                    })?);
-            }
-            "--operator" => o.operator = value("--operator")?,
-            "--out" => o.out = PathBuf::from(value("--out")?),
-            "--help" | "-h" => return Err(USAGE.into()),
-            other => return Err(format!("unknown option `{other}`\n{USAGE}")),
-        }
-    }
-    Ok(o)
-}
-
 fn load_world(name: &str) -> Result<World, String> {
     match name {
         "depot" => Ok(worlds::depot()),
@@ -198,13 +184,17 @@ fn load_world(name: &str) -> Result<World, String> {
 /// position model at 6 Hz (the default under `--table1`) or at the `--filter-rate` given.
 fn flight_settings(o: &Options) -> FlightSettings {
     let base = FlightSettings::default();
-    let default_model = if o.table1 { "paper" } else { "trajectory" };
-    let model = o.model.as_deref().unwrap_or(default_model);
+    let default_model = if o.table1 {
+        Model::Paper
+    } else {
+        Model::Trajectory
+    };
+    let model = o.model.unwrap_or(default_model);
     let (filter_model, filter_rate_hz) = match (o.filter_rate, model) {
-        (Some(Some(hz)), _) => (FilterModel::Position, hz),
-        (_, "paper") => (FilterModel::Position, 6.0),
-        (_, "lookahead") => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
-        _ => (FilterModel::Trajectory, base.filter_rate_hz),
+        (Some(FilterRate::Hz(hz)), _) => (FilterModel::Position, hz),
+        (_, Model::Paper) => (FilterModel::Position, 6.0),
+        (_, Model::Lookahead) => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
+        (_, Model::Trajectory) => (FilterModel::Trajectory, base.filter_rate_hz),
     };
     let mut depth_camera = base.depth_camera.clone();
     depth_camera.camera = depth_camera.camera.scaled(o.camera_scale);
@@ -256,18 +246,19 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     };
     let duration = o.duration_s.unwrap_or(script_s);
     let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
-    let mut last_percent = None;
-    let label = label.to_string();
-    // A person flying sees the operator's status line instead of the progress bar.
-    let live = link.is_some();
+    // A person flying sees the operator's status line instead of the progress bar; the bar
+    // is hidden too when stderr is not a terminal.
+    let bar = if link.is_some() {
+        ProgressBar::hidden()
+    } else {
+        progress_bar(
+            100,
+            &format!("{label} {{bar:30}} {{percent:>3}} % of {duration:.0} s, {{elapsed}}"),
+        )
+    };
+    let flight_bar = bar.clone();
     let mut flight = Flight::new(world, flight_settings(o))?.with_progress(move |f| {
-        let percent = (f * 100.0).round() as usize;
-        if last_percent != Some(percent) && !live {
-            last_percent = Some(percent);
-            let bar = "#".repeat(percent / 5) + &".".repeat(20 - percent / 5);
-            eprint!("\r{label} [{bar}] {percent:3}%");
-            let _ = std::io::stderr().flush();
-        }
+        flight_bar.set_position((f * 100.0).round() as u64);
     });
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
     let mut estimator = o.state.estimator(take_off)?;
@@ -290,7 +281,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     };
     // The terminal back to normal (a keyboard operator leaves raw mode) before printing.
     drop(operator);
-    eprintln!("\r{:<60}", "");
+    bar.finish_and_clear();
     let (pending_reads, farthest_read_m) =
         (perception.pending_reads(), perception.farthest_read_m());
     // The pictures show the whole map: the field brought up to date everywhere.
@@ -398,23 +389,18 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
 /// `--campaign N`: N seeded episodes (seeds `--seed` .. `--seed + N`) on all cores, one CSV
 /// row each (`campaign.csv`) and a summary with the worst cases by seed (`campaign.md`); an
 /// episode is flown again alone by its seed with `--campaign 1 --seed S`.
-fn campaign(o: &Options, n: usize) -> Result<(), Box<dyn std::error::Error>> {
+fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&o.out)?;
-    let wall = std::time::Instant::now();
-    let campaign = Campaign::run(
-        o.seed,
+    let count = usize::try_from(n)?;
+    let bar = progress_bar(
         n,
-        &flight_settings(o),
-        o.duration_s.unwrap_or(20.0),
-        |d| {
-            eprint!(
-                "\rcampaign: {d} of {n} episodes ({:.0} s)",
-                wall.elapsed().as_secs_f64()
-            );
-            let _ = std::io::stderr().flush();
-        },
+        "campaign {bar:30} {pos}/{len} episodes, {elapsed}, about {eta} left",
     );
-    eprintln!();
+    let duration_s = o.duration_s.unwrap_or(20.0);
+    let campaign = Campaign::run(o.seed, count, &flight_settings(o), duration_s, |_| {
+        bar.inc(1)
+    });
+    bar.finish_and_clear();
     std::fs::write(o.out.join("campaign.csv"), campaign.csv())?;
     let md = campaign.markdown();
     std::fs::write(o.out.join("campaign.md"), &md)?;
@@ -432,15 +418,22 @@ fn campaign(o: &Options, n: usize) -> Result<(), Box<dyn std::error::Error>> {
     }
 }
 
+/// A progress bar on stderr with `template` (indicatif's), drawn only when stderr is a
+/// terminal.
+fn progress_bar(len: u64, template: &str) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        bar.set_style(style);
+    }
+    bar
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let o = match parse(&args) {
-        Ok(o) => o,
-        Err(message) => {
-            eprintln!("{message}");
-            return ExitCode::from(2);
-        }
-    };
+    // The libraries log through `log` (skipped dataset rows, estimator restarts): warnings
+    // and worse by default, RUST_LOG for more.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    // --help and --version exit 0; a bad option exits 2 with a message that names it.
+    let o = Options::parse();
     let result = if let Some(n) = o.campaign {
         campaign(&o, n)
     } else if o.table1 {
@@ -468,5 +461,96 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+    use clap::error::ErrorKind;
+
+    fn parse(args: &[&str]) -> Result<Options, clap::Error> {
+        Options::try_parse_from(std::iter::once("teleop_depot").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn help_exits_zero_and_documents_every_option() {
+        Options::command().debug_assert();
+        let Err(help) = parse(&["--help"]) else {
+            panic!("--help parsed as options");
+        };
+        assert_eq!(help.kind(), ErrorKind::DisplayHelp);
+        assert_eq!(help.exit_code(), 0);
+        let text = help.render().to_string();
+        for option in Options::command().get_arguments() {
+            let Some(long) = option.get_long() else {
+                continue;
+            };
+            assert!(
+                text.contains(&format!("--{long}")),
+                "--{long} missing:\n{text}"
+            );
+            assert!(
+                option.get_help().is_some_and(|h| !h.to_string().is_empty()),
+                "--{long} has no help"
+            );
+        }
+        // Units and defaults are shown.
+        for shown in [
+            "[default: depot]",
+            "[default: 1]",
+            "[default: teleop_out]",
+            "Hz",
+        ] {
+            assert!(text.contains(shown), "`{shown}` missing:\n{text}");
+        }
+        let version = parse(&["--version"]).map(|_| ()).unwrap_err();
+        assert_eq!(
+            (version.kind(), version.exit_code()),
+            (ErrorKind::DisplayVersion, 0)
+        );
+    }
+
+    #[test]
+    fn a_bad_value_exits_two_naming_the_option() {
+        for (args, named) in [
+            (&["--seed", "x"][..], "--seed"),
+            (&["--state", "magic"][..], "--state"),
+            (&["--duration=-3"][..], "--duration"),
+            (&["--duration", "0"][..], "--duration"),
+            (&["--camera-scale", "2"][..], "--camera-scale"),
+            (&["--filter-rate", "0"][..], "--filter-rate"),
+            (&["--campaign", "0"][..], "--campaign"),
+            (&["--model", "fast"][..], "--model"),
+            (&["--table1", "--campaign", "3"][..], "--campaign"),
+            (&["--frobnicate"][..], "--frobnicate"),
+        ] {
+            let e = parse(args).map(|_| ()).unwrap_err();
+            assert_eq!(e.exit_code(), 2, "{args:?}");
+            let message = e.render().to_string();
+            assert!(message.contains(named), "{args:?}: {message}");
+        }
+    }
+
+    #[test]
+    fn the_defaults_are_the_main_job() {
+        let o = parse(&[]).unwrap();
+        assert_eq!(o.world, "depot");
+        assert_eq!(o.state, StateSource::Vio);
+        assert!(o.filter && !o.table1 && o.campaign.is_none());
+        assert_eq!(o.operator, "scripted");
+        let s = flight_settings(&o);
+        assert_eq!(s.pipeline.filter_model, FilterModel::Trajectory);
+        assert!(s.pipeline.filter.is_some());
+        let paper = flight_settings(&parse(&["--table1"]).unwrap());
+        assert_eq!(paper.pipeline.filter_model, FilterModel::Position);
+        assert!((paper.filter_rate_hz - 6.0).abs() < 1e-12);
+        let raw = flight_settings(&parse(&["--no-filter", "--filter-rate", "12"]).unwrap());
+        assert!(raw.pipeline.filter.is_none());
+        assert!((raw.filter_rate_hz - 12.0).abs() < 1e-12);
+        let o = parse(&["--state", "ground-truth", "--camera-scale", "0.5"]).unwrap();
+        assert_eq!(o.state, StateSource::GroundTruth);
+        assert_eq!(flight_settings(&o).depth_camera.camera.width, 320);
     }
 }
