@@ -3,6 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p vio-core --example euroc -- <folder> --out traj.txt [--timing timing.csv]
+//! cargo run --release -p vio-core --example euroc -- --help
 //! ```
 //!
 //! Prints the median / p90 / max processing time per stereo frame, the frames tracked, and,
@@ -12,32 +13,27 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use clap::Parser;
+
 use sensor_types::{EurocDataset, StampedPose};
 use vio_core::eval::{Alignment, ate};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
+/// Run the stereo-inertial odometry of vio-core on an EuRoC (ASL) folder: writes the
+/// trajectory (TUM format) and, on request, the time taken per stereo frame; prints the timing
+/// summary and, when the folder has ground truth, the ATE after a position + yaw alignment.
+/// Warnings (skipped rows, missing images, IMU gaps) go to stderr; RUST_LOG=info for more.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
 struct Args {
+    /// The dataset folder (the one holding `mav0/`, or `mav0/` itself).
     folder: PathBuf,
+    /// Where to write the estimated trajectory (TUM: `t x y z qx qy qz qw`, seconds).
+    #[arg(long, default_value = "traj.txt", value_name = "FILE")]
     out: PathBuf,
+    /// Where to write the per-frame timing (CSV, milliseconds).
+    #[arg(long, value_name = "FILE")]
     timing: Option<PathBuf>,
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut it = std::env::args().skip(1);
-    let (mut folder, mut out, mut timing) = (None, None, None);
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--out" => out = it.next().map(PathBuf::from),
-            "--timing" => timing = it.next().map(PathBuf::from),
-            _ if folder.is_none() => folder = Some(PathBuf::from(a)),
-            _ => return Err(format!("unexpected argument {a}")),
-        }
-    }
-    Ok(Args {
-        folder: folder.ok_or("missing <folder>")?,
-        out: out.unwrap_or_else(|| PathBuf::from("traj.txt")),
-        timing,
-    })
 }
 
 /// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
@@ -58,8 +54,7 @@ fn percentile(v: &[f64], q: f64) -> f64 {
 
 #[allow(clippy::print_stdout, clippy::print_stderr)]
 fn run() -> Result<(), String> {
-    let args = parse_args()
-        .map_err(|e| format!("{e}\nusage: euroc <folder> --out traj.txt [--timing timing.csv]"))?;
+    let args = Args::parse();
     let ds = EurocDataset::read(&args.folder).map_err(|e| e.to_string())?;
     let settings =
         VioSettings::from_euroc(&ds).ok_or("the dataset has no cam0/cam1 calibration")?;
@@ -164,6 +159,8 @@ fn run() -> Result<(), String> {
 
 #[allow(clippy::print_stderr)]
 fn main() -> ExitCode {
+    // Warnings and worse by default (skipped rows, missing images); RUST_LOG for more.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     match run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
