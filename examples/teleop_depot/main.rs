@@ -45,7 +45,7 @@ mod terminal;
 /// metrics and the ground truth's) goes to stdout; the records and figures to `--out`.
 /// Set RUST_LOG (e.g. RUST_LOG=info) for more of the libraries' messages; warnings are shown.
 #[derive(Clone, Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Options {
     /// The world: depot, forest, bridge, or a scene file (JSON).
     #[arg(long, default_value = "depot", value_name = "NAME|FILE")]

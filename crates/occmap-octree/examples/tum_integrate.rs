@@ -14,51 +14,106 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use clap::Parser;
+
 use occmap_octree::tum::{TumOptions, integrate_tum_folder};
 use occmap_octree::{MapSettings, OccupancyMap};
 
-fn run() -> Result<(), String> {
-    let mut args = std::env::args().skip(1);
-    let mut folder: Option<PathBuf> = None;
-    let mut out = PathBuf::from(".");
-    let mut options = TumOptions::default();
-    let mut settings = MapSettings::default();
-    while let Some(a) = args.next() {
-        let mut value = |name: &str| -> Result<f64, String> {
-            let v = args.next().ok_or(format!("{name} needs a value"))?;
-            v.parse().map_err(|e| format!("{name} {v}: {e}"))
-        };
-        match a.as_str() {
-            "--depth-scale" => options.depth_scale = value(&a)?,
-            "--fx" => options.fx = value(&a)?,
-            "--fy" => options.fy = value(&a)?,
-            "--cx" => options.cx = value(&a)?,
-            "--cy" => options.cy = value(&a)?,
-            "--resolution" => settings.resolution_m = value(&a)?,
-            "--max-range" => settings.max_range_m = value(&a)?,
-            "--intrinsics" => {
-                let path = args.next().ok_or("--intrinsics needs a file")?;
-                let text = std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?;
-                let line = text
-                    .lines()
-                    .find(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
-                    .ok_or(format!("{path}: no intrinsics line"))?;
-                let v: Vec<f64> = line
-                    .split_whitespace()
-                    .map(str::parse)
-                    .collect::<Result<_, _>>()
-                    .map_err(|e| format!("{path}: {e}"))?;
-                let [fx, fy, cx, cy] = v[..] else {
-                    return Err(format!("{path}: expected `fx fy cx cy`"));
-                };
-                (options.fx, options.fy, options.cx, options.cy) = (fx, fy, cx, cy);
-            }
-            "--out" => out = PathBuf::from(args.next().ok_or("--out needs a folder")?),
-            _ if folder.is_none() && !a.starts_with("--") => folder = Some(PathBuf::from(a)),
-            _ => return Err(format!("unknown argument {a}")),
-        }
+/// Integrate a TUM-format depth folder (depth PNGs, `depth.txt`, `groundtruth.txt`) into an
+/// occupancy map; writes the map (`map.occ`), its mesh (`mesh.ply`) and the time per frame
+/// (`timing.csv`) to `--out`.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// The TUM folder.
+    folder: PathBuf,
+    /// Depth PNG units per metre (5000 for TUM, 1000 for millimetres).
+    #[arg(long, default_value_t = TumOptions::default().depth_scale, value_parser = positive)]
+    depth_scale: f64,
+    /// Focal length x, pixels [default: TUM fr1's 525].
+    #[arg(long, value_parser = positive, conflicts_with = "intrinsics")]
+    fx: Option<f64>,
+    /// Focal length y, pixels [default: 525].
+    #[arg(long, value_parser = positive, conflicts_with = "intrinsics")]
+    fy: Option<f64>,
+    /// Principal point x, pixels [default: 319.5].
+    #[arg(long, value_parser = finite, conflicts_with = "intrinsics")]
+    cx: Option<f64>,
+    /// Principal point y, pixels [default: 239.5].
+    #[arg(long, value_parser = finite, conflicts_with = "intrinsics")]
+    cy: Option<f64>,
+    /// A file whose first non-comment line is `fx fy cx cy` (pixels).
+    #[arg(long, value_name = "FILE")]
+    intrinsics: Option<PathBuf>,
+    /// Voxel size of the map, m.
+    #[arg(long, default_value_t = MapSettings::default().resolution_m, value_parser = positive, value_name = "M")]
+    resolution: f64,
+    /// Depth beyond this is not placed as a surface, m.
+    #[arg(long, default_value_t = MapSettings::default().max_range_m, value_parser = positive, value_name = "M")]
+    max_range: f64,
+    /// The folder for the outputs (created if missing).
+    #[arg(long, default_value = ".", value_name = "DIR")]
+    out: PathBuf,
+}
+
+fn finite(v: &str) -> Result<f64, String> {
+    v.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite())
+        .ok_or_else(|| "expected a finite number".into())
+}
+
+fn positive(v: &str) -> Result<f64, String> {
+    match finite(v)? {
+        x if x > 0.0 => Ok(x),
+        _ => Err("expected a positive number".into()),
     }
-    let folder = folder.ok_or("usage: tum_integrate <folder> [options]")?;
+}
+
+/// `fx fy cx cy` from the first non-comment line of `path`.
+fn read_intrinsics(path: &std::path::Path) -> Result<[f64; 4], String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let line = text
+        .lines()
+        .find(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+        .ok_or(format!("{}: no intrinsics line", path.display()))?;
+    let v: Vec<f64> = line
+        .split_whitespace()
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    match v[..] {
+        [fx, fy, cx, cy] => Ok([fx, fy, cx, cy]),
+        _ => Err(format!("{}: expected `fx fy cx cy`", path.display())),
+    }
+}
+
+fn run() -> Result<(), String> {
+    let args = Args::parse();
+    let defaults = TumOptions::default();
+    let [fx, fy, cx, cy] = match &args.intrinsics {
+        Some(path) => read_intrinsics(path)?,
+        None => [
+            args.fx.unwrap_or(defaults.fx),
+            args.fy.unwrap_or(defaults.fy),
+            args.cx.unwrap_or(defaults.cx),
+            args.cy.unwrap_or(defaults.cy),
+        ],
+    };
+    let options = TumOptions {
+        depth_scale: args.depth_scale,
+        fx,
+        fy,
+        cx,
+        cy,
+        ..defaults
+    };
+    let settings = MapSettings {
+        resolution_m: args.resolution,
+        max_range_m: args.max_range,
+        ..MapSettings::default()
+    };
+    let (folder, out) = (args.folder, args.out);
     let mut map = OccupancyMap::new(settings).map_err(|e| e.to_string())?;
     let stats = integrate_tum_folder(&folder, &options, &mut map).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;

@@ -1,6 +1,7 @@
 //! Renders `n` frames of the render bench's depot view, for profilers (`perf stat`,
-//! `perf record`): `render_profile depth|stereo [n] [rayon]`. Prints wall time and the
-//! main thread's on-CPU time per frame (meaningful for the 1-core runs on a shared machine).
+//! `perf record`): `render_profile [depth|stereo] [n] [one-thread|rayon]` (`--help`). Prints
+//! wall time and the main thread's on-CPU time per frame (meaningful for the 1-core runs on a
+//! shared machine).
 
 #![allow(
     clippy::unwrap_used,
@@ -43,11 +44,26 @@ fn measure(what: &str, n: u64, mut f: impl FnMut(u64)) {
     );
 }
 
+/// Render frames of the render bench's depot view, for profilers.
+#[derive(Debug, clap::Parser)]
+#[command(version)]
+struct Args {
+    /// The camera.
+    #[arg(default_value = "depth", value_parser = ["depth", "stereo"])]
+    what: String,
+    /// Frames to render.
+    #[arg(default_value_t = 50)]
+    n: u64,
+    /// `rayon` renders rows on the rayon pool (else one thread).
+    #[arg(default_value = "one-thread", value_parser = ["one-thread", "rayon"])]
+    threads: String,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let what = args.get(1).map_or("depth", String::as_str);
-    let n: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(50);
-    let parallel = args.get(3).is_some_and(|s| s == "rayon");
+    let args = <Args as clap::Parser>::parse();
+    let what = args.what.as_str();
+    let n = args.n;
+    let parallel = args.threads == "rayon";
     let world = World::depot();
     let t_w_c = look_at(&Point3::new(0.0, 0.0, 1.2), &Point3::new(10.0, 1.0, 1.0));
     match what {

@@ -222,11 +222,18 @@ fn breakdown<M: OccupancySource>(name: &str, maps: &[M]) {
     );
 }
 
+/// Break the distance field's incremental updates down by what changed, on the bench's
+/// workloads.
+#[derive(Debug, clap::Parser)]
+#[command(version)]
+struct Args {
+    /// Depth frames of each flight.
+    #[arg(default_value_t = 12)]
+    frames: usize,
+}
+
 fn main() {
-    let frames: usize = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(12);
+    let frames = <Args as clap::Parser>::parse().frames;
     breakdown(
         "bench map: 15 cm a frame, last frame wins",
         &workload::maps(frames),

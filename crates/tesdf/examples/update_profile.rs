@@ -12,8 +12,11 @@
 //! ```text
 //! cargo run --release -p tesdf --example update_profile [-- <frames>]
 //! cargo run --release -p tesdf --example update_profile -- --focused [<frames>] [--radius M] [--budget N] [--parallel]
+//! cargo run --release -p tesdf --example update_profile -- --help
 //! ```
 #![allow(clippy::print_stdout, clippy::print_stderr)] // a command-line tool prints
+
+use clap::Parser;
 
 #[path = "../tests/support/mod.rs"]
 mod support;
@@ -209,28 +212,38 @@ fn profile_focused(
     );
 }
 
+/// Time the distance field's updates on the bench's depot workload.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// Depth frames of the flight [default: 12; 60 with --focused].
+    frames: Option<usize>,
+    /// The focused update (`Tesdf::update_around` at the camera, what the pipeline runs)
+    /// along the pipeline's workload, per frame.
+    #[arg(long)]
+    focused: bool,
+    /// With --focused: the focus radius, m [default: TesdfSettings'].
+    #[arg(long, value_name = "M", requires = "focused")]
+    radius: Option<f64>,
+    /// With --focused: blocks beyond the radius updated per frame [default: TesdfSettings'].
+    #[arg(long, value_name = "N", requires = "focused")]
+    budget: Option<usize>,
+    /// With --focused: on the rayon pool (else one thread).
+    #[arg(long, requires = "focused")]
+    parallel: bool,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    if args.first().map(String::as_str) == Some("--focused") {
-        let mut frames = 60;
-        let mut settings = TesdfSettings {
-            parallel: false,
-            ..TesdfSettings::default()
+    let args = Args::parse();
+    if args.focused {
+        let defaults = TesdfSettings::default();
+        let settings = TesdfSettings {
+            parallel: args.parallel,
+            focus_radius_m: args.radius.unwrap_or(defaults.focus_radius_m),
+            focus_block_budget: args.budget.unwrap_or(defaults.focus_block_budget),
+            ..defaults
         };
-        let mut rest = args[1..].iter();
-        while let Some(a) = rest.next() {
-            let mut value = || {
-                rest.next()
-                    .and_then(|v| v.parse::<f64>().ok())
-                    .unwrap_or_else(|| panic!("{a} needs a number"))
-            };
-            match a.as_str() {
-                "--radius" => settings.focus_radius_m = value(),
-                "--budget" => settings.focus_block_budget = value() as usize,
-                "--parallel" => settings.parallel = true,
-                n => frames = n.parse().unwrap_or_else(|_| panic!("unknown argument {n}")),
-            }
-        }
+        let frames = args.frames.unwrap_or(60);
         let poses = support::workload::path_poses(frames, support::workload::PIPELINE_STEP_M);
         let centres: Vec<_> = poses
             .iter()
@@ -245,10 +258,7 @@ fn main() {
         );
         return;
     }
-    let frames: usize = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(12);
+    let frames = args.frames.unwrap_or(12);
     profile(
         "bench map (last frame wins, 15 cm a frame)",
         &support::workload::maps(frames),

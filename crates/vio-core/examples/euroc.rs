@@ -24,7 +24,7 @@ use vio_core::{VioSettings, VisualInertialOdometry};
 /// summary and, when the folder has ground truth, the ATE after a position + yaw alignment.
 /// Warnings (skipped rows, missing images, IMU gaps) go to stderr; RUST_LOG=info for more.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Args {
     /// The dataset folder (the one holding `mav0/`, or `mav0/` itself).
     folder: PathBuf,

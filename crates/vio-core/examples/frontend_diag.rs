@@ -66,13 +66,35 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
+/// Diagnose the image frontend on a rendered flight against the simulator's ground truth.
+#[derive(Debug, clap::Parser)]
+#[command(version)]
+struct Args {
+    /// The world.
+    #[arg(default_value = "depot", value_parser = ["depot", "forest", "bridge"])]
+    world: String,
+    /// Simulated seconds.
+    #[arg(default_value_t = 20.0)]
+    seconds: f64,
+    /// Seed of the sensors' noise.
+    #[arg(default_value_t = 21)]
+    seed: u64,
+    /// raw: the frontend's observations; truth-stereo: right pixels replaced by the true ones;
+    /// truth-all: left pixels too (the estimator sees the tracks without their errors).
+    #[arg(default_value = "raw", value_parser = ["raw", "truth-stereo", "truth-all"])]
+    mode: String,
+    /// Print every n-th frame.
+    #[arg(default_value_t = 5)]
+    every: usize,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let name = args.get(1).map_or("depot", String::as_str);
-    let duration_s: f64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(20.0);
-    let seed: u64 = args.get(3).and_then(|a| a.parse().ok()).unwrap_or(21);
-    let mode = args.get(4).map_or("raw", String::as_str);
-    let every: usize = args.get(5).and_then(|a| a.parse().ok()).unwrap_or(5);
+    let args = <Args as clap::Parser>::parse();
+    let name = args.world.as_str();
+    let duration_s = args.seconds;
+    let seed = args.seed;
+    let mode = args.mode.as_str();
+    let every = args.every.max(1);
     let world = match name {
         "forest" => World::forest(),
         "bridge" => World::bridge(),

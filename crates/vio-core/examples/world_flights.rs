@@ -7,14 +7,30 @@
 
 use vio_core::sim::{FlightSettings, StartMode, WorldFlight, run_flight};
 
+/// Fly the estimator through the built-in worlds with simulated IMU samples and landmark
+/// observations; print accuracy, consistency and timing.
+#[derive(Debug, clap::Parser)]
+#[command(version)]
+struct Args {
+    /// Simulated seconds of each flight.
+    #[arg(default_value_t = 60.0)]
+    seconds: f64,
+    /// How the estimator starts: from a standstill, or from the true state while moving.
+    #[arg(default_value = "standstill", value_parser = ["standstill", "moving"])]
+    start: String,
+    /// Seed of the IMU noise and the tracker.
+    #[arg(default_value_t = 1)]
+    seed: u64,
+}
+
 fn main() -> Result<(), vio_core::VioError> {
-    let args: Vec<String> = std::env::args().collect();
-    let duration_s = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(60.0);
-    let start = match args.get(2).map(String::as_str) {
-        Some("moving") => StartMode::Moving,
+    let args = <Args as clap::Parser>::parse();
+    let duration_s = args.seconds;
+    let start = match args.start.as_str() {
+        "moving" => StartMode::Moving,
         _ => FlightSettings::default().start,
     };
-    let seed = args.get(3).and_then(|a| a.parse().ok()).unwrap_or(1);
+    let seed = args.seed;
     for flight in WorldFlight::all() {
         let settings = FlightSettings {
             duration_s,

@@ -10,12 +10,15 @@
 //! The map file is one written by `occmap_octree::OccupancyMap::save_file`. With `--world`
 //! instead, the map is integrated from a few simulated depth frames in a sim-sensors world
 //! (and `--save` writes it, so that it can be read back). The
-//! table of samples goes to standard output (CSV), the rest to standard error. Bad input (a
-//! missing or corrupt file, a malformed point, an empty map) is reported, with exit code 1.
+//! table of samples goes to standard output (CSV), the rest to standard error. A bad command
+//! line (a malformed point, an unknown option) exits 2 naming what is wrong; bad input (a
+//! missing or corrupt file, an empty map) is reported with exit code 1. `--help` lists it all.
 #![allow(clippy::print_stdout, clippy::print_stderr)] // a command-line tool prints
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+use clap::Parser;
 
 use nalgebra::{Point3, Vector3};
 use occmap_octree::{MapSettings, OccupancyMap, OccupancySource};
@@ -45,66 +48,51 @@ fn simulated_map(world: &World) -> Result<OccupancyMap, String> {
     Ok(map)
 }
 
-const USAGE: &str = "usage: slice <map file> | --world depot|forest|bridge  [--z m] [--out png] [--point x,y,z]... [--csv file] [--truncation m] [--save map file (with --world)]";
-
+/// Draw the occupancy and TESDF slices of a map side by side (the paper's Fig. 3) and print
+/// h and grad h at given points.
+#[derive(Debug, Parser)]
+#[command(version)]
 struct Args {
+    /// A map file written by `OccupancyMap::save_file`.
+    #[arg(
+        required_unless_present = "world",
+        conflicts_with = "world",
+        value_name = "MAP FILE"
+    )]
     map: Option<PathBuf>,
+    /// Integrate a few simulated depth frames of a built-in world instead of reading a map.
+    #[arg(long, value_parser = ["depot", "forest", "bridge"])]
     world: Option<String>,
+    /// Height of the slice, m.
+    #[arg(long = "z", default_value_t = 1.0, value_parser = finite, value_name = "M")]
     z_m: f64,
+    /// The picture to write (PNG).
+    #[arg(long, default_value = "slice.png", value_name = "FILE")]
     out: PathBuf,
+    /// The field's truncation h_b, m.
+    #[arg(long = "truncation", default_value_t = TesdfSettings::default().truncation_m, value_parser = finite, value_name = "M")]
     truncation_m: f64,
+    /// A point `x,y,z` (m) whose h and grad h to print; may be given many times.
+    #[arg(long = "point", value_parser = point, value_name = "X,Y,Z")]
     points: Vec<Point3<f64>>,
+    /// A CSV file of `x,y,z` points (m) to print h and grad h at.
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+    /// With --world: save the integrated map to this file, so that it can be read back.
+    #[arg(long, requires = "world", value_name = "MAP FILE")]
     save: Option<PathBuf>,
 }
 
-fn number(option: &str, text: &str) -> Result<f64, String> {
-    let v: f64 = text
-        .trim()
-        .parse()
-        .map_err(|e| format!("{option} {text:?}: {e}"))?;
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(format!("{option} {text:?}: not a finite number"))
-    }
+fn finite(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| "expected a finite number".into())
 }
 
-fn parse_args() -> Result<Args, String> {
-    let mut args = Args {
-        map: None,
-        world: None,
-        z_m: 1.0,
-        out: "slice.png".into(),
-        truncation_m: TesdfSettings::default().truncation_m,
-        points: Vec::new(),
-        save: None,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        let mut value = || it.next().ok_or(format!("{a} needs a value\n{USAGE}"));
-        match a.as_str() {
-            "--z" => args.z_m = number("--z", &value()?)?,
-            "--truncation" => args.truncation_m = number("--truncation", &value()?)?,
-            "--out" => args.out = value()?.into(),
-            "--save" => args.save = Some(value()?.into()),
-            "--world" => args.world = Some(value()?),
-            "--point" => args
-                .points
-                .push(points::parse_point(&value()?, "--point").map_err(|e| e.to_string())?),
-            "--csv" => args
-                .points
-                .extend(points::read_points_csv(value()?).map_err(|e| e.to_string())?),
-            "-h" | "--help" => return Err(USAGE.into()),
-            _ if !a.starts_with("--") && args.map.is_none() => args.map = Some(a.into()),
-            _ => return Err(format!("unknown argument {a}\n{USAGE}")),
-        }
-    }
-    if args.map.is_some() == args.world.is_some() {
-        return Err(format!(
-            "give a map file or --world, not both nor neither\n{USAGE}"
-        ));
-    }
-    Ok(args)
+fn point(text: &str) -> Result<Point3<f64>, String> {
+    points::parse_point(text, "--point").map_err(|e| e.to_string())
 }
 
 /// Field, slice picture and sample table of any map.
@@ -130,7 +118,11 @@ fn report(map: &impl OccupancySource, args: &Args) -> Result<(), String> {
 }
 
 fn run() -> Result<(), String> {
-    let args = parse_args()?;
+    let mut args = Args::parse();
+    if let Some(csv) = &args.csv {
+        let more = points::read_points_csv(csv).map_err(|e| e.to_string())?;
+        args.points.extend(more);
+    }
     if let Some(path) = &args.map {
         let map = points::load_map_file(path).map_err(|e| e.to_string())?;
         return report(&map, &args);
@@ -151,6 +143,7 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
+    // `--help` and `--version` exit 0; a bad command line exits 2 naming what is wrong.
     match run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
