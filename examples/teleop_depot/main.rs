@@ -85,7 +85,8 @@ struct Options {
     campaign: Option<u64>,
     /// Where the references come from: scripted (the paper's script through the obstacles),
     /// random (a seeded random walk), keyboard (you, from this terminal; the keys are in the
-    /// README) or a CSV file of `t_s,x,y,z[,yaw]` lines.
+    /// README), a CSV file of `t_s,x,y,z[,yaw]` lines, or a recorded flight's ticks.csv
+    /// (its operator's references flown again).
     #[arg(
         long,
         default_value = "scripted",

@@ -487,6 +487,7 @@ mod tests {
             position_w: status.position_w,
             estimated_w: None,
             teleop_w: status.position_w,
+            teleop_yaw_rad: 0.0,
             applied_w: status.position_w,
             h_m: 0.42,
             teleop_h_m: 0.1,

@@ -451,6 +451,7 @@ mod tests {
             position_w: Vector3::new(x, 0.0, 1.0),
             estimated_w: Some(Vector3::new(x, 0.0, 1.0)),
             teleop_w: Vector3::new(x + 0.5, 0.0, 1.0),
+            teleop_yaw_rad: 0.0,
             applied_w: Vector3::new(x + 0.1, 0.0, 1.0),
             h_m,
             teleop_h_m: h_m,

@@ -49,6 +49,8 @@ pub struct TickRecord {
     pub estimated_w: Option<Vector3<f64>>,
     /// The operator's reference.
     pub teleop_w: Vector3<f64>,
+    /// The operator's heading, rad.
+    pub teleop_yaw_rad: f64,
     /// The reference sent to the controller.
     pub applied_w: Vector3<f64>,
     /// The barrier at the vehicle's envelope, `min h − d`, m (NaN without an estimate).
@@ -251,6 +253,7 @@ impl Metrics {
             position_w: truth.position_w,
             estimated_w: estimate.map(|e| e.position_w),
             teleop_w: reference.position_w,
+            teleop_yaw_rad: reference.yaw_rad,
             applied_w: decision.applied_w,
             h_m: decision.h_m,
             teleop_h_m: decision.teleop_h_m,

@@ -252,11 +252,18 @@ impl Operator for RandomOperator {
     }
 }
 
-/// Replays a recorded CSV of references: `t_s,x,y,z[,yaw_rad]` a line (`#` comments and one
-/// header line allowed), holding each until the next. Times must not decrease.
+/// Replays a recorded CSV of references, holding each until the next: `t_s,x,y,z[,yaw_rad]` a
+/// line (`#` comments and one header line allowed), or a flight's `ticks.csv`
+/// ([`record::write_ticks_csv`](crate::record::write_ticks_csv), recognised by its header),
+/// whose operator references (`teleop_x`, `teleop_y`, `teleop_z`, `teleop_yaw_rad`) it flies
+/// again. Times must not decrease.
 #[derive(Clone, Debug)]
 pub struct ReplayOperator {
     samples: Vec<(f64, Reference)>,
+    /// A sample counts from this long before its time: half the precision its times were
+    /// written with (a `ticks.csv` rounds them to 0.1 ms, so a tick's own reference may carry
+    /// a time up to 0.05 ms after the tick).
+    early_s: f64,
 }
 
 impl ReplayOperator {
@@ -282,6 +289,15 @@ impl ReplayOperator {
     /// A message when a line is malformed, a number is not finite, times decrease, or there is
     /// no sample.
     pub fn from_csv(text: &str) -> Result<Self, String> {
+        let first = text
+            .lines()
+            .map(str::trim)
+            .find(|l| !l.is_empty() && !l.starts_with('#'));
+        if let Some(header) = first
+            && header.starts_with("t_s,x,y,z,est_x")
+        {
+            return Self::from_ticks_csv(header, text);
+        }
         let mut samples: Vec<(f64, Reference)> = Vec::new();
         for (number, line) in text.lines().enumerate() {
             let line = line.trim();
@@ -320,7 +336,80 @@ impl ReplayOperator {
         if samples.is_empty() {
             return Err("no reference in the file".into());
         }
-        Ok(Self { samples })
+        Ok(Self {
+            samples,
+            early_s: 0.0,
+        })
+    }
+
+    /// The operator's references of a `ticks.csv` whose header line is `header`.
+    fn from_ticks_csv(header: &str, text: &str) -> Result<Self, String> {
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let column = |name: &str| {
+            names
+                .iter()
+                .position(|n| *n == name)
+                .ok_or_else(|| format!("ticks.csv without a `{name}` column"))
+        };
+        let columns = [
+            column("t_s")?,
+            column("teleop_x")?,
+            column("teleop_y")?,
+            column("teleop_z")?,
+            column("teleop_yaw_rad")?,
+        ];
+        let mut samples: Vec<(f64, Reference)> = Vec::new();
+        let mut header_seen = false;
+        for (number, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            if !header_seen {
+                header_seen = true;
+                continue;
+            }
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            if fields.len() != names.len() {
+                return Err(format!(
+                    "line {}: expected {} fields as in the header, got {}",
+                    number + 1,
+                    names.len(),
+                    fields.len()
+                ));
+            }
+            let mut v = [0.0; 5];
+            for (value, &c) in v.iter_mut().zip(&columns) {
+                *value = fields[c]
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| {
+                        format!(
+                            "line {}: `{}` is not a finite number",
+                            number + 1,
+                            fields[c]
+                        )
+                    })?;
+            }
+            if samples.last().is_some_and(|(t, _)| v[0] < *t) {
+                return Err(format!("line {}: time goes backwards", number + 1));
+            }
+            samples.push((
+                v[0],
+                Reference {
+                    position_w: Vector3::new(v[1], v[2], v[3]),
+                    yaw_rad: v[4],
+                },
+            ));
+        }
+        if samples.is_empty() {
+            return Err("no tick in the file".into());
+        }
+        Ok(Self {
+            samples,
+            early_s: 0.5e-4,
+        })
     }
 
     /// Time of the last reference, s.
@@ -332,7 +421,9 @@ impl ReplayOperator {
 
 impl Operator for ReplayOperator {
     fn reference(&mut self, t_s: f64, _position_w: &Vector3<f64>) -> Reference {
-        let index = self.samples.partition_point(|(t, _)| *t <= t_s);
+        let index = self
+            .samples
+            .partition_point(|(t, _)| *t - self.early_s <= t_s);
         self.samples[index.saturating_sub(1)].1
     }
 }

@@ -13,7 +13,7 @@ use crate::{FlightReport, SimError, figures};
 /// The CSV header of [`write_ticks_csv`].
 pub const TICKS_CSV_HEADER: &str = "t_s,x,y,z,est_x,est_y,est_z,teleop_x,teleop_y,teleop_z,\
 applied_x,applied_y,applied_z,h_m,teleop_h_m,applied_h_m,correction_m,status,fail_safe,clearance_m,\
-collided";
+collided,teleop_yaw_rad";
 
 fn status_name(status: Option<FilterStatus>) -> &'static str {
     match status {
@@ -43,7 +43,9 @@ fn output_error(path: &Path, e: &dyn std::fmt::Display) -> SimError {
 
 /// Writes one CSV line per filter tick (header [`TICKS_CSV_HEADER`]): time, true and
 /// estimated position, teleop and applied reference, `h − d`, correction, the filter's
-/// status, the fail-safe reason, the true clearance bound and whether the body collided.
+/// status, the fail-safe reason, the true clearance bound, whether the body collided, and the
+/// operator's heading. [`ReplayOperator`](crate::ReplayOperator) flies the operator's
+/// references of such a file again.
 ///
 /// # Errors
 /// [`SimError::Output`] if the file cannot be written.
@@ -59,7 +61,7 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
                 .unwrap_or_else(|| nalgebra::Vector3::repeat(f64::NAN));
             writeln!(
                 w,
-                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.4},{}",
+                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.4},{},{:.6}",
                 t.t_s,
                 t.position_w.x,
                 t.position_w.y,
@@ -81,6 +83,7 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
                 fail_safe_name(t.fail_safe),
                 t.clearance_m,
                 u8::from(t.collided),
+                t.teleop_yaw_rad,
             )?;
         }
         w.flush()

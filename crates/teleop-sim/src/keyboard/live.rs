@@ -149,6 +149,7 @@ mod tests {
             position_w,
             estimated_w: Some(position_w + Vector3::new(0.0, error_m, 0.0)),
             teleop_w: position_w,
+            teleop_yaw_rad: 0.0,
             applied_w: position_w,
             h_m: 0.3 - t_s / 100.0,
             teleop_h_m: 0.25 - t_s / 20.0,

@@ -1,0 +1,89 @@
+//! A recorded flight's `ticks.csv`, replayed as the operator, flies the same operator
+//! references again (to the file's precision: 0.1 mm, 1 µrad), and so the same flight.
+
+// Test code: a panic is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use sim_sensors::worlds;
+use teleop_sim::scenario::{ScriptSettings, through_obstacles};
+use teleop_sim::{
+    Flight, FlightReport, FlightSettings, GroundTruthBarrier, Operator, ReplayOperator, record,
+};
+
+fn fly(operator: &mut dyn Operator) -> FlightReport {
+    let world = worlds::forest();
+    let settings = FlightSettings {
+        start_w: worlds::START_POINT.coords,
+        ..FlightSettings::default()
+    };
+    let mut barrier = GroundTruthBarrier::new(&world, 0.5);
+    let mut flight = Flight::new(&world, settings).unwrap();
+    flight.run(operator, &mut barrier, 6.0).unwrap()
+}
+
+#[test]
+fn a_recorded_flight_replayed_as_the_operator_gives_the_same_references() {
+    let world = worlds::forest();
+    let (mut script, _) =
+        through_obstacles(&world, &worlds::START_POINT, 2, &ScriptSettings::default());
+    let recorded = fly(&mut script);
+    // The script heads along its first leg, not along x: a replay without the headings
+    // would fly another flight.
+    let yaw = recorded.ticks[0].teleop_yaw_rad;
+    assert!(yaw.abs() > 0.5, "heading {yaw}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ticks.csv");
+    record::write_ticks_csv(&recorded, &path).unwrap();
+    let mut replay = ReplayOperator::from_file(&path).unwrap();
+    let replayed = fly(&mut replay);
+
+    assert_eq!(replayed.ticks.len(), recorded.ticks.len());
+    for (a, b) in recorded.ticks.iter().zip(&replayed.ticks) {
+        assert_eq!(a.t_s.to_bits(), b.t_s.to_bits());
+        assert!(
+            (a.teleop_w - b.teleop_w).amax() <= 0.5e-4 + 1e-12,
+            "at {} s: {} vs {}",
+            a.t_s,
+            a.teleop_w,
+            b.teleop_w
+        );
+        assert!((a.teleop_yaw_rad - b.teleop_yaw_rad).abs() <= 0.5e-6 + 1e-12);
+    }
+    // So the vehicle flies the same flight, to the same precision.
+    let (ea, eb) = (
+        recorded.ticks.last().unwrap().position_w,
+        replayed.ticks.last().unwrap().position_w,
+    );
+    assert!((ea - eb).norm() < 1e-3, "{ea} vs {eb}");
+}
+
+#[test]
+fn a_damaged_ticks_csv_is_an_error_naming_the_line() {
+    let header = record::TICKS_CSV_HEADER;
+    let fields = header.split(',').count();
+    let row = |t: &str| {
+        let mut v = vec!["0.0"; fields];
+        v[0] = t;
+        v.join(",")
+    };
+    let good = format!("{header}\n{}\n{}\n", row("0.0"), row("0.1"));
+    assert!(ReplayOperator::from_csv(&good).is_ok());
+    let short = format!("{header}\n{}\n0.2,1,2\n", row("0.0"));
+    let e = ReplayOperator::from_csv(&short).unwrap_err();
+    assert!(e.contains("line 3"), "{e}");
+    let backwards = format!("{header}\n{}\n{}\n", row("0.5"), row("0.1"));
+    assert!(
+        ReplayOperator::from_csv(&backwards)
+            .unwrap_err()
+            .contains("line 3")
+    );
+    let nan = format!("{header}\n{}\n", row("nan"));
+    assert!(
+        ReplayOperator::from_csv(&nan)
+            .unwrap_err()
+            .contains("line 2")
+    );
+    let empty = format!("{header}\n");
+    assert!(ReplayOperator::from_csv(&empty).is_err());
+}
