@@ -20,6 +20,11 @@ use crate::{MarginSource, PipelineError};
 
 /// Which closed-loop model the safety filter certifies references with.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub enum FilterModel {
     /// The flight the reference causes (the default): the vehicle's closed loop predicted
     /// from the estimated state flying to the reference until it comes to rest there
@@ -75,6 +80,11 @@ impl Barrier<6> for PositionPart<'_> {
 /// PX4-style controller (position loop at 60 Hz), its predictor, the default path margins
 /// (0.1 m growing 0.06 m/s to 0.2 m) and a latency of one 60 Hz tick.
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct TrajectorySettings {
     /// The vehicle (its drag and thrust enter the prediction).
     pub vehicle: VehicleParams,

@@ -6,6 +6,11 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 /// The vehicle's extent as the filter sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub enum VehicleExtent {
     /// The body origin alone, with the offset `d` = the body box's circumscribed radius: the
     /// ball kept clear contains the box at every attitude. Simple and conservative.

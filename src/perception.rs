@@ -47,7 +47,12 @@ pub trait Perception: Barrier<3> {
 /// Settings of [`MappedPerception`]. `Default`: a 0.05 m map, `h_b = 0.5` m, and the upright
 /// cylinder of radius 1.2 m and half height 0.7 m around the start marked free (the take-off
 /// area is known to be clear: the vehicle was put there).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PerceptionSettings {
     /// The occupancy map.
     pub map: MapSettings,

@@ -12,6 +12,11 @@ use crate::{Perception, PipelineError, VehicleExtent};
 
 /// Where the filter's noise bound `ε` comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub enum MarginSource {
     /// A fixed bound in metres (the paper: 0.1 m in simulation).
     Fixed(f64),
@@ -40,10 +45,16 @@ pub enum FailSafe {
 /// FilterModel::Position` (3-state model at 6 Hz, `ε = 0.1 m`, `p₁ = 0.45`, `p₂ = 10⁻³`, here
 /// with 4 refinements, references within `max_reference_step_m` (0.2 m) of the vehicle and
 /// `settle_margin_m` (0.1 m) inside the safe set).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PipelineSettings {
     /// The filter; `None` passes the operator's references through (the filter still runs in
     /// the shadow, so its verdicts can be counted).
+    #[cfg_attr(feature = "serde", serde(with = "filter_or_off"))]
     pub filter: Option<FilterSettings>,
     /// The closed-loop model the filter certifies with.
     pub filter_model: FilterModel,
@@ -92,6 +103,55 @@ impl Default for PipelineSettings {
             max_map_age_s: 0.5,
             settle_margin_m: Some(0.1),
         }
+    }
+}
+
+/// `PipelineSettings::filter` in a configuration file: the filter's settings as a table, or
+/// the string `"off"` for `None` (which TOML cannot otherwise say).
+#[cfg(feature = "serde")]
+mod filter_or_off {
+    use std::fmt;
+
+    use cbf_filter::FilterSettings;
+    use serde::de::{self, MapAccess, Visitor};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(
+        filter: &Option<FilterSettings>,
+        serializer: S,
+    ) -> Result<S::Ok, S::Error> {
+        match filter {
+            Some(settings) => settings.serialize(serializer),
+            None => serializer.serialize_str("off"),
+        }
+    }
+
+    struct FilterOrOff;
+
+    impl<'de> Visitor<'de> for FilterOrOff {
+        type Value = Option<FilterSettings>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("the filter's settings or \"off\"")
+        }
+
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+            if v == "off" {
+                Ok(None)
+            } else {
+                Err(E::invalid_value(de::Unexpected::Str(v), &self))
+            }
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+            FilterSettings::deserialize(de::value::MapAccessDeserializer::new(map)).map(Some)
+        }
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
+        deserializer: D,
+    ) -> Result<Option<FilterSettings>, D::Error> {
+        deserializer.deserialize_any(FilterOrOff)
     }
 }
 

@@ -22,6 +22,7 @@
 
 use clap::{ArgAction, Parser, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -51,9 +52,9 @@ struct Options {
     #[arg(long, default_value = "depot", value_name = "NAME|FILE")]
     world: String,
     /// Seed of the operator's script, the sensors' noise and the feature tracker; the same
-    /// seed gives the same flight.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// seed gives the same flight [default: 1, or the configuration's].
+    #[arg(long)]
+    seed: Option<u64>,
     /// Where the state comes from: vio (the VIO of vio-core on simulated stereo feature
     /// tracks), vio-images (the same VIO on rendered stereo images through its image
     /// frontend; slower) or ground-truth (the true state).
@@ -93,12 +94,41 @@ struct Options {
         value_name = "scripted|random|keyboard|FILE"
     )]
     operator: String,
-    /// Scale of the depth images, in (0, 1] (1 = 640 x 480).
-    #[arg(long, default_value_t = 1.0, value_parser = parse_camera_scale, value_name = "F")]
-    camera_scale: f64,
+    /// Scale of the depth images, in (0, 1] (1 = 640 x 480) [default: the configuration's].
+    #[arg(long, value_parser = parse_camera_scale, value_name = "F")]
+    camera_scale: Option<f64>,
+    /// Read the settings from this TOML file (any key may be left out: it keeps its default;
+    /// an unknown key or a bad value is an error naming it). The options above apply on top.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print the full effective configuration (TOML, the defaults, --config and the options
+    /// applied) and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// The settings read from --config (or the defaults).
+    #[arg(skip)]
+    base: Config,
     /// The folder for the outputs (created if missing).
     #[arg(long, default_value = "teleop_out", value_name = "DIR")]
     out: PathBuf,
+}
+
+/// The settings a flight is made of, as data (`--config`, `--print-config`, and the
+/// `settings` of `summary.json`): the simulated flight (vehicle, rates, sensors, the on-board
+/// pipeline) and the on-board perception (map and field).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Config {
+    flight: FlightSettings,
+    perception: PerceptionSettings,
+}
+
+impl Config {
+    /// The settings of a TOML file.
+    fn read(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
 }
 
 /// `--model`.
@@ -184,22 +214,21 @@ fn load_world(name: &str) -> Result<World, String> {
 /// controller tick (the default), the 6-state look-ahead QP at every tick, or the paper's
 /// position model at 6 Hz (the default under `--table1`) or at the `--filter-rate` given.
 fn flight_settings(o: &Options) -> FlightSettings {
-    let base = FlightSettings::default();
-    let default_model = if o.table1 {
-        Model::Paper
-    } else {
-        Model::Trajectory
+    let base = o.base.flight.clone();
+    // The options say the model when they are given; else the configuration does.
+    let (filter_model, filter_rate_hz) = match (o.filter_rate, o.model, o.table1) {
+        (Some(FilterRate::Hz(hz)), _, _) => (FilterModel::Position, hz),
+        (_, Some(Model::Paper), _) | (_, None, true) => (FilterModel::Position, 6.0),
+        (_, Some(Model::Lookahead), _) => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
+        (_, Some(Model::Trajectory), _) => (FilterModel::Trajectory, base.filter_rate_hz),
+        (_, None, false) => (base.pipeline.filter_model, base.filter_rate_hz),
     };
-    let model = o.model.unwrap_or(default_model);
-    let (filter_model, filter_rate_hz) = match (o.filter_rate, model) {
-        (Some(FilterRate::Hz(hz)), _) => (FilterModel::Position, hz),
-        (_, Model::Paper) => (FilterModel::Position, 6.0),
-        (_, Model::Lookahead) => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
-        (_, Model::Trajectory) => (FilterModel::Trajectory, base.filter_rate_hz),
-    };
+    let seed = o.seed();
     let mut depth_camera = base.depth_camera.clone();
-    depth_camera.camera = depth_camera.camera.scaled(o.camera_scale);
-    depth_camera.depth.seed = o.seed;
+    if let Some(scale) = o.camera_scale {
+        depth_camera.camera = depth_camera.camera.scaled(scale);
+    }
+    depth_camera.depth.seed = seed;
     FlightSettings {
         filter_rate_hz,
         depth_camera,
@@ -209,8 +238,23 @@ fn flight_settings(o: &Options) -> FlightSettings {
             ..base.pipeline.clone()
         },
         start_w: worlds::START_POINT.coords,
-        seed: o.seed,
+        seed,
         ..base
+    }
+}
+
+impl Options {
+    /// The seed: the option's, else the configuration's.
+    fn seed(&self) -> u64 {
+        self.seed.unwrap_or(self.base.flight.seed)
+    }
+
+    /// The effective configuration: the settings flown, and the perception's.
+    fn config(&self) -> Config {
+        Config {
+            flight: flight_settings(self),
+            perception: self.base.perception.clone(),
+        }
     }
 }
 
@@ -229,11 +273,11 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     let mut link: Option<KeyboardLink> = None;
     let (mut operator, script_s): (Box<dyn Operator>, f64) = match o.operator.as_str() {
         "scripted" => {
-            let (op, t) = through_obstacles(world, &start, o.seed, &ScriptSettings::default());
+            let (op, t) = through_obstacles(world, &start, o.seed(), &ScriptSettings::default());
             // The reference waits for the vehicle (it leads by 1 m): allow for half speed.
             (Box::new(op), (2.0 * t + 5.0).min(60.0))
         }
-        "random" => (Box::new(RandomOperator::new(o.seed, 3.0, 2.0)), 30.0),
+        "random" => (Box::new(RandomOperator::new(o.seed(), 3.0, 2.0)), 30.0),
         "keyboard" => {
             let op = keyboard_operator(&start)?;
             link = Some(op.link());
@@ -246,7 +290,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         }
     };
     let duration = o.duration_s.unwrap_or(script_s);
-    let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
+    let mut perception = MappedPerception::new(&start.coords, o.base.perception.clone())?;
     // A person flying sees the operator's status line instead of the progress bar; the bar
     // is hidden too when stderr is not a terminal.
     let bar = if link.is_some() {
@@ -287,7 +331,11 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         (perception.pending_reads(), perception.farthest_read_m());
     // The pictures show the whole map: the field brought up to date everywhere.
     perception.complete_field()?;
-    record::write_mapped_flight(&o.out, &report, &perception, start.z)?;
+    let settings = serde_json::json!({
+        "command_line": std::env::args().collect::<Vec<_>>(),
+        "config": o.config(),
+    });
+    record::write_mapped_flight(&o.out, &report, &perception, start.z, Some(&settings))?;
     Ok(Trial {
         report,
         frames: perception.frames(),
@@ -358,7 +406,7 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
             for filter in [false, true] {
                 let kind = if filter { "filtered" } else { "raw" };
                 let trial_o = Options {
-                    seed,
+                    seed: Some(seed),
                     filter,
                     out: o.out.join(format!("{world_name}_{seed}_{kind}")),
                     ..o.clone()
@@ -398,7 +446,7 @@ fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
         "campaign {bar:30} {pos}/{len} episodes, {elapsed}, about {eta} left",
     );
     let duration_s = o.duration_s.unwrap_or(20.0);
-    let campaign = Campaign::run(o.seed, count, &flight_settings(o), duration_s, |_| {
+    let campaign = Campaign::run(o.seed(), count, &flight_settings(o), duration_s, |_| {
         bar.inc(1)
     });
     bar.finish_and_clear();
@@ -434,7 +482,28 @@ fn main() -> ExitCode {
     // and worse by default, RUST_LOG for more.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     // --help and --version exit 0; a bad option exits 2 with a message that names it.
-    let o = Options::parse();
+    let mut o = Options::parse();
+    if let Some(path) = &o.config {
+        match Config::read(path) {
+            Ok(config) => o.base = config,
+            Err(e) => {
+                eprintln!("error: --config {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    if o.print_config {
+        return match toml::to_string(&o.config()) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let result = if let Some(n) = o.campaign {
         campaign(&o, n)
     } else if o.table1 {
@@ -448,7 +517,7 @@ fn main() -> ExitCode {
                     &format!(
                         "{} (seed {}, filter {}), outputs in {}",
                         o.world,
-                        o.seed,
+                        o.seed(),
                         if o.filter { "on" } else { "off" },
                         o.out.display()
                     ),
@@ -500,7 +569,7 @@ mod tests {
         // Units and defaults are shown.
         for shown in [
             "[default: depot]",
-            "[default: 1]",
+            "[default: 1,",
             "[default: teleop_out]",
             "Hz",
         ] {
@@ -553,5 +622,59 @@ mod tests {
         let o = parse(&["--state", "ground-truth", "--camera-scale", "0.5"]).unwrap();
         assert_eq!(o.state, StateSource::GroundTruth);
         assert_eq!(flight_settings(&o).depth_camera.camera.width, 320);
+    }
+
+    #[test]
+    fn the_printed_configuration_reads_back_as_the_one_flown() {
+        for args in [
+            &[][..],
+            &["--table1", "--seed", "7", "--camera-scale", "0.5"][..],
+            &["--no-filter", "--model", "lookahead"][..],
+        ] {
+            let o = parse(args).unwrap();
+            let text = toml::to_string(&o.config()).unwrap();
+            let back: Config = toml::from_str(&text).unwrap();
+            assert_eq!(back, o.config(), "{text}");
+            // And flown from the file, with no options, it is the same flight's settings.
+            let mut again = parse(&[]).unwrap();
+            again.base = back;
+            again.table1 = o.table1;
+            assert_eq!(flight_settings(&again), flight_settings(&o));
+        }
+        // The defaults of the file are the defaults of the code.
+        let defaults: Config = toml::from_str("").unwrap();
+        assert_eq!(defaults, Config::default());
+        assert_eq!(defaults.flight, FlightSettings::default());
+    }
+
+    #[test]
+    fn a_configuration_overrides_only_what_it_says_and_names_what_is_wrong() {
+        let c: Config = toml::from_str(
+            "[flight]\nseed = 5\n[flight.pipeline]\nmax_map_age_s = 0.25\n[perception]\nstart_free_radius_m = 1.0\n",
+        )
+        .unwrap();
+        assert_eq!(c.flight.seed, 5);
+        assert!((c.flight.pipeline.max_map_age_s - 0.25).abs() < 1e-15);
+        assert!((c.perception.start_free_radius_m - 1.0).abs() < 1e-15);
+        let defaults = FlightSettings::default();
+        assert_eq!(c.flight.pipeline.filter, defaults.pipeline.filter);
+        assert_eq!(c.flight.vehicle, defaults.vehicle);
+        // The seed of the file is flown unless --seed says otherwise.
+        let mut o = parse(&[]).unwrap();
+        o.base = c.clone();
+        assert_eq!(flight_settings(&o).seed, 5);
+        o.seed = Some(9);
+        assert_eq!(flight_settings(&o).seed, 9);
+        // An unknown key is an error that names it.
+        let e = toml::from_str::<Config>("[flight.pipeline]\nmax_map_age = 0.25\n").unwrap_err();
+        assert!(e.to_string().contains("max_map_age"), "{e}");
+        // A value out of range is an error that names it, before anything flies.
+        let mut bad = parse(&[]).unwrap();
+        bad.base = toml::from_str("[flight.depth_camera]\nrate_hz = -15.0\n").unwrap();
+        let e = Flight::new(&worlds::depot(), flight_settings(&bad))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("depth_camera.rate_hz"), "{e}");
     }
 }

@@ -100,6 +100,11 @@ where
 /// Lipschitz constant `√3` of a trilinear interpolant of distance samples, a search along
 /// the segment to `2^-6` of its length, and 4 projection steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PathSettings {
     /// Margin `h − d` required at the start of the path, m.
     pub margin_m: f64,

@@ -6,6 +6,11 @@ use crate::FilterError;
 
 /// Which QP solver answers each tick.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub enum SolverKind {
     /// The exact, allocation-free dual active-set solver ([`ActiveSetSolver`](crate::qp::ActiveSetSolver)).
     #[default]
@@ -22,6 +27,11 @@ pub enum SolverKind {
 /// `h < 0`, which would let `h` decrease there; its text asks for recovery, which is what this
 /// crate implements.)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct FilterSettings {
     /// Largest fraction of the safety margin `h̃` that may be used up in one step, in `(0, 1]`.
     /// Paper: 0.45.

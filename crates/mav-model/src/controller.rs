@@ -9,6 +9,11 @@ use crate::{GRAVITY_M_S2, MavModelError, QuadrotorState, VehicleParams};
 /// Gains and limits of the cascade. Defaults follow PX4's multicopter defaults where the
 /// structure is the same (noted per field), retuned where our loop rates differ.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ControllerSettings {
     /// Rate of [`PositionController::update`] calls, which run the attitude and rate loops,
     /// Hz. Default 1000 Hz (the dynamics rate).

@@ -29,6 +29,11 @@ pub const HOLYBRO_S500_BODY_BOX_M: [f64; 3] = [0.8, 0.8, 0.4];
 /// produces a thrust `thrust_coefficient * w_i^2` along body z and a drag torque
 /// `torque_coefficient * w_i^2` about body z, opposite to its spin.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub struct VehicleParams {
     /// Total mass, kg.
     pub mass_kg: f64,

@@ -23,6 +23,11 @@ use crate::{
 /// Settings of a [`LoopPredictor`]. `Default`: fitted to the RMF-Owl with the default
 /// [`ControllerSettings`] (see the tests of this module for the fit and the error bound).
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PredictorSettings {
     /// Time constant of the horizontal acceleration's response to the velocity loop's
     /// setpoint (the vehicle tilts: the attitude and rate loops and the motors together), s.

@@ -17,6 +17,11 @@ use crate::MapError;
 /// with `band(d) = max(occupied_band_min_m, occupied_band_sigmas * noise_sigma_at_1m_m * d^2)`,
 /// and the result clamped to `[log_odds_min, log_odds_max]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct MapSettings {
     /// Edge of a finest-level voxel, metres.
     pub resolution_m: f64,

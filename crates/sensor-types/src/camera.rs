@@ -13,6 +13,11 @@ use crate::error::CameraError;
 /// `x_d = x (1 + k1 r^2 + k2 r^4) + 2 p1 x y + p2 (r^2 + 2 x^2)`,
 /// `y_d = y (1 + k1 r^2 + k2 r^4) + p1 (r^2 + 2 y^2) + 2 p2 x y`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct RadialTangential {
     /// Second-order radial coefficient.
     pub k1: f64,
@@ -96,6 +101,11 @@ impl RadialTangential {
 /// assert!((ray * 2.0 - Point3::new(0.5, -0.2, 2.0).coords).norm() < 1e-9);
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PinholeCamera {
     /// Image width in pixels.
     pub width: usize,

@@ -21,6 +21,11 @@ pub struct ImuSample {
 /// White noise of density `n` gives a discrete standard deviation `n / sqrt(dt)`;
 /// a bias random walk of density `b` gives a per-step bias increment of std `b * sqrt(dt)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ImuNoise {
     /// Gyroscope white noise density, rad/s/sqrt(Hz).
     pub gyro_noise_density: f64,

@@ -15,6 +15,11 @@ const DEPTH_NOISE_STREAM: u64 = 1 << 63;
 
 /// Settings of the [`DepthCamera`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct DepthSettings {
     /// Nearest valid depth, metres.
     pub min_range_m: f64,

@@ -104,6 +104,11 @@ impl Trajectory for LissajousTrajectory {
 
 /// Settings of the [`ImuSimulator`]. The IMU frame is the body frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ImuSettings {
     /// Sample rate, Hz.
     pub rate_hz: f64,

@@ -27,7 +27,8 @@ use crate::{
 /// 10⁻³`, plus what this workspace adds to it: up to 4 sequential-QP refinements, a 0.2 m
 /// bound on the reference step and references that keep 0.1 m themselves);
 /// [`FilterModel::LOOKAHEAD`] the 6-state look-ahead QP at every tick.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct FlightSettings {
     /// The vehicle.
     pub vehicle: VehicleParams,

@@ -145,7 +145,8 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
     })
 }
 /// Writes everything a mapped flight leaves behind into `dir` (created if missing):
-/// `ticks.csv` ([`write_ticks_csv`]), `summary.json` ([`summary_json`]), `fig6_h_du.png`
+/// `ticks.csv` ([`write_ticks_csv`]), `summary.json` ([`summary_json`], with `settings` under
+/// the key `"settings"` when given: what the flight was flown with), `fig6_h_du.png`
 /// (h − d and |δu| over time), `fig7_top_down.png` (the path over the map at height `z_m`),
 /// `fig3_tesdf_slice.png` (the field at that height, around what was observed; none when
 /// nothing was) and `map.ply` (the map's surface mesh). The slice shows the field as it is:
@@ -158,10 +159,15 @@ pub fn write_mapped_flight(
     report: &FlightReport,
     perception: &MappedPerception,
     z_m: f64,
+    settings: Option<&serde_json::Value>,
 ) -> Result<(), SimError> {
     std::fs::create_dir_all(dir).map_err(|e| output_error(dir, &e))?;
     write_ticks_csv(report, dir.join("ticks.csv"))?;
-    write_json(&summary_json(report), dir.join("summary.json"))?;
+    let mut summary = summary_json(report);
+    if let (Some(settings), Some(map)) = (settings, summary.as_object_mut()) {
+        map.insert("settings".into(), settings.clone());
+    }
+    write_json(&summary, dir.join("summary.json"))?;
     figures::barrier_and_correction(&report.ticks).write_png(dir.join("fig6_h_du.png"))?;
     figures::top_down(&report.ticks, perception.map(), z_m)
         .write_png(dir.join("fig7_top_down.png"))?;

@@ -16,7 +16,8 @@ use crate::{EstimatorInputs, SimError, SimulatedEstimator, SimulatedPerception};
 /// camera 0.1 m ahead of the body looking forward, 15 Hz, reporting returns up to 40 m (the
 /// map places surfaces up to its own 5 m range and carves free space to 5 m along farther
 /// returns).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct DepthCameraSettings {
     /// The camera's intrinsics.
     pub camera: PinholeCamera,

@@ -21,6 +21,11 @@ pub const MAX_TRUNCATION_VOXELS: f64 = 64.0;
 
 /// Settings of a [`Tesdf`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct TesdfSettings {
     /// The truncation bound `h_b` of eq. (2), metres: `|h| <= h_b`. Default 0.5 m (the paper).
     /// Must be finite and at least one voxel.
