@@ -66,8 +66,9 @@ pub enum EstimatorHealth {
 
 /// A state estimator fed by the robot's timestamped sensor data. The robot's drivers (or a
 /// simulator standing in for them) call the `push_*` methods as the data arrives; the
-/// pipeline asks for [`estimate`](Self::estimate) and [`health`](Self::health) at each
-/// filter tick. An estimator that fuses its data elsewhere (an autopilot's EKF, motion
+/// caller of the pipeline asks for [`estimate`](Self::estimate) and
+/// [`health`](Self::health) when it certifies (a simulated flight asks at every controller
+/// tick). An estimator that fuses its data elsewhere (an autopilot's EKF, motion
 /// capture) implements only those two; the `push_*` methods ignore data by default.
 pub trait StateEstimator {
     /// One IMU sample.

@@ -82,6 +82,7 @@ pub struct PipelineSettings {
     /// The margin yields to the CBF condition where both cannot hold (a gap narrower than the
     /// envelope plus twice the margin), down to 0: a certified reference is always in the
     /// safe set. `None` is the paper's filter.
+    #[cfg_attr(feature = "serde", serde(with = "margin_or_off"))]
     pub settle_margin_m: Option<f64>,
 }
 
@@ -152,6 +153,62 @@ mod filter_or_off {
         deserializer: D,
     ) -> Result<Option<FilterSettings>, D::Error> {
         deserializer.deserialize_any(FilterOrOff)
+    }
+}
+
+/// `PipelineSettings::settle_margin_m` in a configuration file: the margin in metres, or the
+/// string `"off"` for `None` (the paper's filter).
+#[cfg(feature = "serde")]
+mod margin_or_off {
+    use std::fmt;
+
+    use serde::de::{self, Visitor};
+    use serde::{Deserializer, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(
+        margin: &Option<f64>,
+        serializer: S,
+    ) -> Result<S::Ok, S::Error> {
+        match margin {
+            Some(m) => serializer.serialize_f64(*m),
+            None => serializer.serialize_str("off"),
+        }
+    }
+
+    struct MarginOrOff;
+
+    impl Visitor<'_> for MarginOrOff {
+        type Value = Option<f64>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a margin in metres or \"off\"")
+        }
+
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+            if v == "off" {
+                Ok(None)
+            } else {
+                Err(E::invalid_value(de::Unexpected::Str(v), &self))
+            }
+        }
+
+        fn visit_f64<E: de::Error>(self, v: f64) -> Result<Self::Value, E> {
+            Ok(Some(v))
+        }
+
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
+            Ok(Some(v as f64))
+        }
+
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
+            Ok(Some(v as f64))
+        }
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
+        deserializer: D,
+    ) -> Result<Option<f64>, D::Error> {
+        deserializer.deserialize_any(MarginOrOff)
     }
 }
 

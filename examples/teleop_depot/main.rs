@@ -65,10 +65,9 @@ struct Options {
     /// or paper (the paper's 3-state CBF QP at 6 Hz; the default under --table1).
     #[arg(long, value_enum)]
     model: Option<Model>,
-    /// The paper's position model at this rate, Hz (60 divided by a whole number), or
-    /// `tick` for every controller tick.
-    #[arg(long, value_parser = parse_filter_rate, value_name = "HZ|tick")]
-    filter_rate: Option<FilterRate>,
+    /// The paper's position model at this rate, Hz (60 divided by a whole number).
+    #[arg(long, value_parser = parse_positive, value_name = "HZ")]
+    filter_rate: Option<f64>,
     /// Simulated seconds to fly [default: as long as the script needs, at most 60 s; 20 s an
     /// episode under --campaign; 10 minutes for the keyboard].
     #[arg(long = "duration", value_parser = parse_positive, value_name = "S")]
@@ -101,8 +100,10 @@ struct Options {
     /// an unknown key or a bad value is an error naming it). The options above apply on top.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Print the full effective configuration (TOML, the defaults, --config and the options
-    /// applied) and exit.
+    /// Print the effective configuration (TOML: the defaults, --config and the options
+    /// applied) and exit. The flight sets some keys from its own: the vehicle, controller,
+    /// body box and identification lag of the pipeline's prediction, the sensors' seeds and
+    /// the start.
     #[arg(long)]
     print_config: bool,
     /// The settings read from --config (or the defaults).
@@ -142,13 +143,6 @@ enum Model {
     Paper,
 }
 
-/// `--filter-rate`: every controller tick, or the paper's position model at a rate.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum FilterRate {
-    EveryTick,
-    Hz(f64),
-}
-
 fn parse_state(v: &str) -> Result<StateSource, String> {
     StateSource::from_name(v).ok_or_else(|| "expected vio, vio-images or ground-truth".into())
 }
@@ -158,14 +152,6 @@ fn parse_positive(v: &str) -> Result<f64, String> {
         .ok()
         .filter(|x| x.is_finite() && *x > 0.0)
         .ok_or_else(|| "expected a positive number".into())
-}
-
-fn parse_filter_rate(v: &str) -> Result<FilterRate, String> {
-    if v == "tick" {
-        Ok(FilterRate::EveryTick)
-    } else {
-        parse_positive(v).map(FilterRate::Hz)
-    }
 }
 
 fn parse_camera_scale(v: &str) -> Result<f64, String> {
@@ -217,7 +203,7 @@ fn flight_settings(o: &Options) -> FlightSettings {
     let base = o.base.flight.clone();
     // The options say the model when they are given; else the configuration does.
     let (filter_model, filter_rate_hz) = match (o.filter_rate, o.model, o.table1) {
-        (Some(FilterRate::Hz(hz)), _, _) => (FilterModel::Position, hz),
+        (Some(hz), _, _) => (FilterModel::Position, hz),
         (_, Some(Model::Paper), _) | (_, None, true) => (FilterModel::Position, 6.0),
         (_, Some(Model::Lookahead), _) => (FilterModel::LOOKAHEAD, base.filter_rate_hz),
         (_, Some(Model::Trajectory), _) => (FilterModel::Trajectory, base.filter_rate_hz),
@@ -441,14 +427,28 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
 fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&o.out)?;
     let count = usize::try_from(n)?;
+    if o.seed().checked_add(n - 1).is_none() {
+        return Err(format!(
+            "--seed {} --campaign {n}: the seeds run past {}",
+            o.seed(),
+            u64::MAX
+        )
+        .into());
+    }
     let bar = progress_bar(
         n,
         "campaign {bar:30} {pos}/{len} episodes, {elapsed}, about {eta} left",
     );
     let duration_s = o.duration_s.unwrap_or(20.0);
-    let campaign = Campaign::run(o.seed(), count, &flight_settings(o), duration_s, |_| {
-        bar.inc(1)
-    });
+    let perception = &o.base.perception;
+    let campaign = Campaign::run(
+        o.seed(),
+        count,
+        &flight_settings(o),
+        perception,
+        duration_s,
+        |_| bar.inc(1),
+    );
     bar.finish_and_clear();
     std::fs::write(o.out.join("campaign.csv"), campaign.csv())?;
     let md = campaign.markdown();
@@ -478,11 +478,17 @@ fn progress_bar(len: u64, template: &str) -> ProgressBar {
 }
 
 fn main() -> ExitCode {
-    // The libraries log through `log` (skipped dataset rows, estimator restarts): warnings
-    // and worse by default, RUST_LOG for more.
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     // --help and --version exit 0; a bad option exits 2 with a message that names it.
     let mut o = Options::parse();
+    // The libraries log through `log` (skipped dataset rows, estimator restarts): warnings
+    // and worse by default, RUST_LOG for more; only errors while a person flies (the
+    // terminal is in raw mode and shows the status line).
+    let quiet = if o.operator == "keyboard" {
+        "error"
+    } else {
+        "warn"
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(quiet)).init();
     if let Some(path) = &o.config {
         match Config::read(path) {
             Ok(config) => o.base = config,
@@ -591,6 +597,7 @@ mod tests {
             (&["--duration", "0"][..], "--duration"),
             (&["--camera-scale", "2"][..], "--camera-scale"),
             (&["--filter-rate", "0"][..], "--filter-rate"),
+            (&["--filter-rate", "tick"][..], "--filter-rate"),
             (&["--campaign", "0"][..], "--campaign"),
             (&["--model", "fast"][..], "--model"),
             (&["--table1", "--campaign", "3"][..], "--campaign"),
@@ -641,6 +648,20 @@ mod tests {
             again.table1 = o.table1;
             assert_eq!(flight_settings(&again), flight_settings(&o));
         }
+        // The keys that may be `None` read back as written ("off").
+        let mut off = parse(&[]).unwrap();
+        off.base.flight.pipeline.settle_margin_m = None;
+        off.filter = false;
+        let text = toml::to_string(&off.config()).unwrap();
+        assert!(text.contains("settle_margin_m = \"off\""), "{text}");
+        assert_eq!(toml::from_str::<Config>(&text).unwrap(), off.config());
+        // A partial vehicle keeps the rest of the RMF-Owl.
+        let c: Config = toml::from_str("[flight.vehicle]\nmass_kg = 2.0\n").unwrap();
+        assert!((c.flight.vehicle.mass_kg - 2.0).abs() < 1e-15);
+        assert_eq!(
+            c.flight.vehicle.body_box_m,
+            FlightSettings::default().vehicle.body_box_m
+        );
         // The defaults of the file are the defaults of the code.
         let defaults: Config = toml::from_str("").unwrap();
         assert_eq!(defaults, Config::default());

@@ -32,7 +32,7 @@ pub const HOLYBRO_S500_BODY_BOX_M: [f64; 3] = [0.8, 0.8, 0.4];
 #[cfg_attr(
     feature = "serde",
     derive(serde::Serialize, serde::Deserialize),
-    serde(deny_unknown_fields)
+    serde(default = "VehicleParams::rmf_owl", deny_unknown_fields)
 )]
 pub struct VehicleParams {
     /// Total mass, kg.

@@ -112,13 +112,16 @@ mod tests {
     }
 
     #[test]
-    fn the_hash_of_a_block_is_the_same_in_every_process() {
-        // Iteration orders (and so any output built by iterating a map) depend on it.
+    fn the_hash_of_a_block_is_the_same_in_every_process_and_version() {
+        // Iteration orders (and so any output built by iterating a map, such as a mesh file)
+        // depend on it. The values are computed independently (the packing and splitmix64
+        // written out in Python from the description above): a change of the hasher, or of
+        // how the standard library feeds it an `[i32; 3]`, fails here.
+        assert_eq!(hash([0, 0, 0]), 0xdc29_f439_bcbd_da2a);
+        assert_eq!(hash([1, -2, 3]), 0xffd3_cea7_e933_2a6b);
+        assert_eq!(hash([-7, 100, -3]), 0x8dbe_1564_b6f2_2ee2);
         let mut h = BlockHasher::default();
         [1i32, -2, 3].hash(&mut h);
         assert_eq!(h.finish(), hash([1, -2, 3]));
-        assert_eq!(hash([0, 0, 0]), hash([0, 0, 0]));
-        assert_ne!(hash([1, 0, 0]), hash([0, 1, 0]));
-        assert_ne!(hash([0, 1, 0]), hash([0, 0, 1]));
     }
 }

@@ -12,7 +12,7 @@
 //! use teleop_sim::campaign::{EpisodeSpec, fly_episode};
 //!
 //! let spec = EpisodeSpec::of_seed(3);
-//! let episode = fly_episode(&spec, &FlightSettings::default(), 1.0)?;
+//! let episode = fly_episode(&spec, &FlightSettings::default(), &Default::default(), 1.0)?;
 //! assert_eq!(episode.report.summary.collision_steps, 0);
 //! assert_eq!(episode.csv_row().split(',').count(), teleop_sim::campaign::CSV_HEADER.split(',').count());
 //! # Ok::<(), teleop_sim::SimError>(())
@@ -28,8 +28,7 @@ use teleop_safety::{MappedPerception, PerceptionSettings};
 
 use crate::scenario::{ScriptSettings, through_obstacles};
 use crate::{
-    DepthCameraSettings, Flight, FlightReport, FlightSettings, Operator, RandomOperator, SimError,
-    StateSource,
+    Flight, FlightReport, FlightSettings, Operator, RandomOperator, SimError, StateSource,
 };
 
 /// The operator of an episode.
@@ -176,21 +175,23 @@ impl Episode {
     }
 }
 
-/// Flies the episode of `spec` for `duration_s` with the pipeline and vehicle of `base` (its
-/// seed and depth-camera seed become the episode's; the depth camera is the default one).
+/// Flies the episode of `spec` for `duration_s` with the flight settings of `base` and the
+/// perception of `perception` (the seeds, the depth camera's too, become the episode's; the
+/// start is the worlds' start point).
 ///
 /// # Errors
 /// The flight's errors.
 pub fn fly_episode(
     spec: &EpisodeSpec,
     base: &FlightSettings,
+    perception: &PerceptionSettings,
     duration_s: f64,
 ) -> Result<Episode, SimError> {
     let world = spec.world();
     let start = worlds::START_POINT;
     let mut operator = spec.operator_in(&world);
-    let mut perception = MappedPerception::new(&start.coords, PerceptionSettings::default())?;
-    let mut depth_camera = DepthCameraSettings::default();
+    let mut perception = MappedPerception::new(&start.coords, perception.clone())?;
+    let mut depth_camera = base.depth_camera.clone();
     depth_camera.depth.seed = spec.seed;
     let settings = FlightSettings {
         seed: spec.seed,
@@ -227,14 +228,16 @@ pub struct Campaign {
 }
 
 impl Campaign {
-    /// Flies the `count` episodes of seeds `first_seed ..` on all cores (rayon), each for
-    /// `duration_s` with the pipeline of `base`; `progress` is called with the number done
-    /// after each episode (from the worker threads).
+    /// Flies the `count` episodes of seeds `first_seed ..` (wrapping after `u64::MAX`) on all
+    /// cores (rayon), each for `duration_s` with the flight of `base` and the perception of
+    /// `perception` (see [`fly_episode`]); `progress` is called with the number done after
+    /// each episode (from the worker threads).
     #[must_use]
     pub fn run(
         first_seed: u64,
         count: usize,
         base: &FlightSettings,
+        perception: &PerceptionSettings,
         duration_s: f64,
         progress: impl Fn(usize) + Sync,
     ) -> Self {
@@ -244,8 +247,8 @@ impl Campaign {
         let results: Vec<Result<Episode, String>> = (0..count as u64)
             .into_par_iter()
             .map(|k| {
-                let seed = first_seed + k;
-                let e = fly_episode(&EpisodeSpec::of_seed(seed), base, duration_s)
+                let seed = first_seed.wrapping_add(k);
+                let e = fly_episode(&EpisodeSpec::of_seed(seed), base, perception, duration_s)
                     .map_err(|e| format!("seed {seed}: {e}"));
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1);
                 e
@@ -324,7 +327,7 @@ impl Campaign {
              |---|---|---|---|---|---|---|---|\n",
             n,
             self.first_seed,
-            self.first_seed + n as u64 - 1,
+            self.first_seed.wrapping_add((n as u64).saturating_sub(1)),
             ok.len(),
             self.failed.len(),
             collisions.len(),
@@ -395,7 +398,13 @@ mod tests {
     #[test]
     fn the_summary_counts_collisions_and_failures_by_seed() {
         let spec = EpisodeSpec::of_seed(4);
-        let report = fly_episode(&spec, &FlightSettings::default(), 0.5).unwrap_or_else(|e| {
+        let report = fly_episode(
+            &spec,
+            &FlightSettings::default(),
+            &PerceptionSettings::default(),
+            0.5,
+        )
+        .unwrap_or_else(|e| {
             panic!("{e}");
         });
         let mut collided = report.report.clone();

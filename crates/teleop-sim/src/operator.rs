@@ -293,8 +293,14 @@ impl ReplayOperator {
             .lines()
             .map(str::trim)
             .find(|l| !l.is_empty() && !l.starts_with('#'));
+        // A ticks.csv: its header starts as ours does (older files lack later columns).
+        let ticks_prefix = crate::record::TICKS_CSV_HEADER
+            .split(',')
+            .take(10)
+            .collect::<Vec<_>>()
+            .join(",");
         if let Some(header) = first
-            && header.starts_with("t_s,x,y,z,est_x")
+            && header.starts_with(&ticks_prefix)
         {
             return Self::from_ticks_csv(header, text);
         }
@@ -351,12 +357,16 @@ impl ReplayOperator {
                 .position(|n| *n == name)
                 .ok_or_else(|| format!("ticks.csv without a `{name}` column"))
         };
+        // A file written before the heading was recorded: heading 0 (along world x).
+        let yaw = column("teleop_yaw_rad").ok();
+        if yaw.is_none() {
+            log::warn!("ticks.csv without a teleop_yaw_rad column: the headings replay as 0");
+        }
         let columns = [
             column("t_s")?,
             column("teleop_x")?,
             column("teleop_y")?,
             column("teleop_z")?,
-            column("teleop_yaw_rad")?,
         ];
         let mut samples: Vec<(f64, Reference)> = Vec::new();
         let mut header_seen = false;
@@ -379,7 +389,7 @@ impl ReplayOperator {
                 ));
             }
             let mut v = [0.0; 5];
-            for (value, &c) in v.iter_mut().zip(&columns) {
+            for (value, &c) in v.iter_mut().zip(columns.iter().chain(yaw.iter())) {
                 *value = fields[c]
                     .parse::<f64>()
                     .ok()

@@ -5,7 +5,8 @@
 use nalgebra::{Isometry3, Vector3};
 use sensor_types::{PinholeCamera, Timestamp};
 use sim_sensors::{
-    DepthCamera, DepthSettings, ImuSettings, ImuSimulator, StereoCamera, TrueState, World,
+    DepthCamera, DepthSettings, ImuSettings, ImuSimulator, SettingsError, StereoCamera, TrueState,
+    World,
 };
 use vio_core::sim::{SimulatedTracker, TrackerSettings};
 
@@ -45,7 +46,9 @@ impl Default for DepthCameraSettings {
 
 /// The sensors of one simulated vehicle. The IMU, the stereo camera and the feature tracker
 /// run on the dynamics steps (their times on the global step count, so that consecutive runs
-/// continue the same sampling); the depth camera on the controller ticks.
+/// continue the same sampling); the depth camera on the controller ticks. The schedules and
+/// the cameras' noise streams belong to the flight: consecutive runs of one flight continue
+/// them, a new flight starts them again.
 pub(crate) struct Sensors {
     steps_per_imu: u64,
     steps_per_stereo: u64,
@@ -90,6 +93,9 @@ impl Sensors {
                 value: stereo_rate_hz,
                 requirement: "dynamics_rate_hz divided by a whole number",
             })?;
+        // The camera is built when a perception first wants it; its settings are checked now.
+        depth.camera.validate().map_err(SettingsError::from)?;
+        depth.depth.validate()?;
         if !(depth.rate_hz.is_finite() && depth.rate_hz > 0.0) {
             return Err(SimError::InvalidSetting {
                 name: "depth_camera.rate_hz",

@@ -2,7 +2,7 @@
 //! references again (to the file's precision: 0.1 mm, 1 µrad), and so the same flight.
 
 // Test code: a panic is a failed test.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::float_cmp)]
 
 use sim_sensors::worlds;
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
@@ -86,4 +86,16 @@ fn a_damaged_ticks_csv_is_an_error_naming_the_line() {
     );
     let empty = format!("{header}\n");
     assert!(ReplayOperator::from_csv(&empty).is_err());
+    // A file written before the heading was recorded replays with heading 0.
+    let old_header = header.trim_end_matches(",teleop_yaw_rad");
+    assert!(old_header.len() < header.len());
+    let old_row = |t: &str| {
+        let mut v = vec!["1.5"; fields - 1];
+        v[0] = t;
+        v.join(",")
+    };
+    let old = format!("{old_header}\n{}\n", old_row("0.0"));
+    let mut replay = ReplayOperator::from_csv(&old).unwrap();
+    let r = replay.reference(0.0, &nalgebra::Vector3::zeros());
+    assert_eq!((r.position_w.x, r.yaw_rad), (1.5, 0.0));
 }

@@ -35,7 +35,7 @@ pub struct TesdfSettings {
     pub parallel: bool,
     /// [`Tesdf::update_around`] and [`Tesdf::refresh_around`]: every out-of-date block with a
     /// sample within this distance of the given point is recomputed, metres. Default 2 m: in
-    /// our flights the safety filter of the integration crate reads the field within 1.3-1.9 m
+    /// our flights the on-board safety filter (`teleop-safety`) reads the field within 1.3-1.9 m
     /// of the camera around the vehicle (its collision envelope along the look-ahead; the
     /// vehicle moves 7 cm between depth frames at 1 m/s and 15 Hz), and within this radius of
     /// the operator's reference around it (refreshed there before each tick). Must be finite

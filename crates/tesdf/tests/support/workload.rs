@@ -19,8 +19,8 @@ pub fn poses(frames: usize) -> Vec<Isometry3<f64>> {
     path_poses(frames, 0.15)
 }
 
-/// Metres a frame of the closed loop: 640 x 480 depth at 15 Hz (`depth_rate_hz` of the
-/// integration crate's perception) at the scenarios' 1 m/s.
+/// Metres a frame of the closed loop: 640 x 480 depth at 15 Hz (`rate_hz` of
+/// `teleop_sim::DepthCameraSettings`) at the scenarios' 1 m/s.
 pub const PIPELINE_STEP_M: f64 = 1.0 / 15.0;
 
 /// The flight path of [`poses`] (the same path, parametrised by distance flown), one frame
@@ -43,7 +43,7 @@ pub fn log_odds_maps(frames: usize) -> Vec<OccupancyMap> {
 }
 
 /// The pipeline's workload: the same path at the closed loop's motion ([`PIPELINE_STEP_M`] a
-/// frame), the camera with the integration crate's settings (D455-like 640 x 480, 40 m depth
+/// frame), the camera with the simulated flights' settings (D455-like 640 x 480, 40 m depth
 /// range), integrated by `occmap-octree`'s log-odds map with its default settings (0.05 m,
 /// 5 m integration range, carving beyond it) on one thread. The map after each frame.
 pub fn pipeline_maps(frames: usize) -> Vec<OccupancyMap> {
