@@ -11,11 +11,12 @@
 //!
 //! `--help` describes every option, with its units and default.
 //!
-//! Writes to the out folder: `ticks.csv` (every filter tick), `summary.json`, `fig6_h_du.png`
-//! (h − d and |δu| over time), `fig7_top_down.png` (the trajectory, teleop references in red,
-//! filtered ones in blue, over the map at flight height), `fig3_tesdf_slice.png` (occupancy
-//! and TESDF slice) and `map.ply` (the map's surface mesh). `--table1` writes one sub-folder
-//! per trial and `table1.md`.
+//! Writes to the out folder: `ticks.csv` (every filter tick), `summary.json` (with the
+//! settings flown), the figures as PNG and SVG: `fig6_h_du` (h − d and ‖δu‖ over time),
+//! `fig7_top_down` (the trajectory, teleop references in red, filtered ones in blue, over the
+//! map at flight height), `fig3_tesdf_slice` (occupancy and TESDF slice, with a colour bar in
+//! metres), and `map.ply` (the map's surface mesh). `--table1` writes one sub-folder per
+//! trial, `table1.md` and `table1.png` / `table1.svg` (ours next to the paper's).
 
 // A command-line program: it prints its results.
 #![allow(clippy::print_stdout, clippy::print_stderr)]
@@ -417,6 +418,9 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
     let md = table1::markdown(&trials);
     std::fs::create_dir_all(&o.out)?;
     std::fs::write(o.out.join("table1.md"), &md)?;
+    let chart = teleop_sim::figures::Table1Chart { trials: &trials };
+    chart.write(o.out.join("table1.png"))?;
+    chart.write(o.out.join("table1.svg"))?;
     println!("{md}");
     Ok(())
 }

@@ -152,8 +152,17 @@ impl SplitMix64 {
     }
 }
 
+/// A 2-D ground robot driven through three posts, without and with `cbf-filter` (20 s at
+/// 10 Hz, seed 7; no options).
+#[derive(clap::Parser)]
+#[command(version)]
+struct Args {}
+
 #[allow(clippy::print_stdout, dead_code)]
 fn main() -> Result<(), FilterError> {
+    let Args {} = <Args as clap::Parser>::parse();
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let duration_s = 20.0;
     for (label, filtered) in [("operator alone", false), ("with cbf-filter", true)] {
         let s = simulate(duration_s, 7, filtered)?;

@@ -150,6 +150,8 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     match run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -32,6 +32,9 @@ pub enum SimError {
         /// What is wrong, with the line number where it applies.
         reason: String,
     },
+    /// A figure could not be drawn.
+    #[error("figure: {0}")]
+    Figure(String),
     /// An output file (CSV, JSON, PNG, PLY) could not be written.
     #[error("cannot write {path}: {reason}")]
     Output {

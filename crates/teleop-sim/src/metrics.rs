@@ -73,6 +73,31 @@ pub struct TickRecord {
     pub collided: bool,
 }
 
+impl TickRecord {
+    /// A tick at time 0 with the vehicle at `position_w`, the operator's and the applied
+    /// reference there too, nothing corrected, no barrier value (NaN), no verdict and no
+    /// collision: a base to fill in with `..TickRecord::at(p)`.
+    #[must_use]
+    pub fn at(position_w: Vector3<f64>) -> Self {
+        Self {
+            t_s: 0.0,
+            position_w,
+            estimated_w: Some(position_w),
+            teleop_w: position_w,
+            teleop_yaw_rad: 0.0,
+            applied_w: position_w,
+            h_m: f64::NAN,
+            teleop_h_m: f64::NAN,
+            applied_h_m: f64::NAN,
+            correction_m: 0.0,
+            status: None,
+            fail_safe: None,
+            clearance_m: f64::INFINITY,
+            collided: false,
+        }
+    }
+}
+
 /// The paper's Table I metrics of one flight, plus ground truth.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FlightSummary {
@@ -129,6 +154,32 @@ pub struct FlightSummary {
 /// both be for a tick to count in [`FlightSummary::free_space_ticks`].
 pub const FREE_SPACE_CLEARANCE_M: f64 = 0.3;
 
+impl Default for FlightSummary {
+    /// The summary of a flight with no tick yet: every count 0, `h_min` and the clearance
+    /// `+∞`.
+    fn default() -> Self {
+        Self {
+            distance_m: 0.0,
+            unsafe_teleop_references: 0,
+            unsafe_applied_references: 0,
+            unsafe_teleop_ticks: 0,
+            unsafe_applied_ticks: 0,
+            h_min_m: f64::INFINITY,
+            mean_correction_m: 0.0,
+            safe_teleop_ticks: 0,
+            mean_correction_safe_teleop_m: 0.0,
+            free_space_ticks: 0,
+            free_space_untouched_ticks: 0,
+            fail_safe_ticks: 0,
+            fail_safe: FailSafeCounts::default(),
+            collision_steps: 0,
+            min_clearance_bound_m: f64::INFINITY,
+            position_error_rms_m: 0.0,
+            position_error_max_m: 0.0,
+        }
+    }
+}
+
 impl FlightSummary {
     /// The fraction of the free-space ticks at which the reference passed untouched (NaN
     /// without any).
@@ -178,25 +229,7 @@ impl Metrics {
     pub(crate) fn new(capacity: usize) -> Self {
         Self {
             records: Vec::with_capacity(capacity),
-            summary: FlightSummary {
-                distance_m: 0.0,
-                unsafe_teleop_references: 0,
-                unsafe_applied_references: 0,
-                unsafe_teleop_ticks: 0,
-                unsafe_applied_ticks: 0,
-                h_min_m: f64::INFINITY,
-                mean_correction_m: 0.0,
-                safe_teleop_ticks: 0,
-                mean_correction_safe_teleop_m: 0.0,
-                free_space_ticks: 0,
-                free_space_untouched_ticks: 0,
-                fail_safe_ticks: 0,
-                fail_safe: FailSafeCounts::default(),
-                collision_steps: 0,
-                min_clearance_bound_m: f64::INFINITY,
-                position_error_rms_m: 0.0,
-                position_error_max_m: 0.0,
-            },
+            summary: FlightSummary::default(),
             error_sq_sum: 0.0,
             estimated_ticks: 0,
         }

@@ -146,10 +146,10 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
 }
 /// Writes everything a mapped flight leaves behind into `dir` (created if missing):
 /// `ticks.csv` ([`write_ticks_csv`]), `summary.json` ([`summary_json`], with `settings` under
-/// the key `"settings"` when given: what the flight was flown with), `fig6_h_du.png`
-/// (h − d and |δu| over time), `fig7_top_down.png` (the path over the map at height `z_m`),
-/// `fig3_tesdf_slice.png` (the field at that height, around what was observed; none when
-/// nothing was) and `map.ply` (the map's surface mesh). The slice shows the field as it is:
+/// the key `"settings"` when given: what the flight was flown with), the figures of
+/// [`figures`] as PNG and SVG: `fig6_h_du` (h − d and ‖δu‖ over time), `fig7_top_down` (the
+/// path over the map at height `z_m`), `fig3_tesdf_slice` (the field at that height, around
+/// what was observed; none when nothing was) and `map.ply` (the map's surface mesh). The slice shows the field as it is:
 /// call [`MappedPerception::complete_field`] first for the whole map.
 ///
 /// # Errors
@@ -168,13 +168,17 @@ pub fn write_mapped_flight(
         map.insert("settings".into(), settings.clone());
     }
     write_json(&summary, dir.join("summary.json"))?;
-    figures::barrier_and_correction(&report.ticks).write_png(dir.join("fig6_h_du.png"))?;
-    figures::top_down(&report.ticks, perception.map(), z_m)
-        .write_png(dir.join("fig7_top_down.png"))?;
-    if let Some(spec) = tesdf::SliceSpec::around_observed(perception.map(), z_m) {
-        let path = dir.join("fig3_tesdf_slice.png");
-        tesdf::write_slice_png(perception.field(), perception.map(), &spec, &path)
-            .map_err(|e| output_error(&path, &e))?;
+    let fig6 = figures::BarrierAndCorrection {
+        ticks: &report.ticks,
+    };
+    let fig7 = figures::TopDown::new(&report.ticks, perception.map(), z_m);
+    let fig3 = figures::FieldSlice::new(perception.field(), perception.map(), z_m);
+    for extension in ["png", "svg"] {
+        fig6.write(dir.join(format!("fig6_h_du.{extension}")))?;
+        fig7.write(dir.join(format!("fig7_top_down.{extension}")))?;
+        if let Some(fig3) = &fig3 {
+            fig3.write(dir.join(format!("fig3_tesdf_slice.{extension}")))?;
+        }
     }
     let path = dir.join("map.ply");
     perception

@@ -12,6 +12,59 @@ pub const WORLDS: [&str; 3] = ["depot", "forest", "bridge"];
 /// The trials of each world: the seeds of the scripted operator.
 pub const SEEDS: [u64; 3] = [1, 2, 3];
 
+/// One row of the paper's Table I (Zhou et al., Gazebo simulation with OKVIS2 and
+/// supereight2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperTrial {
+    /// The paper's environment, 1-3 (its Fig. 4; ours: `depot`, `forest`, `bridge`).
+    pub environment: u8,
+    /// Distance flown, m.
+    pub d_m: f64,
+    /// Time steps with unsafe raw teleoperation references.
+    pub teleop_unsafe: u32,
+    /// Smallest `h` of the raw flight, m.
+    pub teleop_h_min_m: f64,
+    /// Time steps with unsafe filtered references.
+    pub filtered_unsafe: u32,
+    /// Smallest `h` of the filtered flight, m.
+    pub filtered_h_min_m: f64,
+    /// Mean correction `‖δu‖`, m.
+    pub mean_correction_m: f64,
+}
+
+const fn paper(
+    environment: u8,
+    d_m: f64,
+    teleop_unsafe: u32,
+    teleop_h_min_m: f64,
+    filtered_h_min_m: f64,
+    mean_correction_m: f64,
+) -> PaperTrial {
+    PaperTrial {
+        environment,
+        d_m,
+        teleop_unsafe,
+        teleop_h_min_m,
+        filtered_unsafe: 0,
+        filtered_h_min_m,
+        mean_correction_m,
+    }
+}
+
+/// The paper's Table I, row by row (Zhou et al., Table I: three trials in each of its three
+/// environments).
+pub const PAPER: [PaperTrial; 9] = [
+    paper(1, 28.0, 83, -0.22, 0.05, 0.03),
+    paper(1, 25.0, 88, -0.49, 0.05, 0.23),
+    paper(1, 22.0, 63, -0.50, 0.05, 1.00),
+    paper(2, 10.0, 43, -0.15, 0.05, 0.11),
+    paper(2, 13.0, 34, -0.15, 0.05, 0.07),
+    paper(2, 24.0, 11, -0.15, 0.05, 0.10),
+    paper(3, 27.0, 52, -0.15, 0.05, 0.04),
+    paper(3, 17.0, 18, -0.15, 0.09, 0.04),
+    paper(3, 18.0, 19, -0.19, 0.05, 0.04),
+];
+
 /// One trial: the same script flown without and with the filter.
 #[derive(Clone, Debug)]
 pub struct Trial {

@@ -33,7 +33,15 @@ fn best_rate(points: &[Point3<f64>], runs: usize, mut f: impl FnMut(&[Point3<f64
     CHUNK as f64 / best
 }
 
+/// TESDF query throughput on the bench's map, the best of many short runs (no options).
+#[derive(clap::Parser)]
+#[command(version)]
+struct Args {}
+
 fn main() -> Result<(), tesdf::TesdfError> {
+    let Args {} = <Args as clap::Parser>::parse();
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let frames = 12;
     let maps = workload::maps(frames);
     let Some(last) = maps.last() else {

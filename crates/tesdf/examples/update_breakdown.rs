@@ -233,6 +233,8 @@ struct Args {
 }
 
 fn main() {
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let frames = <Args as clap::Parser>::parse().frames;
     breakdown(
         "bench map: 15 cm a frame, last frame wins",

@@ -89,6 +89,8 @@ struct Args {
 }
 
 fn main() {
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let args = <Args as clap::Parser>::parse();
     let name = args.world.as_str();
     let duration_s = args.seconds;

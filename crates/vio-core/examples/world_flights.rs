@@ -24,6 +24,8 @@ struct Args {
 }
 
 fn main() -> Result<(), vio_core::VioError> {
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let args = <Args as clap::Parser>::parse();
     let duration_s = args.seconds;
     let start = match args.start.as_str() {

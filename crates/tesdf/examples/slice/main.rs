@@ -143,6 +143,8 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
+    // The libraries' warnings on stderr (`RUST_LOG` chooses more or less).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     // `--help` and `--version` exit 0; a bad command line exits 2 naming what is wrong.
     match run() {
         Ok(()) => ExitCode::SUCCESS,
