@@ -36,6 +36,7 @@ use teleop_sim::{
     Flight, FlightReport, FlightSettings, KeyboardLink, Operator, RandomOperator, ReplayOperator,
     StateSource, record, table1,
 };
+use vio_core::VioSettings;
 
 mod terminal;
 
@@ -97,8 +98,10 @@ struct Options {
     /// Scale of the depth images, in (0, 1] (1 = 640 x 480) [default: the configuration's].
     #[arg(long, value_parser = parse_camera_scale, value_name = "F")]
     camera_scale: Option<f64>,
-    /// Read the settings from this TOML file (any key may be left out: it keeps its default;
-    /// an unknown key or a bad value is an error naming it). The options above apply on top.
+    /// Read the settings from this TOML file: tables [flight] (vehicle, rates, sensors, the
+    /// on-board pipeline), [perception] (map, field) and [vio] (estimator, image frontend).
+    /// Any key may be left out: it keeps its default; an unknown key or a bad value is an
+    /// error naming it. The options above apply on top.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Print the effective configuration (TOML: the defaults, --config and the options
@@ -117,12 +120,14 @@ struct Options {
 
 /// The settings a flight is made of, as data (`--config`, `--print-config`, and the
 /// `settings` of `summary.json`): the simulated flight (vehicle, rates, sensors, the on-board
-/// pipeline) and the on-board perception (map and field).
+/// pipeline), the on-board perception (map and field) and the on-board VIO (its estimator,
+/// and its image frontend for `--state vio-images`).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 struct Config {
     flight: FlightSettings,
     perception: PerceptionSettings,
+    vio: VioSettings,
 }
 
 impl Config {
@@ -241,6 +246,7 @@ impl Options {
         Config {
             flight: flight_settings(self),
             perception: self.base.perception.clone(),
+            vio: self.base.vio,
         }
     }
 }
@@ -293,7 +299,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         flight_bar.set_position((f * 100.0).round() as u64);
     });
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator = o.state.estimator(take_off)?;
+    let mut estimator = o.state.estimator_with(take_off, &o.base.vio)?;
     let report = match &link {
         Some(link) => teleop_sim::fly_live(
             &mut flight,
@@ -701,5 +707,19 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(e.contains("depth_camera.rate_hz"), "{e}");
+        // The VIO's settings too: read from the file, flown, and checked when it is made.
+        let c: Config = toml::from_str("[vio.estimator]\nmax_keyframes = 7\n").unwrap();
+        assert_eq!(c.vio.estimator.max_keyframes, 7);
+        assert_eq!(c.vio.frontend, VioSettings::default().frontend);
+        let c: Config = toml::from_str("[vio.estimator]\npixel_sigma_px = -1.0\n").unwrap();
+        let take_off = Isometry3::identity();
+        let e = StateSource::Vio
+            .estimator_with(take_off, &c.vio)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("pixel_sigma_px"), "{e}");
+        let e = toml::from_str::<Config>("[vio.frontend]\nmax_feature = 10\n").unwrap_err();
+        assert!(e.to_string().contains("max_feature"), "{e}");
     }
 }

@@ -251,6 +251,11 @@ impl PinholeCamera {
 
 /// Two cameras and the pose of the right one in the left one's frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub struct StereoRig {
     /// Left (reference) camera.
     pub left: PinholeCamera,

@@ -12,7 +12,7 @@ use sensor_types::StereoRig;
 use teleop_safety::{
     EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
 };
-use vio_core::{EstimatorSettings, VioSettings};
+use vio_core::VioSettings;
 
 use crate::SimError;
 
@@ -149,12 +149,23 @@ impl StateSource {
         self,
         take_off_w: Isometry3<f64>,
     ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
+        self.estimator_with(take_off_w, &VioSettings::default())
+    }
+
+    /// [`estimator`](Self::estimator) with the VIO's settings: `vio.estimator` for
+    /// [`StateSource::Vio`] (on feature tracks, the frontend's settings unused), all of `vio`
+    /// for [`StateSource::VioImages`]; the true state has none.
+    ///
+    /// # Errors
+    /// The estimator's settings errors, naming the setting.
+    pub fn estimator_with(
+        self,
+        take_off_w: Isometry3<f64>,
+        vio: &VioSettings,
+    ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
         Ok(match self {
-            Self::Vio => Box::new(VioEstimator::new(EstimatorSettings::default(), take_off_w)?),
-            Self::VioImages => Box::new(VioEstimator::from_images(
-                VioSettings::default(),
-                take_off_w,
-            )?),
+            Self::Vio => Box::new(VioEstimator::new(vio.estimator, take_off_w)?),
+            Self::VioImages => Box::new(VioEstimator::from_images(*vio, take_off_w)?),
             Self::GroundTruth => Box::new(GroundTruthState::new()),
         })
     }

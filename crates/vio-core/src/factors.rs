@@ -132,6 +132,7 @@ impl ImuFactor {
 /// A robust loss on the whitened residual norm `s` (residual in standard deviations), applied
 /// as an iteratively re-weighted least-squares weight.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum RobustLoss {
     /// Plain least squares.
     None,

@@ -8,6 +8,11 @@ use crate::factors::RobustLoss;
 
 /// Settings of the [`crate::Estimator`]; validated by [`crate::Estimator::new`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct EstimatorSettings {
     /// Stereo rig (intrinsics of both cameras and `t_l_r`).
     pub rig: StereoRig,

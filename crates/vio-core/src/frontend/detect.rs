@@ -121,6 +121,11 @@ pub fn shi_tomasi(img: &GrayImage, x: usize, y: usize, half: usize) -> f32 {
 
 /// Settings of the detector.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct DetectorSettings {
     /// FAST intensity threshold, gray levels.
     pub fast_threshold: u8,

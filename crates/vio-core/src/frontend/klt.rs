@@ -11,6 +11,11 @@ pub const MAX_HALF: usize = 15;
 
 /// Settings of the tracker.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct KltSettings {
     /// Half side of the square patch, pixels (patch side `2 half + 1`; at most [`MAX_HALF`]).
     pub half_window: usize,

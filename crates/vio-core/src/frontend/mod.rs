@@ -28,6 +28,11 @@ use std::sync::Arc;
 
 /// Settings of the [`Frontend`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct FrontendSettings {
     /// Corner detection and bucketing.
     pub detector: DetectorSettings,

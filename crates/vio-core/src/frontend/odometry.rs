@@ -16,6 +16,11 @@ use crate::state::NavState;
 
 /// Settings of the [`VisualInertialOdometry`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct VioSettings {
     /// The estimator (its `rig` and `t_b_c` are the frontend's calibration too).
     pub estimator: EstimatorSettings,
