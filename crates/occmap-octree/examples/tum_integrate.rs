@@ -16,7 +16,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
-use occmap_octree::tum::{TumOptions, integrate_tum_folder};
+use occmap_octree::tum::{TumOptions, integrate_tum_folder_with_progress};
 use occmap_octree::{MapSettings, OccupancyMap};
 
 /// Integrate a TUM-format depth folder (depth PNGs, `depth.txt`, `groundtruth.txt`) into an
@@ -115,7 +115,20 @@ fn run() -> Result<(), String> {
     };
     let (folder, out) = (args.folder, args.out);
     let mut map = OccupancyMap::new(settings).map_err(|e| e.to_string())?;
-    let stats = integrate_tum_folder(&folder, &options, &mut map).map_err(|e| e.to_string())?;
+    // Progress on stderr, hidden when it is not a terminal.
+    let bar =
+        indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::stderr());
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "integrating {bar:30} {pos}/{len} frames, {elapsed}",
+    ) {
+        bar.set_style(style);
+    }
+    let stats = integrate_tum_folder_with_progress(&folder, &options, &mut map, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     map.save_file(out.join("map.occ"))
         .map_err(|e| e.to_string())?;

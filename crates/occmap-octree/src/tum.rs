@@ -92,6 +92,17 @@ pub fn integrate_tum_folder(
     options: &TumOptions,
     map: &mut OccupancyMap,
 ) -> Result<Vec<TumFrameStats>, MapError> {
+    integrate_tum_folder_with_progress(folder, options, map, |_, _| {})
+}
+
+/// [`integrate_tum_folder`], calling `progress(frames done, frames in the folder)` before each
+/// frame and once at the end (skipped frames count as done), e.g. to draw a progress bar.
+pub fn integrate_tum_folder_with_progress(
+    folder: impl AsRef<Path>,
+    options: &TumOptions,
+    map: &mut OccupancyMap,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<TumFrameStats>, MapError> {
     let folder = folder.as_ref();
     let frames = read_tum_file_list(folder.join("depth.txt"))?;
     let mut poses = read_tum_trajectory(folder.join("groundtruth.txt"))?;
@@ -103,8 +114,10 @@ pub fn integrate_tum_folder(
             reason: "must be finite and > 0",
         });
     }
-    let mut stats = Vec::with_capacity(frames.len());
+    let total = frames.len();
+    let mut stats = Vec::with_capacity(total);
     for (timestamp, file) in frames {
+        progress(stats.len(), total);
         let Some(t_w_c) = pose_at(&poses, timestamp, options.max_pose_gap_s) else {
             log::warn!(
                 "no ground-truth pose near {}: frame skipped",
@@ -136,5 +149,6 @@ pub fn integrate_tum_folder(
             changed_blocks: report.changed_blocks.len(),
         });
     }
+    progress(stats.len(), total);
     Ok(stats)
 }

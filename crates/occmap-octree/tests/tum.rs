@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use nalgebra::Point3;
-use occmap_octree::tum::{TumOptions, integrate_tum_folder};
+use occmap_octree::tum::{TumOptions, integrate_tum_folder, integrate_tum_folder_with_progress};
 use occmap_octree::{MapSettings, OccupancyMap};
 use sensor_types::tum::{write_tum_file_list, write_tum_trajectory};
 use sensor_types::{Image, PinholeCamera, StampedPose, Timestamp, png_io};
@@ -66,6 +66,15 @@ fn a_rendered_tum_folder_integrates_like_the_frames_themselves() {
     );
     assert!(stats[4].integrate_ms.is_none());
     assert_eq!(map, direct);
+    // The progress counts every frame, the skipped one too, against the folder's total.
+    let mut calls = Vec::new();
+    let mut again = OccupancyMap::new(MapSettings::default()).unwrap();
+    integrate_tum_folder_with_progress(dir.path(), &options, &mut again, |done, total| {
+        calls.push((done, total));
+    })
+    .unwrap();
+    assert_eq!(calls, (0..=5).map(|k| (k, 5)).collect::<Vec<_>>());
+    assert_eq!(again, direct);
     // Missing files are errors.
     assert!(integrate_tum_folder(dir.path().join("nope"), &options, &mut map).is_err());
 }

@@ -69,7 +69,18 @@ fn run() -> Result<(), String> {
         vec!["timestamp_ns,frontend_ms,total_ms,total_cpu_ms,stereo_features,status".to_string()];
     let (mut totals, mut fronts, mut cpus) = (Vec::new(), Vec::new(), Vec::new());
     let (mut tracked, mut warnings) = (0usize, 0usize);
+    // Progress on stderr, hidden when it is not a terminal.
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(pairs.len() as u64),
+        indicatif::ProgressDrawTarget::stderr(),
+    );
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "odometry {bar:30} {pos}/{len} stereo frames, {elapsed}",
+    ) {
+        bar.set_style(style);
+    }
     for &(t, i0, i1) in &pairs {
+        bar.inc(1);
         while let Some(s) = imu.next_if(|s| s.timestamp <= t) {
             // Rejected samples and gaps are logged and reported with the next frame.
             let _ = vio.push_imu(*s);
@@ -88,7 +99,7 @@ fn run() -> Result<(), String> {
         };
         if !out.warnings.is_empty() {
             warnings += 1;
-            eprintln!("{t}: {:?}", out.warnings);
+            bar.suspend(|| eprintln!("{t}: {:?}", out.warnings));
         }
         if out.frontend.is_some() {
             totals.push(out.total_time_s);
@@ -113,6 +124,7 @@ fn run() -> Result<(), String> {
             });
         }
     }
+    bar.finish_and_clear();
     sensor_types::tum::write_tum_trajectory(&args.out, &trajectory).map_err(|e| e.to_string())?;
     if let Some(path) = &args.timing {
         let mut f = std::fs::File::create(path).map_err(|e| e.to_string())?;
