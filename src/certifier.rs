@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 use cbf_filter::{
     Barrier, FilterSettings, FilterStatus, GateStatus, Gatekeeper, InputBounds, LinearModel,
-    PathPoint, PathPredictor, PathSettings, SafetyFilter, SettleConstraint,
+    PathPoint, PathPredictor, PathSettings, Predicted, SafetyFilter, SettleConstraint,
 };
 use mav_model::{
     ControllerSettings, IdentifierSettings, LoopPredictor, PositionIdentifier, PositionReference,
@@ -139,6 +139,35 @@ impl PathPredictor for LoopPaths<'_> {
                 end.settled
             }
             Err(_) => false,
+        }
+    }
+
+    fn predict_watched(
+        &mut self,
+        reference: &Vector3<f64>,
+        path: &mut Vec<PathPoint>,
+        watch: &mut dyn FnMut(&PathPoint) -> bool,
+    ) -> Predicted {
+        path.clear();
+        let reference = PositionReference::new(*reference, self.yaw_rad);
+        let leading = self.leading.as_ref().map(|(r, d)| (r, *d));
+        let outcome =
+            self.predictor
+                .predict_while(&self.start, leading, &reference, self.scratch, |s| {
+                    let p = PathPoint {
+                        t_s: s.t_s,
+                        position: s.position_w,
+                        rotation: s.q_w_b,
+                    };
+                    path.push(p);
+                    watch(&p)
+                });
+        match outcome {
+            Ok(end) if end.stopped => Predicted::Stopped,
+            Ok(end) => Predicted::Complete {
+                settled: end.settled,
+            },
+            Err(_) => Predicted::Complete { settled: false },
         }
     }
 }

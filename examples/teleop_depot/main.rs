@@ -34,9 +34,8 @@ use teleop_sim::campaign::Campaign;
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
 use teleop_sim::{
     Flight, FlightReport, FlightSettings, KeyboardLink, Operator, RandomOperator, ReplayOperator,
-    StateSource, record, table1,
+    StateSource, VioSourceSettings, record, table1,
 };
-use vio_core::VioSettings;
 
 mod terminal;
 
@@ -99,7 +98,8 @@ struct Options {
     #[arg(long, value_parser = parse_camera_scale, value_name = "F")]
     camera_scale: Option<f64>,
     /// Read the settings from this TOML file: tables [flight] (vehicle, rates, sensors, the
-    /// on-board pipeline), [perception] (map, field) and [vio] (estimator, image frontend).
+    /// on-board pipeline), [perception] (map, field) and [vio] (the estimator of --state vio
+    /// under [vio.features], that of vio-images and its image frontend under [vio.images]).
     /// Any key may be left out: it keeps its default; an unknown key or a bad value is an
     /// error naming it. The options above apply on top.
     #[arg(long, value_name = "FILE")]
@@ -127,7 +127,7 @@ struct Options {
 struct Config {
     flight: FlightSettings,
     perception: PerceptionSettings,
-    vio: VioSettings,
+    vio: VioSourceSettings,
 }
 
 impl Config {
@@ -708,10 +708,10 @@ mod tests {
             .unwrap_or_default();
         assert!(e.contains("depth_camera.rate_hz"), "{e}");
         // The VIO's settings too: read from the file, flown, and checked when it is made.
-        let c: Config = toml::from_str("[vio.estimator]\nmax_keyframes = 7\n").unwrap();
-        assert_eq!(c.vio.estimator.max_keyframes, 7);
-        assert_eq!(c.vio.frontend, VioSettings::default().frontend);
-        let c: Config = toml::from_str("[vio.estimator]\npixel_sigma_px = -1.0\n").unwrap();
+        let c: Config = toml::from_str("[vio.features]\nmax_keyframes = 7\n").unwrap();
+        assert_eq!(c.vio.features.max_keyframes, 7);
+        assert_eq!(c.vio.images, VioSourceSettings::default().images);
+        let c: Config = toml::from_str("[vio.features]\npixel_sigma_px = -1.0\n").unwrap();
         let take_off = Isometry3::identity();
         let e = StateSource::Vio
             .estimator_with(take_off, &c.vio)
@@ -719,7 +719,7 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(e.contains("pixel_sigma_px"), "{e}");
-        let e = toml::from_str::<Config>("[vio.frontend]\nmax_feature = 10\n").unwrap_err();
+        let e = toml::from_str::<Config>("[vio.images.frontend]\nmax_feature = 10\n").unwrap_err();
         assert!(e.to_string().contains("max_feature"), "{e}");
     }
 }

@@ -15,6 +15,6 @@ pub use filter::{ConstraintReport, FilterStatus, Filtered, SafetyFilter};
 pub use model::LinearModel;
 pub use path::{
     GateStatus, GateVerdict, Gatekeeper, PathCertifier, PathCheck, PathPoint, PathPredictor,
-    PathSettings,
+    PathSettings, Predicted,
 };
 pub use settings::{FilterSettings, InputBounds, SettleConstraint, SolverKind};

@@ -72,6 +72,18 @@ pub struct PathPoint {
     pub rotation: UnitQuaternion<f64>,
 }
 
+/// How a prediction offered to a watcher ([`PathPredictor::predict_watched`]) ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Predicted {
+    /// The whole flight was predicted; whether it came to rest at the reference.
+    Complete {
+        /// See [`PathPredictor::predict`]'s return value.
+        settled: bool,
+    },
+    /// The watcher refused a sample and the prediction stopped there (the path ends with it).
+    Stopped,
+}
+
 /// Where the robot will fly when it holds a reference: the caller's model of its closed loop.
 ///
 /// Closures `FnMut(&Vector3<f64>, &mut Vec<PathPoint>) -> bool` implement it.
@@ -81,6 +93,23 @@ pub trait PathPredictor {
     /// whether the flight came to rest at the reference within the prediction. A prediction
     /// that cannot be made (a non-finite reference) returns `false`.
     fn predict(&mut self, reference: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool;
+
+    /// [`predict`](Self::predict), offering each sample to `watch` as it is made (the start
+    /// first) and stopping at the first one `watch` refuses (`false`): the [`Gatekeeper`]
+    /// stops a flight that has certainly failed. The default predicts the whole flight and
+    /// offers nothing (a predictor that cannot stop early only loses the time it could have
+    /// saved); a predictor that offers samples must offer every sample it puts in `path`.
+    fn predict_watched(
+        &mut self,
+        reference: &Vector3<f64>,
+        path: &mut Vec<PathPoint>,
+        watch: &mut dyn FnMut(&PathPoint) -> bool,
+    ) -> Predicted {
+        let _ = watch;
+        Predicted::Complete {
+            settled: self.predict(reference, path),
+        }
+    }
 }
 
 impl<F> PathPredictor for F
@@ -229,7 +258,10 @@ pub struct PathCheck {
     /// Every point of the path keeps the margin, and the path ends at rest.
     pub certified: bool,
     /// Smallest slack `min(h − d) − margin(t)` over the samples evaluated, m (negative at the
-    /// first that failed; `-∞` for a path that does not end at rest or is empty).
+    /// first that failed; `-∞` for a path that does not end at rest or is empty). For a
+    /// flight the [`Gatekeeper`] stopped early (at a sample that fails whatever the margin:
+    /// see [`PathCertifier::certain_failure_floor`]), the slack of that sample below the
+    /// floor.
     pub min_slack_m: f64,
     /// Predicted time of that sample, s.
     pub at_s: f64,
@@ -305,6 +337,34 @@ impl PathCertifier {
             worst = worst.min(h);
         }
         worst - self.offset_m
+    }
+
+    /// The clearance below which a sample fails [`check`](Self::check) (`with_margin`) or
+    /// [`check_in_safe_set`](Self::check_in_safe_set), whatever the rest of its path, for a
+    /// path whose first sample has clearance `first_m`: `min(first_m, min_clearance_m,
+    /// margin_m)`, or `0` without the margin. (The check's bound at a sample, `margin(t) +
+    /// λ g / 2`, is at least this for every largest step `g ≥ 0`: the margin never falls
+    /// below `margin_m` unless capped, the cap never below `min(c₀, min_clearance_m)` with
+    /// `c₀ = first_m − λ g / 2`, and `min(first_m − λ g / 2, m) + λ g / 2 ≥ min(first_m, m)`.)
+    /// So a prediction may stop at the first such sample: the whole path would fail too.
+    #[must_use]
+    pub fn certain_failure_floor(&self, first_m: f64, with_margin: bool) -> f64 {
+        if with_margin {
+            first_m
+                .min(self.settings.min_clearance_m)
+                .min(self.settings.margin_m)
+        } else {
+            0.0
+        }
+    }
+
+    /// How far any envelope point moves between two samples: the translation plus the
+    /// rotation's chord at the envelope's radius, `2 r sin(θ/2) ≤ 2 r |q_a ∓ q_b|` (the
+    /// quaternion difference is `2 sin(θ/4)`; a few flops, where the angle costs an acos).
+    fn moved(&self, a: &PathPoint, b: &PathPoint) -> f64 {
+        let (qa, qb) = (a.rotation.coords, b.rotation.coords);
+        let dq = (qa - qb).norm().min((qa + qb).norm());
+        (a.position - b.position).norm() + 2.0 * self.radius_m * dq
     }
 
     /// `reference` moved along the barrier's gradient at the envelope's worst point until a
@@ -405,14 +465,7 @@ impl PathCertifier {
         if !path.iter().all(finite) {
             return fail(0.0);
         }
-        // How far any envelope point moves between two samples: the translation plus the
-        // rotation's chord at the envelope's radius, `2 r sin(θ/2) ≤ 2 r |q_a ∓ q_b|` (the
-        // quaternion difference is `2 sin(θ/4)`; a few flops, where the angle costs an acos).
-        let moved = |a: &PathPoint, b: &PathPoint| {
-            let (qa, qb) = (a.rotation.coords, b.rotation.coords);
-            let dq = (qa - qb).norm().min((qa + qb).norm());
-            (a.position - b.position).norm() + 2.0 * self.radius_m * dq
-        };
+        let moved = |a: &PathPoint, b: &PathPoint| self.moved(a, b);
         let gap = path
             .windows(2)
             .map(|w| moved(&w[0], &w[1]))
@@ -502,6 +555,71 @@ impl PathCertifier {
     }
 }
 
+/// The test a [`Gatekeeper`] runs on a flight while it is predicted: a sample whose clearance
+/// is below [`PathCertifier::certain_failure_floor`] fails the flight for sure, and the
+/// prediction stops there. Read with the check's Lipschitz cover (a sample within
+/// `(c − floor) / λ` of the last one read, `c` its clearance, cannot be below the floor), so
+/// a flight far from obstacles costs a few reads.
+struct Watch<'a> {
+    certifier: &'a PathCertifier,
+    barrier: &'a dyn Barrier<3>,
+    floor: Option<f64>,
+    /// The last sample read and its clearance.
+    anchor: Option<(PathPoint, f64)>,
+    /// The sample that failed for sure: its slack below the floor and its time.
+    failed: Option<(f64, f64)>,
+    evaluations: usize,
+}
+
+impl<'a> Watch<'a> {
+    fn new(certifier: &'a PathCertifier, barrier: &'a dyn Barrier<3>) -> Self {
+        Self {
+            certifier,
+            barrier,
+            floor: None,
+            anchor: None,
+            failed: None,
+            evaluations: 0,
+        }
+    }
+
+    /// Whether the flight may go on after `p`.
+    fn offer(&mut self, p: &PathPoint) -> bool {
+        let c = &self.certifier;
+        if let (Some(floor), Some((a, clearance))) = (self.floor, &self.anchor)
+            && c.settings.lipschitz * c.moved(a, p) <= clearance - floor
+        {
+            return true;
+        }
+        let clearance = c.clearance(&p.position, &p.rotation, self.barrier);
+        self.evaluations += c.body_points.len();
+        // The floor from the path's first sample, as the check's `c₀`.
+        let floor = *self
+            .floor
+            .get_or_insert_with(|| c.certain_failure_floor(clearance, true));
+        // A barrier that is not finite here is left to the check (which fails or covers it
+        // exactly as without the watch).
+        if !clearance.is_finite() {
+            return true;
+        }
+        if clearance < floor - SLACK_TOLERANCE_M {
+            self.failed = Some((clearance - floor, p.t_s));
+            return false;
+        }
+        self.anchor = Some((*p, clearance));
+        true
+    }
+}
+
+/// Whether the [`Gatekeeper`] may stop a flight's prediction at a sample that fails for sure:
+/// for candidates whose check only decides pass or fail; not where the slack of a failed check
+/// is compared (the fallbacks) or the path is checked again (the committed reference).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Early {
+    Stop,
+    Never,
+}
+
 /// What the [`Gatekeeper`] made of a reference.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GateStatus {
@@ -544,6 +662,8 @@ pub struct Gatekeeper {
     path: Vec<PathPoint>,
     /// Whether the last prediction came to rest.
     settled: bool,
+    /// Whether the operator's reference failed at the last certification.
+    operator_failed: bool,
     /// The last answer of the search along a segment.
     last_answer: Option<Vector3<f64>>,
 }
@@ -563,6 +683,7 @@ impl Gatekeeper {
             certifier: PathCertifier::new(settings, body_points, offset_m)?,
             path: Vec::with_capacity(1024),
             settled: false,
+            operator_failed: false,
             last_answer: None,
         })
     }
@@ -573,7 +694,8 @@ impl Gatekeeper {
         &self.certifier
     }
 
-    /// The last path predicted (of the last candidate checked).
+    /// The last path predicted (of the last candidate checked; up to the sample where it
+    /// failed for sure when its prediction was stopped there).
     #[must_use]
     pub fn last_path(&self) -> &[PathPoint] {
         &self.path
@@ -585,9 +707,33 @@ impl Gatekeeper {
         predictor: &mut dyn PathPredictor,
         barrier: &dyn Barrier<3>,
         counts: &mut (usize, usize),
+        early: Early,
     ) -> PathCheck {
-        let settled =
-            reference.iter().all(|v| v.is_finite()) && predictor.predict(reference, &mut self.path);
+        let finite = reference.iter().all(|v| v.is_finite());
+        let settled = match early {
+            Early::Never => finite && predictor.predict(reference, &mut self.path),
+            Early::Stop if !finite => false,
+            Early::Stop => {
+                let mut watch = Watch::new(&self.certifier, barrier);
+                let outcome =
+                    predictor.predict_watched(reference, &mut self.path, &mut |p| watch.offer(p));
+                counts.1 += watch.evaluations;
+                match (outcome, watch.failed) {
+                    (Predicted::Complete { settled }, _) => settled,
+                    (Predicted::Stopped, failed) => {
+                        self.settled = false;
+                        counts.0 += 1;
+                        let (min_slack_m, at_s) = failed.unwrap_or((f64::NEG_INFINITY, 0.0));
+                        return PathCheck {
+                            certified: false,
+                            min_slack_m,
+                            at_s,
+                            evaluations: watch.evaluations,
+                        };
+                    }
+                }
+            }
+        };
         // The flight ends at rest at the reference itself (the prediction stops within its
         // settle distance): the reference is the last point checked.
         if settled && let Some(last) = self.path.last().copied() {
@@ -625,7 +771,7 @@ impl Gatekeeper {
         barrier: &dyn Barrier<3>,
     ) -> PathCheck {
         let mut counts = (0, 0);
-        self.check(reference, predictor, barrier, &mut counts)
+        self.check(reference, predictor, barrier, &mut counts, Early::Never)
     }
 
     /// The farthest certified point of the segment from `committed` (whose flight certified:
@@ -655,7 +801,7 @@ impl Gatekeeper {
         let segment = operator - committed;
         let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
             let candidate = committed + segment * f;
-            gate.check(&candidate, predictor, barrier, counts)
+            gate.check(&candidate, predictor, barrier, counts, Early::Stop)
         };
         let along = self.last_answer.map_or(0.0, |a| {
             (a - committed).dot(&segment) / segment.norm_squared().max(f64::MIN_POSITIVE)
@@ -705,8 +851,8 @@ impl Gatekeeper {
     /// from the last answer outwards, then by bisection, to [`PathSettings::search_steps`],
     /// when `committed` itself still certifies; [`GateStatus::Committed`] when
     /// nothing beyond it does), or instead the operator's reference projected out to where
-    /// the robot could rest ([`PathCertifier::project`], at the attitude its flight ends
-    /// with) when that is closer to it and its own flight certifies (also tried, when
+    /// the robot could rest ([`PathCertifier::project`], level at the heading its flight
+    /// ends with) when that is closer to it and its own flight certifies (also tried, when
     /// `committed` fails, before keeping `committed`); else `committed` again ([`GateStatus::Committed`]) when it was
     /// certified when it was chosen (`committed_certified`: a hold or a start position was
     /// not) and its flight from here still stays in the safe set, margin aside (it was certified with the
@@ -733,7 +879,15 @@ impl Gatekeeper {
             });
         }
         let mut counts = (0, 0);
-        let op = self.check(operator, predictor, barrier, &mut counts);
+        // The operator's flight is watched for a sure failure (and stopped there) only while
+        // the operator's references fail: the watch's reads cost a flight that passes.
+        let early = if self.operator_failed {
+            Early::Stop
+        } else {
+            Early::Never
+        };
+        let op = self.check(operator, predictor, barrier, &mut counts, early);
+        self.operator_failed = !op.certified;
         let verdict = |input, status, chosen, counts: (usize, usize)| GateVerdict {
             input,
             status,
@@ -745,18 +899,22 @@ impl Gatekeeper {
         if op.certified {
             return Ok(verdict(*operator, GateStatus::Unchanged, op, counts));
         }
-        // The operator's reference moved out to where the robot could rest, at the attitude
-        // its own flight would end with.
+        // The operator's reference moved out to where the robot could rest: level, at the
+        // heading of the last sample of its own flight (where it came to rest, or where its
+        // prediction stopped at the sure failure).
         let projected = self
             .path
             .last()
-            .map(|end| end.rotation)
+            .map(|end| {
+                let (_, _, yaw) = end.rotation.euler_angles();
+                UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
+            })
             .and_then(|rotation| {
                 let s = &self.certifier.settings;
                 let target = s.rest_clearance_m.max(s.max_margin_m) + PROJECTION_EXTRA_M;
                 self.certifier.project(operator, &rotation, target, barrier)
             });
-        let base = self.check(committed, predictor, barrier, &mut counts);
+        let base = self.check(committed, predictor, barrier, &mut counts, Early::Never);
         if base.certified {
             let (lo, best) =
                 self.search_segment(committed, operator, base, predictor, barrier, &mut counts);
@@ -766,7 +924,7 @@ impl Gatekeeper {
             if let Some(p) = projected
                 && (p - operator).norm() < (input - operator).norm()
             {
-                let c = self.check(&p, predictor, barrier, &mut counts);
+                let c = self.check(&p, predictor, barrier, &mut counts, Early::Stop);
                 if c.certified {
                     return Ok(verdict(p, GateStatus::Corrected, c, counts));
                 }
@@ -780,12 +938,12 @@ impl Gatekeeper {
         // A projected reference whose flight certifies is a certified flight from here: it
         // comes before keeping a committed reference that only stays in the safe set.
         if let Some(p) = projected {
-            let c = self.check(&p, predictor, barrier, &mut counts);
+            let c = self.check(&p, predictor, barrier, &mut counts, Early::Stop);
             if c.certified {
                 return Ok(verdict(p, GateStatus::Corrected, c, counts));
             }
             // (The committed reference's path again, for the recheck below.)
-            let _ = self.check(committed, predictor, barrier, &mut counts);
+            let _ = self.check(committed, predictor, barrier, &mut counts, Early::Never);
         }
         // (The last path predicted is the committed reference's.) Kept only if it was certified
         // when it was chosen.
@@ -798,7 +956,7 @@ impl Gatekeeper {
             if !f.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            let c = self.check(f, predictor, barrier, &mut counts);
+            let c = self.check(f, predictor, barrier, &mut counts, Early::Never);
             if c.certified {
                 return Ok(verdict(*f, GateStatus::Corrected, c, counts));
             }
@@ -891,6 +1049,114 @@ mod tests {
             }
         }
         assert!(certified > 200 && refused > 200, "{certified} {refused}");
+    }
+
+    /// [`straight`] as a predictor that offers its samples to a watcher and counts the
+    /// samples it made.
+    struct Watched {
+        from: Vector3<f64>,
+        samples: usize,
+    }
+
+    impl PathPredictor for Watched {
+        fn predict(&mut self, r: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool {
+            straight(self.from)(r, path);
+            self.samples += path.len();
+            true
+        }
+
+        fn predict_watched(
+            &mut self,
+            r: &Vector3<f64>,
+            path: &mut Vec<PathPoint>,
+            watch: &mut dyn FnMut(&PathPoint) -> bool,
+        ) -> Predicted {
+            let mut full = Vec::new();
+            straight(self.from)(r, &mut full);
+            path.clear();
+            for p in full {
+                path.push(p);
+                self.samples += 1;
+                if !watch(&p) {
+                    return Predicted::Stopped;
+                }
+            }
+            Predicted::Complete { settled: true }
+        }
+    }
+
+    #[test]
+    fn stopping_a_flight_at_its_sure_failure_changes_no_verdict() {
+        // Random robots among thin posts certify a random reference on two ticks (the second
+        // from the first's answer, as at 60 Hz), with committed references and fallbacks:
+        // the gatekeeper whose predictor stops a flight at its sure failure returns the same
+        // reference and status as the one whose predictor flies every flight to its end, and
+        // predicts fewer samples.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let settings = PathSettings::default();
+        let (mut stopped_total, mut full_total, mut corrected) = (0, 0, 0);
+        for _ in 0..1500 {
+            let from = Vector3::new(
+                rng.random_range(-1.0..0.6),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let operator =
+                Vector3::new(rng.random_range(0.5..3.5), rng.random_range(-1.0..1.0), 0.0);
+            let mut committed = from
+                + Vector3::new(
+                    rng.random_range(-0.2..0.3),
+                    rng.random_range(-0.2..0.2),
+                    0.0,
+                );
+            let mut certified_when_chosen = rng.random_bool(0.8);
+            let fallbacks = [from];
+            let mut full = Gatekeeper::new(settings, &[Vector3::zeros()], 0.1).unwrap();
+            let mut early = full.clone();
+            for _tick in 0..2 {
+                let mut plain = Watched { from, samples: 0 };
+                let a = full
+                    .certify(
+                        &operator,
+                        &committed,
+                        certified_when_chosen,
+                        &fallbacks,
+                        &mut |r: &Vector3<f64>, path: &mut Vec<PathPoint>| plain.predict(r, path),
+                        &posts,
+                    )
+                    .unwrap();
+                let mut watched = Watched { from, samples: 0 };
+                let b = early
+                    .certify(
+                        &operator,
+                        &committed,
+                        certified_when_chosen,
+                        &fallbacks,
+                        &mut watched,
+                        &posts,
+                    )
+                    .unwrap();
+                assert_eq!(
+                    (a.input, a.status),
+                    (b.input, b.status),
+                    "from {from} to {operator}"
+                );
+                assert_eq!(a.operator.certified, b.operator.certified);
+                assert_eq!(a.checks, b.checks);
+                corrected += usize::from(a.status != GateStatus::Unchanged);
+                stopped_total += watched.samples;
+                full_total += plain.samples;
+                (committed, certified_when_chosen) =
+                    (a.input, a.status != GateStatus::NoSafeReference);
+            }
+        }
+        assert!(corrected > 600, "{corrected}");
+        // (Straight flights through thin posts fail late: a few per cent fewer here; a
+        // quadrotor's flights into a wall stop sooner, see `docs/performance.md`.)
+        assert!(
+            stopped_total < full_total * 97 / 100,
+            "{stopped_total} of {full_total} samples"
+        );
     }
 
     #[test]

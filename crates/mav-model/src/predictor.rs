@@ -170,6 +170,8 @@ pub struct PredictedState {
 pub struct PredictionEnd {
     /// The vehicle came to rest at the reference (within the settle distance and speed).
     pub settled: bool,
+    /// The caller's `keep_going` stopped the prediction ([`LoopPredictor::predict_while`]).
+    pub stopped: bool,
     /// Predicted time, s.
     pub duration_s: f64,
 }
@@ -262,6 +264,24 @@ impl LoopPredictor {
         reference: &PositionReference,
         path: &mut Vec<PredictedState>,
     ) -> Result<PredictionEnd, MavModelError> {
+        self.predict_while(start, leading, reference, path, |_| true)
+    }
+
+    /// [`predict`](Self::predict), handing each sample to `keep_going` as it is pushed (the
+    /// start first) and stopping after the first for which it returns `false` (then
+    /// [`PredictionEnd::stopped`], not settled): a caller that checks the flight as it is
+    /// predicted stops a flight that has failed.
+    ///
+    /// # Errors
+    /// As [`predict`](Self::predict).
+    pub fn predict_while(
+        &self,
+        start: &PredictorStart,
+        leading: Option<(&PositionReference, f64)>,
+        reference: &PositionReference,
+        path: &mut Vec<PredictedState>,
+        mut keep_going: impl FnMut(&PredictedState) -> bool,
+    ) -> Result<PredictionEnd, MavModelError> {
         path.clear();
         if !start.is_finite() {
             return Err(MavModelError::NonFiniteState);
@@ -328,12 +348,21 @@ impl LoopPredictor {
             UnitQuaternion::new_normalize(q)
         };
         let mut heading = Heading::new(yaw);
-        path.push(PredictedState {
+        let first = PredictedState {
             t_s: 0.0,
             position_w: p,
             velocity_w: v,
             q_w_b: attitude(&a_cmd, &heading),
-        });
+        };
+        path.push(first);
+        let stop = |t: f64| PredictionEnd {
+            settled: false,
+            stopped: true,
+            duration_s: t,
+        };
+        if !keep_going(&first) {
+            return Ok(stop(0.0));
+        }
         let lead_s = leading.map_or(0.0, |(_, d)| d.max(0.0));
         let max_t = s.max_duration_s + lead_s;
         loop {
@@ -406,12 +435,16 @@ impl LoopPredictor {
                     heading = Heading::new(yaw);
                 }
                 t += h;
-                path.push(PredictedState {
+                let sample = PredictedState {
                     t_s: t,
                     position_w: p,
                     velocity_w: v,
                     q_w_b: attitude(&a_cmd, &heading),
-                });
+                };
+                path.push(sample);
+                if !keep_going(&sample) {
+                    return Ok(stop(t));
+                }
             }
             let settled = t >= lead_s
                 && (p - reference.position_w).norm() <= s.settle_distance_m
@@ -419,6 +452,7 @@ impl LoopPredictor {
             if settled || t >= max_t {
                 return Ok(PredictionEnd {
                     settled,
+                    stopped: false,
                     duration_s: t,
                 });
             }

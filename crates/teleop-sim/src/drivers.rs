@@ -12,7 +12,7 @@ use sensor_types::StereoRig;
 use teleop_safety::{
     EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
 };
-use vio_core::VioSettings;
+use vio_core::{EstimatorSettings, VioSettings};
 
 use crate::SimError;
 
@@ -110,6 +110,18 @@ impl SimulatedEstimator for GroundTruthState {
     }
 }
 
+/// The on-board VIO's settings for each [`StateSource`] that runs it. `Default`: each
+/// estimator's own defaults (1 px of pixel noise for the simulated feature tracks, 0.5 px for
+/// the KLT tracks of the image frontend).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VioSourceSettings {
+    /// [`StateSource::Vio`]: the estimator on simulated feature tracks.
+    pub features: EstimatorSettings,
+    /// [`StateSource::VioImages`]: the image frontend and its estimator.
+    pub images: VioSettings,
+}
+
 /// Where a simulated flight's state comes from (`--state` of `examples/teleop_depot`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StateSource {
@@ -149,23 +161,23 @@ impl StateSource {
         self,
         take_off_w: Isometry3<f64>,
     ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
-        self.estimator_with(take_off_w, &VioSettings::default())
+        self.estimator_with(take_off_w, &VioSourceSettings::default())
     }
 
-    /// [`estimator`](Self::estimator) with the VIO's settings: `vio.estimator` for
-    /// [`StateSource::Vio`] (on feature tracks, the frontend's settings unused), all of `vio`
-    /// for [`StateSource::VioImages`]; the true state has none.
+    /// [`estimator`](Self::estimator) with the VIO's settings: `vio.features` for
+    /// [`StateSource::Vio`], `vio.images` for [`StateSource::VioImages`]; the true state has
+    /// none.
     ///
     /// # Errors
     /// The estimator's settings errors, naming the setting.
     pub fn estimator_with(
         self,
         take_off_w: Isometry3<f64>,
-        vio: &VioSettings,
+        vio: &VioSourceSettings,
     ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
         Ok(match self {
-            Self::Vio => Box::new(VioEstimator::new(vio.estimator, take_off_w)?),
-            Self::VioImages => Box::new(VioEstimator::from_images(*vio, take_off_w)?),
+            Self::Vio => Box::new(VioEstimator::new(vio.features, take_off_w)?),
+            Self::VioImages => Box::new(VioEstimator::from_images(vio.images, take_off_w)?),
             Self::GroundTruth => Box::new(GroundTruthState::new()),
         })
     }

@@ -16,6 +16,7 @@ pub mod table1;
 
 pub use drivers::{
     EstimatorInputs, GroundTruthState, SimulatedEstimator, SimulatedPerception, StateSource,
+    VioSourceSettings,
 };
 pub use error::SimError;
 pub use flight::{Flight, FlightSettings};
