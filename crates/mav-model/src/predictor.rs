@@ -738,6 +738,40 @@ mod tests {
     }
 
     #[test]
+    fn a_watched_prediction_stops_after_the_first_refused_sample_and_is_a_prefix() {
+        let params = VehicleParams::rmf_owl();
+        let pred = predictor(&params);
+        let start = PredictorStart::of_state(
+            &QuadrotorState::hover(Vector3::new(0.0, 0.0, 1.0), 0.0, &params),
+            &params,
+        );
+        let goal = PositionReference::new(Vector3::new(3.0, 0.0, 1.0), 0.0);
+        let mut whole = Vec::new();
+        let end = pred.predict(&start, None, &goal, &mut whole).unwrap();
+        assert!(end.settled && !end.stopped);
+        // Stop at the first sample past x = 1 m: the samples handed over are the path's, in
+        // order, and the path ends with the refused one.
+        let (mut offered, mut part) = (Vec::new(), Vec::new());
+        let end = pred
+            .predict_while(&start, None, &goal, &mut part, |s| {
+                offered.push(*s);
+                s.position_w.x <= 1.0
+            })
+            .unwrap();
+        assert!(end.stopped && !end.settled);
+        assert_eq!(offered, part);
+        assert_eq!(part[..], whole[..part.len()]);
+        assert!(part.last().unwrap().position_w.x > 1.0);
+        assert!(part[part.len() - 2].position_w.x <= 1.0);
+        assert!((end.duration_s - part.last().unwrap().t_s).abs() < 1e-12);
+        // Refusing the start stops at once.
+        let end = pred
+            .predict_while(&start, None, &goal, &mut part, |_| false)
+            .unwrap();
+        assert!(end.stopped && part.len() == 1 && end.duration_s.abs() < 1e-15);
+    }
+
+    #[test]
     fn bad_input_is_an_error_and_leaves_no_path() {
         let params = VehicleParams::rmf_owl();
         let pred = predictor(&params);
