@@ -1,0 +1,155 @@
+//! The MAVLink bridge on UDP links: the pilot's sticks (or a ground station's setpoints) in,
+//! certified setpoints to the autopilot out. Depth from a depth camera simulated in a
+//! built-in world at the pose the autopilot reports (software in the loop), or none.
+//!
+//! ```text
+//! cargo run --release -p teleop-mavlink --example mavlink_bridge -- \
+//!     --autopilot udpin:0.0.0.0:14540 --gcs udpin:0.0.0.0:14550 --world depot
+//! ```
+#![allow(clippy::print_stdout)]
+
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use clap::{Parser, ValueEnum};
+use nalgebra::Vector3;
+use teleop_mavlink::frames::world_from_ned;
+use teleop_mavlink::{
+    Address, Bridge, BridgeError, BridgeSettings, DepthSource, Link, NoDepth, SimulatedDepth,
+    SimulatedDepthSettings, UdpLink,
+};
+use teleop_safety::{MappedPerception, PerceptionSettings};
+
+/// The world the simulated depth camera renders.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum WorldChoice {
+    /// No depth camera: the map knows the take-off area only (the vehicle stays in it).
+    None,
+    /// The warehouse hall (30 x 20 x 8 m; the take-off point W (0, 0, 1) = NED (0, 0, -1)).
+    Depot,
+    /// The forest.
+    Forest,
+    /// The bridge.
+    Bridge,
+}
+
+/// The safety pipeline between a ground station and a PX4 / ArduPilot autopilot over
+/// MAVLink 2. Runs until killed (or for --duration-s).
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// The autopilot's link: udpin:HOST:PORT (listen; PX4 SITL sends its onboard link to
+    /// 14540) or udpout:HOST:PORT (send there).
+    #[arg(long, default_value = "udpin:0.0.0.0:14540")]
+    autopilot: Address,
+    /// The ground station's link (QGroundControl: add a UDP link to this port); "none" when
+    /// the ground station's messages come over the autopilot's link (routed by the autopilot
+    /// or mavlink-router).
+    #[arg(long, default_value = "udpin:0.0.0.0:14550")]
+    gcs: String,
+    /// Our system id (the vehicle's).
+    #[arg(long, default_value_t = 1)]
+    system_id: u8,
+    /// Our component id (191: MAV_COMP_ID_ONBOARD_COMPUTER).
+    #[arg(long, default_value_t = 191)]
+    component_id: u8,
+    /// The autopilot's system id.
+    #[arg(long, default_value_t = 1)]
+    autopilot_system_id: u8,
+    /// The autopilot's component id.
+    #[arg(long, default_value_t = 1)]
+    autopilot_component_id: u8,
+    /// The ground station's system id.
+    #[arg(long, default_value_t = 255)]
+    gcs_system_id: u8,
+    /// Setpoints a second, Hz (at least 20).
+    #[arg(long, default_value_t = 30.0)]
+    rate_hz: f64,
+    /// Hold after this long without MANUAL_CONTROL or a setpoint from the ground station, s.
+    #[arg(long, default_value_t = 0.5)]
+    operator_timeout_s: f64,
+    /// Hold after this long without the autopilot's heartbeat, s.
+    #[arg(long, default_value_t = 3.0)]
+    heartbeat_timeout_s: f64,
+    /// The carrot's horizontal speed at full stick, m/s.
+    #[arg(long, default_value_t = 0.5)]
+    speed_m_s: f64,
+    /// The ground station's throttle centre (500 for 0…1000, 0 for −1000…1000).
+    #[arg(long, default_value_t = 500)]
+    throttle_centre: i16,
+    /// Where the vehicle takes off, local NED, m (x,y,z): the free take-off area (1.2 m
+    /// radius, 0.7 m half height) is marked around it. Hover there before offboard mode.
+    #[arg(long, value_delimiter = ',', num_args = 3, default_value = "0,0,-1")]
+    take_off_ned: Vec<f64>,
+    /// The simulated depth camera's world (software in the loop).
+    #[arg(long, value_enum, default_value = "depot")]
+    world: WorldChoice,
+    /// The simulated depth camera's resolution, a fraction of 640 x 480.
+    #[arg(long, default_value_t = 0.25)]
+    camera_scale: f64,
+    /// Stop after this long, s (default: run until killed).
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+fn main() -> Result<(), BridgeError> {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let args = Args::parse();
+    let mut settings = BridgeSettings {
+        system_id: args.system_id,
+        component_id: args.component_id,
+        autopilot_system_id: args.autopilot_system_id,
+        autopilot_component_id: args.autopilot_component_id,
+        gcs_system_id: args.gcs_system_id,
+        rate_hz: args.rate_hz,
+        operator_timeout_s: args.operator_timeout_s,
+        heartbeat_timeout_s: args.heartbeat_timeout_s,
+        ..BridgeSettings::default()
+    };
+    settings.sticks.speed_m_s = args.speed_m_s;
+    settings.sticks.throttle_centre = args.throttle_centre;
+    let mut bridge = Bridge::new(settings, 0.0)?;
+    let take_off_ned = Vector3::from_iterator(args.take_off_ned.iter().copied());
+    let mut perception = MappedPerception::new(
+        &world_from_ned(&take_off_ned),
+        PerceptionSettings::default(),
+    )?;
+    let world = match args.world {
+        WorldChoice::None => None,
+        WorldChoice::Depot => Some(sim_sensors::worlds::depot()),
+        WorldChoice::Forest => Some(sim_sensors::worlds::forest()),
+        WorldChoice::Bridge => Some(sim_sensors::worlds::bridge()),
+    };
+    let mut depth: Box<dyn DepthSource> = match world {
+        None => Box::new(NoDepth),
+        Some(w) => {
+            let defaults = SimulatedDepthSettings::default();
+            let full = sensor_types::PinholeCamera::d455_like();
+            Box::new(SimulatedDepth::new(
+                w,
+                SimulatedDepthSettings {
+                    camera: full.scaled(args.camera_scale),
+                    ..defaults
+                },
+            )?)
+        }
+    };
+    let timeout = Duration::from_millis(50);
+    let autopilot = UdpLink::open(&args.autopilot, timeout)?;
+    let gcs = match args.gcs.as_str() {
+        "none" => None,
+        a => Some(UdpLink::open(&a.parse()?, timeout)?),
+    };
+    let stop = AtomicBool::new(false);
+    let report = teleop_mavlink::run(
+        &mut bridge,
+        &autopilot,
+        gcs.as_ref().map(|g| g as &dyn Link),
+        &mut perception,
+        depth.as_mut(),
+        &stop,
+        args.duration_s.map(Duration::from_secs_f64),
+    )?;
+    println!("{report:#?}");
+    Ok(())
+}
