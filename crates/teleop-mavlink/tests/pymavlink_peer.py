@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """An independent MAVLink peer for the bridge: a simple autopilot and a ground station.
 
-Run by tests/pymavlink_peer.rs with the bridge listening on 127.0.0.1. Everything here is in
-the autopilot's local NED frame; the world's boxes come in the bridge's world frame W (z up)
-and are turned into NED by the documented mapping x_ned = y_w, y_ned = x_w, z_ned = -z_w.
+Run by tests/pymavlink_peer.rs with the bridge listening on 127.0.0.1. The vehicle lives in
+the autopilot's local NED frame; the world's boxes come in the bridge's world frame W (z up),
+and the collision test turns the vehicle's pose into W by the documented mapping
+x_ned = y_w, y_ned = x_w, z_ned = -z_w, yaw_ned = pi/2 - yaw_w.
 
 The autopilot: a first-order vehicle following the bridge's SET_POSITION_TARGET_LOCAL_NED
 (time constant TAU_S), ODOMETRY at 50 Hz, HEARTBEAT at 1 Hz. The ground station: a position
@@ -50,18 +51,15 @@ def wrap(a):
 
 
 def load_world(path):
-    """Boxes and upright cylinders, turned into NED: (kind, centre_ned, ...)."""
+    """The world's boxes and upright cylinders, kept in the world frame W (the collision test
+    turns the vehicle's NED pose into W): (kind, centre_w, ...)."""
     with open(path) as f:
         objects = json.load(f)
     out = []
     for o in objects:
-        cx, cy, cz = o["center_w"]
-        centre = (cy, cx, -cz)
+        centre = tuple(o["center_w"])
         if o["kind"] == "box":
-            hx, hy, hz = o["half_extents_m"]
-            # A box turned by yaw_w about z-up: in NED its x and y axes swap, and the turn
-            # is by pi/2 - yaw_w from north... kept simple: its corners, turned.
-            out.append(("box", centre, (hx, hy, hz), o["yaw_w_rad"]))
+            out.append(("box", centre, tuple(o["half_extents_m"]), o["yaw_w_rad"]))
         elif o["kind"] == "cylinder":
             out.append(("cylinder", centre, o["radius_m"], o["half_height_m"]))
     return out
@@ -88,13 +86,13 @@ def separated(poly_a, poly_b):
 
 
 def collides(world, p_ned, yaw_ned):
-    """The vehicle's body box (yawed) against the world, in NED."""
+    """The vehicle's body box (yawed) at a NED pose against the world."""
     # Work in the world's own horizontal axes (x_w = y_ned, y_w = x_ned), heading
     # yaw_w = pi/2 - yaw_ned, z up = -z_ned.
     vx_w, vy_w, vz_w = p_ned[1], p_ned[0], -p_ned[2]
     body = box_corners_xy_w(vx_w, vy_w, BODY_HALF_M[0], BODY_HALF_M[1], math.pi / 2 - yaw_ned)
     for o in world:
-        cx_w, cy_w, cz_w = o[1][1], o[1][0], -o[1][2]
+        cx_w, cy_w, cz_w = o[1]
         if o[0] == "box":
             hx, hy, hz = o[2]
             if abs(vz_w - cz_w) > hz + BODY_HALF_M[2]:
