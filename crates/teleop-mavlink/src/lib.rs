@@ -1,6 +1,8 @@
 #![doc = include_str!("../README.md")]
 
 mod bridge;
+#[cfg(test)]
+mod bridge_tests;
 mod codec;
 mod depth;
 mod error;
@@ -8,20 +10,21 @@ pub mod frames;
 pub mod link;
 mod obstacle;
 mod run;
+mod settings;
 #[cfg(feature = "sim")]
 mod sim;
 mod sticks;
 
-pub use bridge::{
-    Bridge, BridgeSettings, HOLD_ENDED_TEXT, Hold, LinkRole, ONBOARD_COMPUTER_COMPONENT_ID, Tick,
-    setpoint_type_mask, status_text,
-};
+pub use bridge::{Bridge, Tick, setpoint_type_mask, status_text};
 pub use codec::{Counters, Frame, FrameDecoder, encode};
 pub use depth::{DepthFrame, DepthSource, NoDepth};
 pub use error::BridgeError;
 pub use link::{Address, Link, UdpLink};
 pub use obstacle::{ObstacleSettings, SECTOR_DEG, SECTORS, sector_distances_cm};
 pub use run::{RunReport, run};
+pub use settings::{
+    BridgeSettings, HOLD_ENDED_TEXT, Hold, LinkRole, ONBOARD_COMPUTER_COMPONENT_ID,
+};
 #[cfg(feature = "sim")]
 pub use sim::{SimulatedDepth, SimulatedDepthSettings};
 pub use sticks::{StickCarrot, StickSettings, Sticks};
