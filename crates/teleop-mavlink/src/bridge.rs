@@ -119,16 +119,16 @@ impl Bridge {
         &mut self.counters
     }
 
-    /// One decoded message from `link`, received at `t_s`. Messages from other systems, and
-    /// those the bridge has no use for, are counted and dropped; values that are not finite
-    /// are dropped too.
-    pub fn handle(&mut self, t_s: f64, link: LinkRole, header: &MavHeader, message: &MavMessage) {
+    /// One decoded message, received at `t_s`. Messages are told apart by their sender's
+    /// ids, whichever link they came over (a router may bring the ground station's over the
+    /// autopilot's link). Messages from other systems or components, those addressed to
+    /// another system and those the bridge has no use for are counted and dropped; values
+    /// that are not finite are dropped too.
+    pub fn handle(&mut self, t_s: f64, header: &MavHeader, message: &MavMessage) {
         let s = &self.settings;
-        let from_autopilot = link == LinkRole::Autopilot
-            && header.system_id == u32::from(s.autopilot_system_id)
+        let from_autopilot = header.system_id == u32::from(s.autopilot_system_id)
             && header.component_id == s.autopilot_component_id;
-        let from_gcs =
-            link == LinkRole::GroundStation && header.system_id == u32::from(s.gcs_system_id);
+        let from_gcs = header.system_id == u32::from(s.gcs_system_id);
         let for_vehicle = |target: u8| target == s.autopilot_system_id || target == s.system_id;
         let used = match message {
             MavMessage::HEARTBEAT(_) if from_autopilot => {
@@ -317,7 +317,11 @@ impl Bridge {
     pub fn tick(&mut self, t_s: f64, perception: &mut dyn Perception) -> Result<Tick, BridgeError> {
         let mut messages = Vec::new();
         if t_s >= self.next_heartbeat_s {
-            self.next_heartbeat_s = t_s + 1.0 / self.settings.heartbeat_rate_hz;
+            self.next_heartbeat_s = next_due(
+                self.next_heartbeat_s,
+                t_s,
+                1.0 / self.settings.heartbeat_rate_hz,
+            );
             let hb = self.heartbeat();
             messages.push((LinkRole::Autopilot, hb.clone()));
             messages.push((LinkRole::GroundStation, hb));
@@ -388,7 +392,7 @@ impl Bridge {
         if let Some(o) = &self.settings.obstacle
             && t_s >= self.next_obstacle_s
         {
-            self.next_obstacle_s = t_s + 1.0 / o.rate_hz;
+            self.next_obstacle_s = next_due(self.next_obstacle_s, t_s, 1.0 / o.rate_hz);
             let distances = sector_distances_cm(&*perception, &estimate.position_w, o);
             messages.push((
                 LinkRole::Autopilot,
@@ -472,6 +476,17 @@ pub fn status_text(severity: MavSeverity, text: &str) -> MavMessage {
         id: 0,
         chunk_seq: 0,
     })
+}
+
+/// The next time a message of `period_s` is due after the one due at `due_s` went out at
+/// `t_s`: on the schedule (so the rate is kept on average between ticks), or a period from now
+/// when far behind it.
+fn next_due(due_s: f64, t_s: f64, period_s: f64) -> f64 {
+    if due_s + period_s > t_s - period_s {
+        due_s + period_s
+    } else {
+        t_s + period_s
+    }
 }
 
 fn finite(v: &Vector3<f64>) -> bool {

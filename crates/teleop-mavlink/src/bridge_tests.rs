@@ -74,7 +74,7 @@ fn setpoints(
 #[test]
 fn nothing_is_certified_before_the_first_state_but_the_heartbeat_goes_out() {
     let mut b = Bridge::new(BridgeSettings::default(), 0.0).unwrap();
-    b.handle(0.0, LinkRole::Autopilot, &AP, &heartbeat());
+    b.handle(0.0, &AP, &heartbeat());
     let tick = b.tick(0.0, &mut EastWall).unwrap();
     assert!(tick.decision.is_none() && setpoints(&tick.messages).is_empty());
     let beats: Vec<_> = tick
@@ -115,14 +115,9 @@ fn local_position_and_attitude_make_the_state_as_old_as_the_older() {
         yaw: FRAC_PI_2 as f32,
         ..Default::default()
     };
-    b.handle(
-        1.0,
-        LinkRole::Autopilot,
-        &AP,
-        &MavMessage::LOCAL_POSITION_NED(lp),
-    );
+    b.handle(1.0, &AP, &MavMessage::LOCAL_POSITION_NED(lp));
     assert!(b.estimate().is_none(), "no attitude yet");
-    b.handle(1.2, LinkRole::Autopilot, &AP, &MavMessage::ATTITUDE(att));
+    b.handle(1.2, &AP, &MavMessage::ATTITUDE(att));
     let e = b.estimate().unwrap();
     // 3 m north, 1 m east, 2 m up; 0.5 m/s north; facing east (world x).
     assert_eq!(e.position_w, Vector3::new(1.0, 3.0, 2.0));
@@ -137,17 +132,12 @@ fn odometry_velocity_in_the_body_or_the_local_frame_is_the_same_world_velocity()
     // Facing east, 1 m/s forward = 1 m/s east.
     let mut m = odometry([0.0, 0.0, -1.0], FRAC_PI_2 as f32);
     m.vx = 1.0;
-    b.handle(
-        0.0,
-        LinkRole::Autopilot,
-        &AP,
-        &MavMessage::ODOMETRY(m.clone()),
-    );
+    b.handle(0.0, &AP, &MavMessage::ODOMETRY(m.clone()));
     let body = b.estimate().unwrap().velocity_w;
     m.child_frame_id = MavFrame::MAV_FRAME_LOCAL_NED;
     m.vx = 0.0;
     m.vy = 1.0;
-    b.handle(0.1, LinkRole::Autopilot, &AP, &MavMessage::ODOMETRY(m));
+    b.handle(0.1, &AP, &MavMessage::ODOMETRY(m));
     let local = b.estimate().unwrap().velocity_w;
     assert!((body - Vector3::x()).norm() < 1e-6, "{body}");
     assert!((local - Vector3::x()).norm() < 1e-6, "{local}");
@@ -160,29 +150,19 @@ fn odometry_velocity_in_the_body_or_the_local_frame_is_the_same_world_velocity()
 #[test]
 fn failed_odometry_and_a_silent_autopilot_are_untrusted_and_hold() {
     let mut b = Bridge::new(BridgeSettings::default(), 0.0).unwrap();
-    b.handle(0.0, LinkRole::Autopilot, &AP, &heartbeat());
+    b.handle(0.0, &AP, &heartbeat());
     let mut m = odometry([0.0, 0.0, -1.0], 0.0);
-    b.handle(
-        0.0,
-        LinkRole::Autopilot,
-        &AP,
-        &MavMessage::ODOMETRY(m.clone()),
-    );
+    b.handle(0.0, &AP, &MavMessage::ODOMETRY(m.clone()));
     assert_eq!(b.health(0.0), EstimatorHealth::Trusted);
     m.quality = -1;
-    b.handle(
-        0.05,
-        LinkRole::Autopilot,
-        &AP,
-        &MavMessage::ODOMETRY(m.clone()),
-    );
+    b.handle(0.05, &AP, &MavMessage::ODOMETRY(m.clone()));
     let tick = b.tick(0.05, &mut EastWall).unwrap();
     assert_eq!(
         tick.hold,
         Some(Hold::Pipeline(FailSafe::EstimatorUntrusted))
     );
     m.quality = 100;
-    b.handle(3.5, LinkRole::Autopilot, &AP, &MavMessage::ODOMETRY(m));
+    b.handle(3.5, &AP, &MavMessage::ODOMETRY(m));
     let tick = b.tick(3.5, &mut EastWall).unwrap();
     assert_eq!(
         tick.hold,
@@ -214,21 +194,19 @@ fn other_systems_and_other_targets_are_counted_and_ignored() {
             ..Default::default()
         })
     };
-    b.handle(0.0, LinkRole::GroundStation, &header(42, 1), &sticks(1));
-    b.handle(0.0, LinkRole::GroundStation, &GCS, &sticks(7));
+    b.handle(0.0, &header(42, 1), &sticks(1));
+    b.handle(0.0, &GCS, &sticks(7));
     // The autopilot's system, another component (a camera); a GCS message on the autopilot's
     // link from a system that is no GCS of ours.
-    b.handle(0.0, LinkRole::Autopilot, &header(1, 100), &heartbeat());
+    b.handle(0.0, &header(1, 100), &heartbeat());
     b.handle(
         0.0,
-        LinkRole::Autopilot,
         &header(3, 1),
         &MavMessage::ODOMETRY(odometry([0.0; 3], 0.0)),
     );
     // A message we have no use for, from the autopilot.
     b.handle(
         0.0,
-        LinkRole::Autopilot,
         &AP,
         &MavMessage::SYSTEM_TIME(common::SYSTEM_TIME_DATA::default()),
     );
@@ -244,10 +222,9 @@ fn obstacle_distances_see_the_east_wall_at_ten_hertz() {
     let mut sent = Vec::new();
     for k in 0..30 {
         let t = f64::from(k) / 30.0;
-        b.handle(t, LinkRole::Autopilot, &AP, &heartbeat());
+        b.handle(t, &AP, &heartbeat());
         b.handle(
             t,
-            LinkRole::Autopilot,
             &AP,
             &MavMessage::ODOMETRY(odometry([0.0, 0.5, -1.0], 0.0)),
         );

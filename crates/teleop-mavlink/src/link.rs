@@ -5,15 +5,15 @@ use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::str::FromStr;
 use std::sync::Mutex;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use crate::BridgeError;
 
 /// Where a link goes.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Address {
-    /// `udpin:HOST:PORT`: listen on this address; reply to whoever sent last (PX4 SITL and
-    /// MAVProxy send to the companion's port first).
+    /// `udpin:HOST:PORT`: listen on this address; send to every address that sent to it in
+    /// the last 10 s (PX4 SITL and ground stations send to the companion's port first).
     UdpIn(SocketAddr),
     /// `udpout:HOST:PORT`: send to this address (from an ephemeral port) and listen for its
     /// replies.
@@ -65,21 +65,25 @@ pub trait Link: Send + Sync {
     /// # Errors
     /// A socket error other than a timeout.
     fn recv(&self, buf: &mut [u8]) -> io::Result<Option<usize>>;
-    /// Sends one datagram; `Ok(false)` when there is no one to send to yet (a `udpin` link
-    /// before its first datagram).
+    /// Sends one datagram (to each peer of a `udpin` link); `Ok(false)` when there is no one
+    /// to send to yet (a `udpin` link before its first datagram).
     ///
     /// # Errors
     /// A socket error.
     fn send(&self, datagram: &[u8]) -> io::Result<bool>;
 }
 
+/// A `udpin` link sends to the addresses heard from within this long.
+const PEER_TIMEOUT: Duration = Duration::from_secs(10);
+/// At most this many of them (the most recent).
+const MAX_PEERS: usize = 16;
+
 /// A UDP link.
 #[derive(Debug)]
 pub struct UdpLink {
     socket: UdpSocket,
-    peer: Mutex<Option<SocketAddr>>,
-    /// `udpin` replies to the last sender; `udpout` always sends to its address.
-    learns_peer: bool,
+    /// `udpout`: its address, always. `udpin`: the addresses heard from, with when.
+    peers: Mutex<Vec<(SocketAddr, Option<Instant>)>>,
 }
 
 impl UdpLink {
@@ -96,22 +100,21 @@ impl UdpLink {
                 requirement: "> 0",
             });
         }
-        let (socket, peer, learns_peer) = match address {
-            Address::UdpIn(a) => (UdpSocket::bind(a)?, None, true),
+        let (socket, peers) = match address {
+            Address::UdpIn(a) => (UdpSocket::bind(a)?, Vec::new()),
             Address::UdpOut(a) => {
                 let any: SocketAddr = if a.is_ipv4() {
                     SocketAddr::from(([0, 0, 0, 0], 0))
                 } else {
                     SocketAddr::from(([0u16; 8], 0))
                 };
-                (UdpSocket::bind(any)?, Some(*a), false)
+                (UdpSocket::bind(any)?, vec![(*a, None)])
             }
         };
         socket.set_read_timeout(Some(read_timeout))?;
         Ok(Self {
             socket,
-            peer: Mutex::new(peer),
-            learns_peer,
+            peers: Mutex::new(peers),
         })
     }
 
@@ -123,11 +126,11 @@ impl UdpLink {
         self.socket.local_addr()
     }
 
-    fn peer(&self) -> Option<SocketAddr> {
-        match self.peer.lock() {
-            Ok(p) => *p,
-            Err(poisoned) => *poisoned.into_inner(),
-        }
+    fn peers(&self) -> std::sync::MutexGuard<'_, Vec<(SocketAddr, Option<Instant>)>> {
+        // A poisoned list is still a list of addresses.
+        self.peers
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }
 
@@ -135,10 +138,17 @@ impl Link for UdpLink {
     fn recv(&self, buf: &mut [u8]) -> io::Result<Option<usize>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                if self.learns_peer {
-                    match self.peer.lock() {
-                        Ok(mut p) => *p = Some(from),
-                        Err(poisoned) => *poisoned.into_inner() = Some(from),
+                let mut peers = self.peers();
+                let now = Instant::now();
+                match peers.iter_mut().find(|(a, _)| *a == from) {
+                    Some((_, heard @ Some(_))) => *heard = Some(now),
+                    Some((_, None)) => {}
+                    None => {
+                        peers.push((from, Some(now)));
+                        if peers.len() > MAX_PEERS {
+                            peers.sort_by_key(|(_, heard)| std::cmp::Reverse(*heard));
+                            peers.truncate(MAX_PEERS);
+                        }
                     }
                 }
                 Ok(Some(n))
@@ -160,11 +170,18 @@ impl Link for UdpLink {
     }
 
     fn send(&self, datagram: &[u8]) -> io::Result<bool> {
-        let Some(peer) = self.peer() else {
-            return Ok(false);
+        let targets: Vec<SocketAddr> = {
+            let mut peers = self.peers();
+            peers.retain(|(_, heard)| heard.is_none_or(|h| h.elapsed() < PEER_TIMEOUT));
+            peers.iter().map(|(a, _)| *a).collect()
         };
-        self.socket.send_to(datagram, peer)?;
-        Ok(true)
+        let mut result = Ok(!targets.is_empty());
+        for peer in targets {
+            if let Err(e) = self.socket.send_to(datagram, peer) {
+                result = Err(e);
+            }
+        }
+        result
     }
 }
 
@@ -198,7 +215,7 @@ mod tests {
     }
 
     #[test]
-    fn udpin_replies_to_the_last_sender() -> Result<(), BridgeError> {
+    fn udpin_sends_to_everyone_it_heard_from() -> Result<(), BridgeError> {
         let server = UdpLink::open(&"udpin:127.0.0.1:0".parse()?, Duration::from_millis(200))?;
         let server_addr = server.local_addr()?;
         assert!(!server.send(b"nobody yet")?);
@@ -206,9 +223,16 @@ mod tests {
         assert!(client.send(b"hello")?);
         let mut buf = [0u8; 64];
         assert_eq!(server.recv(&mut buf)?, Some(5));
+        // A second sender (another program on the ground station's port) does not take the
+        // first one's place.
+        let other = UdpLink::open(&Address::UdpOut(server_addr), Duration::from_millis(200))?;
+        assert!(other.send(b"me too")?);
+        assert_eq!(server.recv(&mut buf)?, Some(6));
         assert!(server.send(b"back")?);
-        assert_eq!(client.recv(&mut buf)?, Some(4));
-        assert_eq!(&buf[..4], b"back");
+        for link in [&client, &other] {
+            assert_eq!(link.recv(&mut buf)?, Some(4));
+            assert_eq!(&buf[..4], b"back");
+        }
         Ok(())
     }
 }

@@ -34,7 +34,6 @@ pub struct RunReport {
 
 /// What a reader thread hands the filter loop.
 struct Received {
-    link: LinkRole,
     t_s: f64,
     frames: Vec<Frame>,
     counts: Counters,
@@ -112,9 +111,9 @@ fn read_link(
         let t_s = start.elapsed().as_secs_f64();
         let mut counts = Counters::default();
         let frames = decoder.decode_datagram(&buf[..n], &mut counts);
+        log::trace!("{role:?}: {} frames", frames.len());
         if tx
             .send(Received {
-                link: role,
                 t_s,
                 frames,
                 counts,
@@ -255,6 +254,6 @@ fn filter_loop(
 fn handle(bridge: &mut Bridge, r: &Received) {
     add(bridge.counters_mut(), &r.counts);
     for f in &r.frames {
-        bridge.handle(r.t_s, r.link, &f.header, &f.message);
+        bridge.handle(r.t_s, &f.header, &f.message);
     }
 }

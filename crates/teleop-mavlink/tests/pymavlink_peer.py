@@ -138,6 +138,7 @@ def main():
     sp = None  # the newest setpoint: (t, x, y, z, yaw)
     setpoints = []
     texts = []
+    obstacles = []  # (t, distance to the wall along the west sector by the peer's truth, cm read)
     collisions = 0
     closest_to_wall = float("inf")
     open_target = (p[0], p[1] - 0.4, p[2], yaw)  # 0.4 m west, towards the wall
@@ -163,6 +164,11 @@ def main():
                         fail(f"setpoint ignores its position: mask {m.type_mask}", figures)
                     sp = (t, m.x, m.y, m.z, m.yaw)
                     setpoints.append(sp)
+                elif kind == "OBSTACLE_DISTANCE" and conn is autopilot:
+                    if m.frame != mavlink2.MAV_FRAME_LOCAL_NED or m.increment != 5:
+                        fail(f"OBSTACLE_DISTANCE frame {m.frame}, increment {m.increment}", figures)
+                    # Sector 54 points west (270° clockwise from north): at the wall.
+                    obstacles.append((t, p[1] - args.wall_y_ned, m.distances[54] / 100.0))
                 elif kind == "STATUSTEXT" and conn is gcs:
                     texts.append((t, m.text))
         if t >= next_hb:
@@ -237,6 +243,9 @@ def main():
     hold_sp = [s for s in setpoints if s[0] >= STICKS_TO_S + 0.6]
     hold_spread = max((math.dist(s[1:4], hold_sp[0][1:4]) for s in hold_sp), default=float("inf"))
     lost = [tx for tx in texts if "operator link lost" in tx[1]]
+    near_wall = [o for o in obstacles if o[0] >= STICKS_FROM_S and o[1] < 1.5]
+    obstacle_err = max((abs(o[2] - o[1]) for o in near_wall), default=float("inf"))
+    obstacle_rate = len(obstacles) / (obstacles[-1][0] - obstacles[0][0]) if len(obstacles) > 1 else 0.0
     figures = {
         "setpoints": len(setpoints),
         "rate_hz": round(rate, 2),
@@ -246,6 +255,8 @@ def main():
         "closest_vehicle_to_wall_m": round(closest_to_wall, 3),
         "westmost_setpoint_y_ned": round(pushed, 3),
         "collisions": collisions,
+        "obstacle_distance_hz": round(obstacle_rate, 2),
+        "obstacle_distance_west_max_error_m": round(obstacle_err, 3),
         "hold_setpoints": len(hold_sp),
         "hold_spread_m": hold_spread,
         "operator_lost_text_after_s": round(lost[0][0] - STICKS_TO_S, 3) if lost else None,
@@ -263,6 +274,8 @@ def main():
         fail("a setpoint put the body into the wall", figures)
     if pushed > open_target[1] - 0.3:
         fail("the sticks did not move the setpoints towards the wall", figures)
+    if obstacle_rate < 5.0 or not near_wall or obstacle_err > 0.2:
+        fail("OBSTACLE_DISTANCE did not show the wall to the west within 0.2 m", figures)
     if not lost or lost[0][0] - STICKS_TO_S > 0.5 + 0.2:
         fail("no 'operator link lost' STATUSTEXT within 0.7 s of the sticks stopping", figures)
     if len(hold_sp) < 10 or hold_spread > 1e-6:
