@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! cargo run --release -p teleop-mavlink --example mavlink_bridge -- \
-//!     --autopilot udpin:0.0.0.0:14540 --gcs udpin:0.0.0.0:14550 --world depot
+//!     --autopilot udpin:0.0.0.0:14540 --gcs udpin:0.0.0.0:14551 --world depot
 //! ```
 #![allow(clippy::print_stdout)]
 
@@ -15,8 +15,8 @@ use clap::{Parser, ValueEnum};
 use nalgebra::Vector3;
 use teleop_mavlink::frames::world_from_ned;
 use teleop_mavlink::{
-    Address, Bridge, BridgeError, BridgeSettings, DepthSource, Link, NoDepth, SimulatedDepth,
-    SimulatedDepthSettings, UdpLink,
+    Address, Bridge, BridgeError, BridgeSettings, DepthSource, NoDepth, SimulatedDepth,
+    SimulatedDepthSettings,
 };
 use teleop_safety::{MappedPerception, PerceptionSettings};
 
@@ -39,13 +39,14 @@ enum WorldChoice {
 #[command(version)]
 struct Args {
     /// The autopilot's link: udpin:HOST:PORT (listen; PX4 SITL sends its onboard link to
-    /// 14540) or udpout:HOST:PORT (send there).
+    /// 14540), udpout:HOST:PORT (send there) or serial:DEVICE:BAUD (e.g.
+    /// serial:/dev/ttyAMA0:921600, the autopilot's TELEM port).
     #[arg(long, default_value = "udpin:0.0.0.0:14540")]
     autopilot: Address,
-    /// The ground station's link (QGroundControl: add a UDP link to this port); "none" when
-    /// the ground station's messages come over the autopilot's link (routed by the autopilot
-    /// or mavlink-router).
-    #[arg(long, default_value = "udpin:0.0.0.0:14550")]
+    /// The ground station's link (an address as for --autopilot); "none" when the ground
+    /// station's messages come over the autopilot's link (routed by the autopilot or
+    /// mavlink-router).
+    #[arg(long, default_value = "udpin:0.0.0.0:14551")]
     gcs: String,
     /// Our system id (the vehicle's).
     #[arg(long, default_value_t = 1)]
@@ -79,8 +80,8 @@ struct Args {
     throttle_centre: i16,
     /// Where the vehicle takes off, local NED, m (x,y,z): the free take-off area (1.2 m
     /// radius, 0.7 m half height) is marked around it. Hover there before offboard mode.
-    #[arg(long, value_delimiter = ',', num_args = 3, default_value = "0,0,-1")]
-    take_off_ned: Vec<f64>,
+    #[arg(long, value_parser = parse_ned, default_value = "0,0,-1")]
+    take_off_ned: [f64; 3],
     /// The simulated depth camera's world (software in the loop).
     #[arg(long, value_enum, default_value = "depot")]
     world: WorldChoice,
@@ -90,6 +91,18 @@ struct Args {
     /// Stop after this long, s (default: run until killed).
     #[arg(long)]
     duration_s: Option<f64>,
+}
+
+/// `x,y,z` in metres.
+fn parse_ned(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|c| c.trim().parse::<f64>().map_err(|e| format!("{c:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!("expected x,y,z in metres, got {s:?}")),
+    }
 }
 
 fn main() -> Result<(), BridgeError> {
@@ -109,7 +122,7 @@ fn main() -> Result<(), BridgeError> {
     settings.sticks.speed_m_s = args.speed_m_s;
     settings.sticks.throttle_centre = args.throttle_centre;
     let mut bridge = Bridge::new(settings, 0.0)?;
-    let take_off_ned = Vector3::from_iterator(args.take_off_ned.iter().copied());
+    let take_off_ned = Vector3::from(args.take_off_ned);
     let mut perception = MappedPerception::new(
         &world_from_ned(&take_off_ned),
         PerceptionSettings::default(),
@@ -135,16 +148,16 @@ fn main() -> Result<(), BridgeError> {
         }
     };
     let timeout = Duration::from_millis(50);
-    let autopilot = UdpLink::open(&args.autopilot, timeout)?;
+    let autopilot = teleop_mavlink::open(&args.autopilot, timeout)?;
     let gcs = match args.gcs.as_str() {
         "none" => None,
-        a => Some(UdpLink::open(&a.parse()?, timeout)?),
+        a => Some(teleop_mavlink::open(&a.parse()?, timeout)?),
     };
     let stop = AtomicBool::new(false);
     let report = teleop_mavlink::run(
         &mut bridge,
-        &autopilot,
-        gcs.as_ref().map(|g| g as &dyn Link),
+        autopilot.as_ref(),
+        gcs.as_deref(),
         &mut perception,
         depth.as_mut(),
         &stop,

@@ -10,6 +10,7 @@ pub mod frames;
 pub mod link;
 mod obstacle;
 mod run;
+mod serial;
 mod settings;
 #[cfg(feature = "sim")]
 mod sim;
@@ -19,9 +20,10 @@ pub use bridge::{Bridge, Tick, setpoint_type_mask, status_text};
 pub use codec::{Counters, Frame, FrameDecoder, encode};
 pub use depth::{DepthFrame, DepthSource, NoDepth};
 pub use error::BridgeError;
-pub use link::{Address, Link, UdpLink};
+pub use link::{Address, Link, UdpLink, open};
 pub use obstacle::{ObstacleSettings, SECTOR_DEG, SECTORS, sector_distances_cm};
 pub use run::{RunReport, run};
+pub use serial::SerialLink;
 pub use settings::{
     BridgeSettings, HOLD_ENDED_TEXT, Hold, LinkRole, ONBOARD_COMPUTER_COMPONENT_ID,
 };

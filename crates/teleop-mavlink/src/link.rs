@@ -18,6 +18,13 @@ pub enum Address {
     /// `udpout:HOST:PORT`: send to this address (from an ephemeral port) and listen for its
     /// replies.
     UdpOut(SocketAddr),
+    /// `serial:DEVICE:BAUD` (`serial:/dev/ttyACM0:57600`): a serial port.
+    Serial {
+        /// The device.
+        path: String,
+        /// Its baud rate, bit/s.
+        baud: u32,
+    },
 }
 
 impl FromStr for Address {
@@ -28,9 +35,26 @@ impl FromStr for Address {
             address: s.to_owned(),
             reason,
         };
-        let (kind, rest) = s
-            .split_once(':')
-            .ok_or_else(|| error("expected udpin:HOST:PORT or udpout:HOST:PORT"))?;
+        let (kind, rest) = s.split_once(':').ok_or_else(|| {
+            error("expected udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD")
+        })?;
+        if kind == "serial" {
+            let (path, baud) = rest
+                .rsplit_once(':')
+                .ok_or_else(|| error("expected serial:DEVICE:BAUD"))?;
+            let baud = baud
+                .parse::<u32>()
+                .ok()
+                .filter(|b| *b > 0)
+                .ok_or_else(|| error("the baud rate is not a positive whole number"))?;
+            if path.is_empty() {
+                return Err(error("expected serial:DEVICE:BAUD"));
+            }
+            return Ok(Self::Serial {
+                path: path.to_owned(),
+                baud,
+            });
+        }
         let addr = rest
             .to_socket_addrs()
             .map_err(|_| error("HOST:PORT does not resolve"))?
@@ -52,15 +76,17 @@ impl std::fmt::Display for Address {
         match self {
             Self::UdpIn(a) => write!(f, "udpin:{a}"),
             Self::UdpOut(a) => write!(f, "udpout:{a}"),
+            Self::Serial { path, baud } => write!(f, "serial:{path}:{baud}"),
         }
     }
 }
 
-/// A link that carries MAVLink datagrams. `recv` blocks at most a short, fixed timeout, so
-/// that a reader thread can notice when to stop.
+/// A link that carries MAVLink: datagrams (UDP, each a whole number of frames) or a byte
+/// stream (a serial line, frames cut anywhere). `recv` blocks at most a short, fixed timeout,
+/// so that a reader thread can notice when to stop.
 pub trait Link: Send + Sync {
-    /// The next datagram into `buf`: its length, or `None` when none came within the link's
-    /// read timeout.
+    /// The next datagram (or the next bytes of a stream) into `buf`: its length, or `None`
+    /// when nothing came within the link's read timeout.
     ///
     /// # Errors
     /// A socket error other than a timeout.
@@ -71,6 +97,23 @@ pub trait Link: Send + Sync {
     /// # Errors
     /// A socket error.
     fn send(&self, datagram: &[u8]) -> io::Result<bool>;
+    /// Whether it is a byte stream (frames may be cut between two `recv`); `false`: datagrams.
+    fn is_stream(&self) -> bool {
+        false
+    }
+}
+
+/// Opens the link at `address`, with `read_timeout` for [`Link::recv`].
+///
+/// # Errors
+/// As [`UdpLink::open`] and [`crate::SerialLink::open`].
+pub fn open(address: &Address, read_timeout: Duration) -> Result<Box<dyn Link>, BridgeError> {
+    Ok(match address {
+        Address::Serial { path, baud } => {
+            Box::new(crate::SerialLink::open(path, *baud, read_timeout)?)
+        }
+        udp => Box::new(UdpLink::open(udp, read_timeout)?),
+    })
 }
 
 /// A `udpin` link sends to the addresses heard from within this long.
@@ -101,6 +144,12 @@ impl UdpLink {
             });
         }
         let (socket, peers) = match address {
+            Address::Serial { .. } => {
+                return Err(BridgeError::Address {
+                    address: address.to_string(),
+                    reason: "not a UDP address",
+                });
+            }
             Address::UdpIn(a) => (UdpSocket::bind(a)?, Vec::new()),
             Address::UdpOut(a) => {
                 let any: SocketAddr = if a.is_ipv4() {

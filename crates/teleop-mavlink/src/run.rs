@@ -110,7 +110,11 @@ fn read_link(
         };
         let t_s = start.elapsed().as_secs_f64();
         let mut counts = Counters::default();
-        let frames = decoder.decode_datagram(&buf[..n], &mut counts);
+        let frames = if link.is_stream() {
+            decoder.decode_stream(&buf[..n], &mut counts)
+        } else {
+            decoder.decode_datagram(&buf[..n], &mut counts)
+        };
         log::trace!("{role:?}: {} frames", frames.len());
         if tx
             .send(Received {
