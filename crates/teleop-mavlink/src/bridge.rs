@@ -64,6 +64,8 @@ pub struct Bridge {
     /// The operator hold's reference, latched when the hold began.
     held_reference: Option<PositionReference>,
     last_hold: Option<Hold>,
+    /// When the hold's text is said again.
+    hold_text_due_s: f64,
     /// The heading of the last setpoint sent.
     last_yaw_rad: Option<f64>,
     next_heartbeat_s: f64,
@@ -94,6 +96,7 @@ impl Bridge {
             held_reference: None,
             last_hold: None,
             last_yaw_rad: None,
+            hold_text_due_s: t0_s,
             next_heartbeat_s: t0_s,
             next_obstacle_s: t0_s,
             boot_s: t0_s,
@@ -378,7 +381,9 @@ impl Bridge {
         } else {
             None
         };
-        if hold != self.last_hold {
+        let repeat_due = hold.is_some() && t_s >= self.hold_text_due_s;
+        if hold != self.last_hold || repeat_due {
+            self.hold_text_due_s = t_s + self.settings.hold_text_repeat_s;
             let (severity, text) = match hold {
                 Some(h) => (MavSeverity::MAV_SEVERITY_WARNING, h.text()),
                 None => (MavSeverity::MAV_SEVERITY_INFO, HOLD_ENDED_TEXT),

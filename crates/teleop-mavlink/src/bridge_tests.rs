@@ -249,3 +249,47 @@ fn obstacle_distances_see_the_east_wall_at_ten_hertz() {
     );
     assert_eq!(o.distances[54], o.max_distance + 1, "west is clear");
 }
+
+#[test]
+fn a_hold_is_said_when_it_begins_again_every_five_seconds_and_when_it_ends() {
+    let mut b = Bridge::new(BridgeSettings::default(), 0.0).unwrap();
+    let sticks = MavMessage::MANUAL_CONTROL(common::MANUAL_CONTROL_DATA {
+        target: 1,
+        z: 500,
+        ..Default::default()
+    });
+    let mut said = Vec::new();
+    for k in 0..=360 {
+        let t = f64::from(k) / 30.0;
+        b.handle(t, &AP, &heartbeat());
+        b.handle(
+            t,
+            &AP,
+            &MavMessage::ODOMETRY(odometry([0.0, 0.0, -1.0], 0.0)),
+        );
+        if t >= 11.0 {
+            b.handle(t, &GCS, &sticks);
+        }
+        let tick = b.tick(t, &mut EastWall).unwrap();
+        for (link, m) in tick.messages {
+            if let (LinkRole::GroundStation, MavMessage::STATUSTEXT(st)) = (link, m) {
+                let text = String::from_utf8_lossy(&st.text[..])
+                    .trim_end_matches('\0')
+                    .to_owned();
+                said.push((t, text));
+            }
+        }
+    }
+    let times: Vec<f64> = said
+        .iter()
+        .map(|(t, _)| (t * 10.0).round() / 10.0)
+        .collect();
+    assert_eq!(times, [0.0, 5.0, 10.0, 11.0], "{said:?}");
+    assert!(
+        said[..3]
+            .iter()
+            .all(|(_, s)| s == "teleop: hold, no operator yet"),
+        "{said:?}"
+    );
+    assert_eq!(said[3].1, crate::HOLD_ENDED_TEXT);
+}

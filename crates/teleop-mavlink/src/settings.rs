@@ -9,12 +9,17 @@ use crate::sticks::StickSettings;
 /// `MAV_COMP_ID_ONBOARD_COMPUTER`: our default component id.
 pub const ONBOARD_COMPUTER_COMPONENT_ID: u8 = 191;
 
-/// Settings of a [`Bridge`]. `Default`: we are system 1, component 191 (an onboard computer
+/// Settings of a [`Bridge`](crate::Bridge). `Default`: we are system 1, component 191 (an onboard computer
 /// beside PX4's autopilot, system 1 component 1); the ground station is system 255; setpoints
 /// at 30 Hz; the operator is lost after 0.5 s without `MANUAL_CONTROL` or a setpoint, the
 /// autopilot after 3 s without a heartbeat; the safety pipeline's defaults (a state at most
 /// 0.1 s old).
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct BridgeSettings {
     /// Our system id (the vehicle's, as a companion computer on it).
     pub system_id: u8,
@@ -36,6 +41,9 @@ pub struct BridgeSettings {
     pub heartbeat_timeout_s: f64,
     /// Our heartbeats a second, Hz.
     pub heartbeat_rate_hz: f64,
+    /// While a hold lasts, its `STATUSTEXT` is said again this often (for a ground station
+    /// that connects during it), s.
+    pub hold_text_repeat_s: f64,
     /// The stick carrot.
     pub sticks: StickSettings,
     /// `OBSTACLE_DISTANCE` to the autopilot; `None` sends none.
@@ -56,6 +64,7 @@ impl Default for BridgeSettings {
             operator_timeout_s: 0.5,
             heartbeat_timeout_s: 3.0,
             heartbeat_rate_hz: 1.0,
+            hold_text_repeat_s: 5.0,
             sticks: StickSettings::default(),
             obstacle: Some(ObstacleSettings::default()),
             pipeline: PipelineSettings::default(),
@@ -81,6 +90,7 @@ impl BridgeSettings {
             ("operator_timeout_s", self.operator_timeout_s),
             ("heartbeat_timeout_s", self.heartbeat_timeout_s),
             ("heartbeat_rate_hz", self.heartbeat_rate_hz),
+            ("hold_text_repeat_s", self.hold_text_repeat_s),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(BridgeError::InvalidSetting {
