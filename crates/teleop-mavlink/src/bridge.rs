@@ -312,8 +312,9 @@ impl Bridge {
     /// One filter tick at `t_s`: the operator's reference (the stick carrot, or the ground
     /// station's setpoint; a hold where the vehicle was when the operator went quiet),
     /// certified against `perception`; the setpoint to send, and the obstacle distances,
-    /// status texts and heartbeat due. Before the autopilot sent any state nothing is
-    /// certified and no setpoint is sent (there is nowhere known to hold).
+    /// status texts and heartbeat due. Before the autopilot sent a state (one younger than the
+    /// pipeline's `max_state_age_s`, for the first setpoint) nothing is certified and no
+    /// setpoint is sent (there is nowhere known to hold).
     ///
     /// # Errors
     /// The pipeline's errors (non-finite data).
@@ -329,7 +330,13 @@ impl Bridge {
             messages.push((LinkRole::Autopilot, hb.clone()));
             messages.push((LinkRole::GroundStation, hb));
         }
-        let Some(estimate) = self.estimate() else {
+        // Before the first setpoint there is nothing to hold but the state itself: none is
+        // made from a state older than the pipeline allows.
+        let max_age_s = self.settings.pipeline.max_state_age_s;
+        let Some(estimate) = self
+            .estimate()
+            .filter(|e| self.last_yaw_rad.is_some() || t_s - e.based_on_s <= max_age_s)
+        else {
             return Ok(Tick {
                 decision: None,
                 hold: None,
