@@ -117,6 +117,7 @@ fn main() -> Result<(), BridgeError> {
         rate_hz: args.rate_hz,
         operator_timeout_s: args.operator_timeout_s,
         heartbeat_timeout_s: args.heartbeat_timeout_s,
+        pipeline: BridgeSettings::pipeline_at(args.rate_hz),
         ..BridgeSettings::default()
     };
     settings.sticks.speed_m_s = args.speed_m_s;

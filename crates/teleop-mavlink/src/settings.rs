@@ -48,7 +48,7 @@ pub struct BridgeSettings {
     pub sticks: StickSettings,
     /// `OBSTACLE_DISTANCE` to the autopilot; `None` sends none.
     pub obstacle: Option<ObstacleSettings>,
-    /// The safety pipeline.
+    /// The safety pipeline ([`BridgeSettings::pipeline_at`] the setpoint rate).
     pub pipeline: PipelineSettings,
 }
 
@@ -67,12 +67,23 @@ impl Default for BridgeSettings {
             hold_text_repeat_s: 5.0,
             sticks: StickSettings::default(),
             obstacle: Some(ObstacleSettings::default()),
-            pipeline: PipelineSettings::default(),
+            pipeline: Self::pipeline_at(30.0),
         }
     }
 }
 
 impl BridgeSettings {
+    /// The pipeline's defaults for setpoints at `rate_hz`: a new setpoint reaches the
+    /// controller a tick later, so the certification's prediction flies the previous one for
+    /// a tick first (`trajectory.latency_s = 1 / rate_hz`; add the link's own delay to it if
+    /// it is known).
+    #[must_use]
+    pub fn pipeline_at(rate_hz: f64) -> PipelineSettings {
+        let mut p = PipelineSettings::default();
+        p.trajectory.latency_s = 1.0 / rate_hz;
+        p
+    }
+
     /// Checks the ranges documented on the fields (the pipeline's are checked when it is
     /// made).
     ///
