@@ -66,6 +66,8 @@ pub struct Bridge {
     last_hold: Option<Hold>,
     /// When the hold's text is said again.
     hold_text_due_s: f64,
+    /// Whether the ground station has been heard from.
+    gcs_heard: bool,
     /// The heading of the last setpoint sent.
     last_yaw_rad: Option<f64>,
     next_heartbeat_s: f64,
@@ -97,6 +99,7 @@ impl Bridge {
             last_hold: None,
             last_yaw_rad: None,
             hold_text_due_s: t0_s,
+            gcs_heard: false,
             next_heartbeat_s: t0_s,
             next_obstacle_s: t0_s,
             boot_s: t0_s,
@@ -133,6 +136,11 @@ impl Bridge {
             && header.component_id == s.autopilot_component_id;
         let from_gcs = header.system_id == u32::from(s.gcs_system_id);
         let for_vehicle = |target: u8| target == s.autopilot_system_id || target == s.system_id;
+        if from_gcs && !self.gcs_heard {
+            // A ground station heard for the first time hears the hold at the next tick.
+            self.gcs_heard = true;
+            self.hold_text_due_s = f64::NEG_INFINITY;
+        }
         let used = match message {
             MavMessage::HEARTBEAT(_) if from_autopilot => {
                 self.autopilot.heartbeat_s = Some(t_s);

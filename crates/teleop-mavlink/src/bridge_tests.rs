@@ -285,6 +285,29 @@ fn a_hold_is_said_when_it_begins_again_every_five_seconds_and_when_it_ends() {
         .map(|(t, _)| (t * 10.0).round() / 10.0)
         .collect();
     assert_eq!(times, [0.0, 5.0, 10.0, 11.0], "{said:?}");
+    // A ground station first heard during a hold hears it at the next tick.
+    let mut b = Bridge::new(BridgeSettings::default(), 0.0).unwrap();
+    let mut texts_at = Vec::new();
+    for k in 0..60 {
+        let t = f64::from(k) / 30.0;
+        b.handle(t, &AP, &heartbeat());
+        b.handle(
+            t,
+            &AP,
+            &MavMessage::ODOMETRY(odometry([0.0, 0.0, -1.0], 0.0)),
+        );
+        if k == 40 {
+            b.handle(t, &GCS, &heartbeat());
+        }
+        let tick = b.tick(t, &mut EastWall).unwrap();
+        let to_gcs = |(l, m): &(LinkRole, MavMessage)| {
+            *l == LinkRole::GroundStation && matches!(m, MavMessage::STATUSTEXT(_))
+        };
+        if tick.messages.iter().any(to_gcs) {
+            texts_at.push(k);
+        }
+    }
+    assert_eq!(texts_at, [0, 40]);
     assert!(
         said[..3]
             .iter()

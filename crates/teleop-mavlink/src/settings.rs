@@ -41,8 +41,8 @@ pub struct BridgeSettings {
     pub heartbeat_timeout_s: f64,
     /// Our heartbeats a second, Hz.
     pub heartbeat_rate_hz: f64,
-    /// While a hold lasts, its `STATUSTEXT` is said again this often (for a ground station
-    /// that connects during it), s.
+    /// While a hold lasts, its `STATUSTEXT` is said again this often, s (and at once when the
+    /// ground station is first heard from).
     pub hold_text_repeat_s: f64,
     /// The stick carrot.
     pub sticks: StickSettings,

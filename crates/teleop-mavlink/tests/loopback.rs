@@ -114,6 +114,7 @@ fn fly(settings: BridgeSettings, script: &Script) -> Outcome {
     let mut counts = Counters::default();
     let start = Instant::now();
     let (mut next_odom, mut next_hb, mut next_gcs, mut last) = (0.0, 0.0, 0.0, 0.0);
+    let mut next_gcs_hb = 0.0;
     let mut buf = [0u8; 2048];
     while start.elapsed().as_secs_f64() < script.duration_s {
         let t = start.elapsed().as_secs_f64();
@@ -159,6 +160,16 @@ fn fly(settings: BridgeSettings, script: &Script) -> Outcome {
                 &ap,
                 ap_addr,
                 ap_h,
+                &MavMessage::HEARTBEAT(common::HEARTBEAT_DATA::default()),
+            );
+        }
+        if t >= next_gcs_hb {
+            // The ground station's own heartbeat, as a ground station sends it.
+            next_gcs_hb += 1.0;
+            send(
+                &gcs,
+                gcs_addr,
+                gcs_h,
                 &MavMessage::HEARTBEAT(common::HEARTBEAT_DATA::default()),
             );
         }
