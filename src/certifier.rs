@@ -123,23 +123,11 @@ struct LoopPaths<'a> {
 
 impl PathPredictor for LoopPaths<'_> {
     fn predict(&mut self, reference: &Vector3<f64>, path: &mut Vec<PathPoint>) -> bool {
-        path.clear();
-        let reference = PositionReference::new(*reference, self.yaw_rad);
-        let leading = self.leading.as_ref().map(|(r, d)| (r, *d));
-        match self
-            .predictor
-            .predict(&self.start, leading, &reference, self.scratch)
-        {
-            Ok(end) => {
-                path.extend(self.scratch.iter().map(|s| PathPoint {
-                    t_s: s.t_s,
-                    position: s.position_w,
-                    rotation: s.q_w_b,
-                }));
-                end.settled
-            }
-            Err(_) => false,
-        }
+        // (Nothing refused: the whole flight.)
+        matches!(
+            self.predict_watched(reference, path, &mut |_| true),
+            Predicted::Complete { settled: true }
+        )
     }
 
     fn predict_watched(

@@ -437,6 +437,32 @@ fn key_at<DB: DrawingBackend>(
     Ok(())
 }
 
+/// A panel over time `t` (s) of values in `y`, its legend's room kept on the right.
+fn time_chart<'a, DB: DrawingBackend + 'a>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    t: (f64, f64),
+    y: (f64, f64),
+    y_desc: &str,
+) -> Result<Chart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, text(20))
+        .margin(12)
+        .margin_right(KEY_WIDTH)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(t.0..t.1, y.0..y.1)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc(y_desc)
+        .label_style(text(14))
+        .axis_desc_style(text(16))
+        .light_line_style(WHITE)
+        .draw()?;
+    Ok(chart)
+}
+
 /// The paper's Fig. 6, in two panels sharing the time axis.
 ///
 /// Panel 0: `h − d` at the vehicle (blue) and at the operator's reference (red) by the map's
@@ -475,21 +501,7 @@ impl Plot for BarrierAndCorrection<'_> {
         let alert = colour(colours::ALERT);
 
         let title = "Barrier at the vehicle and at the operator's reference";
-        let mut chart = ChartBuilder::on(&top)
-            .caption(title, text(20))
-            .margin(12)
-            .margin_right(KEY_WIDTH)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t.0..t.1, h.0..h.1)?;
-        chart
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc("h − d [m]")
-            .label_style(text(14))
-            .axis_desc_style(text(16))
-            .light_line_style(WHITE)
-            .draw()?;
+        let mut chart = time_chart(&top, title, t, h, "h − d [m]")?;
         chart.draw_series(lines(
             ticks.iter().map(|k| (k.t_s, k.teleop_h_m)),
             red.stroke_width(1),
@@ -521,21 +533,7 @@ impl Plot for BarrierAndCorrection<'_> {
         let p0 = panel_of(&chart, title, t, h);
 
         let title = "Correction of the operator's reference";
-        let mut chart = ChartBuilder::on(&bottom)
-            .caption(title, text(20))
-            .margin(12)
-            .margin_right(KEY_WIDTH)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t.0..t.1, du.0..du.1)?;
-        chart
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc("‖δu‖ [m]")
-            .label_style(text(14))
-            .axis_desc_style(text(16))
-            .light_line_style(WHITE)
-            .draw()?;
+        let mut chart = time_chart(&bottom, title, t, du, "‖δu‖ [m]")?;
         chart.draw_series(lines(
             ticks.iter().map(|k| (k.t_s, k.correction_m)),
             blue.stroke_width(1),
