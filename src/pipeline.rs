@@ -54,7 +54,7 @@ pub enum FailSafe {
 pub struct PipelineSettings {
     /// The filter; `None` passes the operator's references through (the filter still runs in
     /// the shadow, so its verdicts can be counted).
-    #[cfg_attr(feature = "serde", serde(with = "filter_or_off"))]
+    #[cfg_attr(feature = "serde", serde(with = "or_off"))]
     pub filter: Option<FilterSettings>,
     /// The closed-loop model the filter certifies with.
     pub filter_model: FilterModel,
@@ -82,7 +82,7 @@ pub struct PipelineSettings {
     /// The margin yields to the CBF condition where both cannot hold (a gap narrower than the
     /// envelope plus twice the margin), down to 0: a certified reference is always in the
     /// safe set. `None` is the paper's filter.
-    #[cfg_attr(feature = "serde", serde(with = "margin_or_off"))]
+    #[cfg_attr(feature = "serde", serde(with = "or_off"))]
     pub settle_margin_m: Option<f64>,
 }
 
@@ -107,108 +107,72 @@ impl Default for PipelineSettings {
     }
 }
 
-/// `PipelineSettings::filter` in a configuration file: the filter's settings as a table, or
-/// the string `"off"` for `None` (which TOML cannot otherwise say).
+/// An `Option` in a configuration file: the value, or the string `"off"` for `None` (which TOML
+/// cannot otherwise say). `PipelineSettings::filter` is the filter's settings as a table or
+/// `"off"`; `PipelineSettings::settle_margin_m` a margin in metres or `"off"` (the paper's
+/// filter).
 #[cfg(feature = "serde")]
-mod filter_or_off {
+mod or_off {
     use std::fmt;
+    use std::marker::PhantomData;
 
-    use cbf_filter::FilterSettings;
-    use serde::de::{self, MapAccess, Visitor};
+    use serde::de::{self, IntoDeserializer, MapAccess, Visitor};
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    pub(super) fn serialize<S: Serializer>(
-        filter: &Option<FilterSettings>,
+    pub(super) fn serialize<T: Serialize, S: Serializer>(
+        value: &Option<T>,
         serializer: S,
     ) -> Result<S::Ok, S::Error> {
-        match filter {
-            Some(settings) => settings.serialize(serializer),
+        match value {
+            Some(v) => v.serialize(serializer),
             None => serializer.serialize_str("off"),
         }
     }
 
-    struct FilterOrOff;
+    /// Hands every form but the string `"off"` to `T` (so its own errors, an unknown key of a
+    /// table for one, reach the user unchanged).
+    struct OrOff<T>(PhantomData<T>);
 
-    impl<'de> Visitor<'de> for FilterOrOff {
-        type Value = Option<FilterSettings>;
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for OrOff<T> {
+        type Value = Option<T>;
 
         fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-            f.write_str("the filter's settings or \"off\"")
+            f.write_str("a value or \"off\"")
         }
 
         fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
             if v == "off" {
                 Ok(None)
             } else {
-                Err(E::invalid_value(de::Unexpected::Str(v), &self))
+                T::deserialize(v.into_deserializer()).map(Some)
             }
         }
 
-        fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
-            FilterSettings::deserialize(de::value::MapAccessDeserializer::new(map)).map(Some)
-        }
-    }
-
-    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
-        deserializer: D,
-    ) -> Result<Option<FilterSettings>, D::Error> {
-        deserializer.deserialize_any(FilterOrOff)
-    }
-}
-
-/// `PipelineSettings::settle_margin_m` in a configuration file: the margin in metres, or the
-/// string `"off"` for `None` (the paper's filter).
-#[cfg(feature = "serde")]
-mod margin_or_off {
-    use std::fmt;
-
-    use serde::de::{self, Visitor};
-    use serde::{Deserializer, Serializer};
-
-    pub(super) fn serialize<S: Serializer>(
-        margin: &Option<f64>,
-        serializer: S,
-    ) -> Result<S::Ok, S::Error> {
-        match margin {
-            Some(m) => serializer.serialize_f64(*m),
-            None => serializer.serialize_str("off"),
-        }
-    }
-
-    struct MarginOrOff;
-
-    impl Visitor<'_> for MarginOrOff {
-        type Value = Option<f64>;
-
-        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-            f.write_str("a margin in metres or \"off\"")
-        }
-
-        fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
-            if v == "off" {
-                Ok(None)
-            } else {
-                Err(E::invalid_value(de::Unexpected::Str(v), &self))
-            }
+        fn visit_bool<E: de::Error>(self, v: bool) -> Result<Self::Value, E> {
+            T::deserialize(v.into_deserializer()).map(Some)
         }
 
         fn visit_f64<E: de::Error>(self, v: f64) -> Result<Self::Value, E> {
-            Ok(Some(v))
+            T::deserialize(v.into_deserializer()).map(Some)
         }
 
         fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
-            Ok(Some(v as f64))
+            T::deserialize(v.into_deserializer()).map(Some)
         }
 
         fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
-            Ok(Some(v as f64))
+            T::deserialize(v.into_deserializer()).map(Some)
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+            T::deserialize(de::value::MapAccessDeserializer::new(map)).map(Some)
         }
     }
 
-    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
+    pub(super) fn deserialize<'de, T: Deserialize<'de>, D: Deserializer<'de>>(
         deserializer: D,
-    ) -> Result<Option<f64>, D::Error> {
-        deserializer.deserialize_any(MarginOrOff)
+    ) -> Result<Option<T>, D::Error> {
+        deserializer.deserialize_any(OrOff(PhantomData))
     }
 }
 
@@ -747,5 +711,35 @@ mod tests {
             envelope_clearance(&ball, &settings, &d.applied_w)
                 > envelope_clearance(&ball, &settings, &x)
         );
+    }
+
+    /// The two optional keys as a file says them: the value, or `"off"`; anything else an error
+    /// that names what is wrong.
+    #[cfg(feature = "serde")]
+    #[test]
+    fn optional_settings_read_and_write_as_a_value_or_off() {
+        let defaults = PipelineSettings::default();
+        let off = PipelineSettings {
+            filter: None,
+            settle_margin_m: None,
+            ..defaults.clone()
+        };
+        for settings in [&defaults, &off] {
+            let text = toml::to_string(settings).unwrap();
+            let back: PipelineSettings = toml::from_str(&text).unwrap();
+            assert_eq!(&back, settings, "{text}");
+        }
+        let text = toml::to_string(&off).unwrap();
+        assert!(text.contains("filter = \"off\"") && text.contains("settle_margin_m = \"off\""));
+        // An integer margin is a margin in metres.
+        let s: PipelineSettings = toml::from_str("settle_margin_m = 1").unwrap();
+        assert_eq!(s.settle_margin_m, Some(1.0));
+        // Not "off" and not a number; an unknown key inside the filter's table (named).
+        let e = toml::from_str::<PipelineSettings>("settle_margin_m = \"of\"").unwrap_err();
+        assert!(e.to_string().contains("string \"of\""), "{e}");
+        let e = toml::from_str::<PipelineSettings>("[filter]\nmargin = 0.1\n").unwrap_err();
+        assert!(e.to_string().contains("unknown field `margin`"), "{e}");
+        let e = toml::from_str::<PipelineSettings>("filter = 3").unwrap_err();
+        assert!(e.to_string().contains("integer"), "{e}");
     }
 }

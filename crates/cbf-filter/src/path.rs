@@ -1408,6 +1408,47 @@ mod tests {
     }
 
     #[test]
+    fn a_barrier_that_is_not_finite_at_the_start_never_certifies() {
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+        // Free (h = 2 - x) everywhere but at the start of the path, where it is NaN or ±∞.
+        for at_start in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let barrier = move |p: &Vector3<f64>| {
+                let h = if p.norm() < 1e-12 {
+                    at_start
+                } else {
+                    2.0 - p.x
+                };
+                (h, Vector3::new(-1.0, 0.0, 0.0))
+            };
+            let mut path = Vec::new();
+            straight(Vector3::zeros())(&Vector3::new(0.5, 0.0, 0.0), &mut path);
+            let with_margin = certifier.check(&path, true, &barrier);
+            assert!(!with_margin.certified, "{at_start}: {with_margin:?}");
+            let in_safe_set = certifier.check_in_safe_set(&path, true, &barrier);
+            assert!(!in_safe_set.certified, "{at_start}: {in_safe_set:?}");
+            // Nor through the gatekeeper, watched or not (its second tick watches the
+            // operator's flight, since the first failed).
+            let mut gate =
+                Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+            for _ in 0..2 {
+                let v = gate
+                    .certify(
+                        &Vector3::new(0.5, 0.0, 0.0),
+                        &Vector3::zeros(),
+                        true,
+                        &[],
+                        &mut straight(Vector3::zeros()),
+                        &barrier,
+                    )
+                    .unwrap();
+                assert!(!v.operator.certified, "{at_start}: {v:?}");
+                assert_ne!(v.status, GateStatus::Unchanged);
+            }
+        }
+    }
+
+    #[test]
     fn settings_are_validated() {
         assert!(PathSettings::default().validate().is_ok());
         for bad in [
