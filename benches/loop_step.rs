@@ -10,8 +10,8 @@
 //!
 //! And one certification alone (`certify_mapped/*`: `SafetyPipeline::certify` with the
 //! default trajectory certification on the mapped TESDF of a 4 s depot flight, the vehicle
-//! moving at about 1 m/s): its last reference, 1 m ahead in free space (it passes), and one
-//! through the wall ahead (corrected).
+//! moving at about 1 m/s): its last reference, 1 m ahead in free space (it passes; held, and
+//! moving: alternating with one 1 cm beside it), and one through the wall ahead (corrected).
 //!
 //! `cargo bench --bench loop_step`. The real-time budget of a tick is 16.7 ms.
 
@@ -94,27 +94,37 @@ fn certify(c: &mut Criterion) {
     // ahead, through the wall.
     let last = report.ticks.last().unwrap();
     assert_eq!(last.applied_w, last.teleop_w);
-    for (name, target, unchanged) in [
-        ("passes", last.teleop_w, true),
-        ("corrected", state.position_w + heading * 12.0, false),
+    // `passes_moving`: the passing reference and one 1 cm beside it in turn, so that no tick
+    // repeats the last one's reference (the field's refresh around it is not skipped).
+    let beside = last.teleop_w + Vector3::new(0.0, 0.0, 0.01);
+    for (name, targets, unchanged) in [
+        ("passes", [last.teleop_w; 2], true),
+        ("passes_moving", [last.teleop_w, beside], true),
+        ("corrected", [state.position_w + heading * 12.0; 2], false),
     ] {
-        let reference = PositionReference::new(target, yaw);
+        let references = targets.map(|t| PositionReference::new(t, yaw));
         let mut pipeline = SafetyPipeline::new(PipelineSettings::default())
             .unwrap()
             .with_hold(state.position_w, yaw);
+        let mut k = 0usize;
         let mut tick = |pipeline: &mut SafetyPipeline| {
-            pipeline
+            k += 1;
+            let reference = &references[k % 2];
+            let d = pipeline
                 .certify(
                     t_s,
-                    &reference,
+                    reference,
                     Some(&estimate),
                     &EstimatorHealth::Trusted,
                     &mut perception,
                 )
-                .unwrap()
+                .unwrap();
+            (d, reference.position_w)
         };
-        let d = tick(&mut pipeline);
-        assert_eq!(d.applied_w == reference.position_w, unchanged, "{d:?}");
+        for _ in 0..2 {
+            let (d, r) = tick(&mut pipeline);
+            assert_eq!(d.applied_w == r, unchanged, "{d:?}");
+        }
         // The same pipeline certifies again and again, as at 60 Hz with a steady reference.
         group.bench_function(name, |b| b.iter(|| tick(&mut pipeline)));
     }

@@ -11,8 +11,7 @@ use cbf_filter::{
 };
 use mav_model::{
     ControllerSettings, IdentifierSettings, LoopPredictor, PositionIdentifier, PositionReference,
-    PositionVelocityIdentifier, PredictedState, PredictorSettings, PredictorStart, QuadrotorState,
-    VehicleParams,
+    PositionVelocityIdentifier, PredictorSettings, PredictorStart, QuadrotorState, VehicleParams,
 };
 use nalgebra::{SVector, UnitQuaternion, Vector3};
 
@@ -118,7 +117,6 @@ struct LoopPaths<'a> {
     start: PredictorStart,
     leading: Option<(PositionReference, f64)>,
     yaw_rad: f64,
-    scratch: &'a mut Vec<PredictedState>,
 }
 
 impl PathPredictor for LoopPaths<'_> {
@@ -139,17 +137,17 @@ impl PathPredictor for LoopPaths<'_> {
         path.clear();
         let reference = PositionReference::new(*reference, self.yaw_rad);
         let leading = self.leading.as_ref().map(|(r, d)| (r, *d));
-        let outcome =
-            self.predictor
-                .predict_while(&self.start, leading, &reference, self.scratch, |s| {
-                    let p = PathPoint {
-                        t_s: s.t_s,
-                        position: s.position_w,
-                        rotation: s.q_w_b,
-                    };
-                    path.push(p);
-                    watch(&p)
-                });
+        let outcome = self
+            .predictor
+            .predict_streamed(&self.start, leading, &reference, |s| {
+                let p = PathPoint {
+                    t_s: s.t_s,
+                    position: s.position_w,
+                    rotation: s.q_w_b,
+                };
+                path.push(p);
+                watch(&p)
+            });
         match outcome {
             Ok(end) if end.stopped => Predicted::Stopped,
             Ok(end) => Predicted::Complete {
@@ -165,7 +163,6 @@ enum Kind {
         gate: Box<Gatekeeper>,
         predictor: Box<LoopPredictor>,
         latency_s: f64,
-        scratch: Vec<PredictedState>,
         /// The paper's CBF QP on the perfect-tracking model, within the step bound: a second
         /// candidate when the operator's reference fails, one that slides along the boundary
         /// (the search along the segment towards the operator's reference cannot).
@@ -231,7 +228,6 @@ impl Certifier {
                         trajectory.predictor.clone(),
                     )?),
                     latency_s: trajectory.latency_s,
-                    scratch: Vec::with_capacity(1024),
                     slide: Box::new(SafetyFilter::new(settings)?),
                 }
             }
@@ -349,7 +345,6 @@ impl Certifier {
             gate,
             predictor,
             latency_s,
-            scratch,
             slide,
         } = &mut self.kind
         else {
@@ -377,7 +372,6 @@ impl Certifier {
                 )
             }),
             yaw_rad: reference.yaw_rad,
-            scratch,
         };
         let mut out = gate.certify(
             &reference.position_w,

@@ -193,13 +193,48 @@ impl Barrier<3> for MappedPerception {
         if sample.status == SampleStatus::Pending {
             self.pending_reads.fetch_add(1, Ordering::Relaxed);
         }
-        let d = (p - self.focus).norm();
-        if d.is_finite() {
-            // Non-negative: the bits order as the numbers.
+        self.note_farthest((p - self.focus).norm());
+        (sample.h_m, sample.gradient)
+    }
+
+    /// The same values as point by point, through one cursor of the field (the envelope's
+    /// points mostly share a block: one look-up instead of one each), the counters updated
+    /// once.
+    fn min_value(&self, points: &[Vector3<f64>]) -> f64 {
+        let mut cursor = self.field.cursor();
+        let mut worst = f64::INFINITY;
+        let mut pending = 0;
+        let mut farthest_sq = 0.0f64;
+        for x in points {
+            let p = Point3::from(*x);
+            let sample = cursor.sample(&p);
+            if sample.status == SampleStatus::Pending {
+                pending += 1;
+            }
+            // (NaN, from a point that is not finite, is skipped by `max`.)
+            farthest_sq = farthest_sq.max((p - self.focus).norm_squared());
+            if !sample.h_m.is_finite() {
+                worst = f64::NEG_INFINITY;
+            }
+            worst = worst.min(sample.h_m);
+        }
+        if pending > 0 {
+            self.pending_reads.fetch_add(pending, Ordering::Relaxed);
+        }
+        self.note_farthest(farthest_sq.sqrt());
+        worst
+    }
+}
+
+impl MappedPerception {
+    /// Keeps `d` (m) as the farthest read if it is (a load first: the read-modify-write only
+    /// when it grows).
+    fn note_farthest(&self, d: f64) {
+        // Non-negative: the bits order as the numbers.
+        if d.is_finite() && d.to_bits() > self.farthest_read_bits.load(Ordering::Relaxed) {
             self.farthest_read_bits
                 .fetch_max(d.to_bits(), Ordering::Relaxed);
         }
-        (sample.h_m, sample.gradient)
     }
 }
 

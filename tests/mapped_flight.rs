@@ -140,6 +140,65 @@ fn reads_beyond_the_focus_radius_are_counted_and_read_as_unknown_until_completed
     assert_eq!(perception.pending_reads(), 1);
 }
 
+/// The envelope read at once (one cursor, the counters once) gives what reading it point by
+/// point gives: the same smallest value, the same pending reads and farthest read.
+#[test]
+fn an_envelope_read_at_once_equals_its_points_read_one_by_one() {
+    use cbf_filter::Barrier;
+    use nalgebra::Translation3;
+    use rand::{Rng, SeedableRng};
+    let world = worlds::depot();
+    let start = worlds::START_POINT.coords;
+    let mut settings = PerceptionSettings::default();
+    // Pending blocks beyond 1 m of the camera, unknown space beyond what it saw.
+    settings.tesdf.focus_radius_m = 1.0;
+    settings.tesdf.focus_block_budget = 0;
+    let pose = Isometry3::from_parts(Translation3::from(start), Default::default());
+    let mut at_once = MappedPerception::new(&start, settings.clone()).unwrap();
+    let mut one_by_one = MappedPerception::new(&start, settings).unwrap();
+    take_frame(&world, &mut at_once, &pose);
+    take_frame(&world, &mut one_by_one, &pose);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let mut kinds = [0usize; 3];
+    for round in 0..400 {
+        let centre = start
+            + Vector3::new(
+                rng.random_range(0.0..3.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-0.4..0.4),
+            );
+        let mut points: Vec<Vector3<f64>> = (0..26)
+            .map(|_| {
+                centre
+                    + Vector3::new(
+                        rng.random_range(-0.2..0.2),
+                        rng.random_range(-0.2..0.2),
+                        rng.random_range(-0.15..0.15),
+                    )
+            })
+            .collect();
+        if round % 50 == 0 {
+            points[7].y = f64::NAN;
+        }
+        let want = points
+            .iter()
+            .map(|p| one_by_one.value(p))
+            .fold(f64::INFINITY, f64::min);
+        let got = at_once.min_value(&points);
+        assert_eq!(got.to_bits(), want.to_bits(), "{centre}");
+        kinds[usize::from(got > -0.5) + usize::from(got > 0.0)] += 1;
+    }
+    assert_eq!(at_once.pending_reads(), one_by_one.pending_reads());
+    assert!(at_once.pending_reads() > 100, "{}", at_once.pending_reads());
+    assert_eq!(
+        at_once.farthest_read_m().to_bits(),
+        one_by_one.farthest_read_m().to_bits()
+    );
+    // Unknown or pending, near an obstacle, and free envelopes all met.
+    assert!(kinds.iter().all(|&k| k >= 5), "{kinds:?}");
+    assert!(at_once.min_value(&[]) == f64::INFINITY);
+}
+
 #[test]
 fn certify_brings_the_field_up_to_date_around_the_reference() {
     use nalgebra::Translation3;

@@ -31,6 +31,23 @@ pub trait Barrier<const N: usize> {
     fn value(&self, x: &SVector<f64, N>) -> f64 {
         self.value_and_gradient(x).0
     }
+
+    /// The smallest `h` over `points` (`+∞` for none), `−∞` when `h` is not finite at any of
+    /// them. The path check reads a whole collision envelope, a few tens of nearby points,
+    /// through it. The default reads [`value`](Self::value) point by point; a barrier that
+    /// reads nearby points faster together (a map that keeps the block it read last)
+    /// overrides it, with the same values.
+    fn min_value(&self, points: &[SVector<f64, N>]) -> f64 {
+        let mut worst = f64::INFINITY;
+        for x in points {
+            let h = self.value(x);
+            if !h.is_finite() {
+                return f64::NEG_INFINITY;
+            }
+            worst = worst.min(h);
+        }
+        worst
+    }
 }
 
 impl<const N: usize, F> Barrier<N> for F

@@ -61,6 +61,13 @@ const SLACK_TOLERANCE_M: f64 = 1e-9;
 /// check adds the Lipschitz term of its last step).
 const PROJECTION_EXTRA_M: f64 = 0.02;
 
+/// A search probe whose resting place, at the attitude the committed reference's flight came
+/// to rest with, is short of the rest clearance by more than this counts as failed without
+/// its flight, m (its own flight would rest nearly level at the same heading: its check
+/// fails there too, unless the two attitudes differ by more than this tolerance covers,
+/// about 2° at the envelope's corners; a probe skipped wrongly costs only resolution).
+const REST_PRECHECK_TOLERANCE_M: f64 = 0.02;
+
 /// One sample of a predicted path.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathPoint {
@@ -275,7 +282,10 @@ pub struct PathCertifier {
     settings: PathSettings,
     body_points: Vec<Vector3<f64>>,
     offset_m: f64,
+    /// The farthest envelope point from the origin, m ...
     radius_m: f64,
+    /// ... and the nearest, m.
+    inner_radius_m: f64,
 }
 
 impl PathCertifier {
@@ -303,6 +313,10 @@ impl PathCertifier {
         Ok(Self {
             settings,
             radius_m: body_points.iter().map(|p| p.norm()).fold(0.0, f64::max),
+            inner_radius_m: body_points
+                .iter()
+                .map(|p| p.norm())
+                .fold(f64::INFINITY, f64::min),
             body_points: body_points.to_vec(),
             offset_m,
         })
@@ -328,9 +342,18 @@ impl PathCertifier {
         rotation: &UnitQuaternion<f64>,
         barrier: &dyn Barrier<3>,
     ) -> f64 {
+        // The envelope in the world frame, a chunk at a time on the stack, read together
+        // ([`Barrier::min_value`]).
+        const CHUNK: usize = 32;
+        let turn = rotation.to_rotation_matrix();
+        let mut points = [Vector3::zeros(); CHUNK];
         let mut worst = f64::INFINITY;
-        for e in &self.body_points {
-            let h = barrier.value(&(position + rotation * e));
+        for chunk in self.body_points.chunks(CHUNK) {
+            for (w, e) in points.iter_mut().zip(chunk) {
+                *w = position + turn * e;
+            }
+            let h = barrier.min_value(&points[..chunk.len()]);
+            // (NaN from an override that lets it through counts as not finite too.)
             if !h.is_finite() {
                 return f64::NEG_INFINITY;
             }
@@ -339,23 +362,44 @@ impl PathCertifier {
         worst - self.offset_m
     }
 
-    /// The clearance below which a sample fails [`check`](Self::check) (`with_margin`) or
+    /// The clearance below which a sample at predicted time `t_s` fails
+    /// [`check`](Self::check) (`with_margin`) or
     /// [`check_in_safe_set`](Self::check_in_safe_set), whatever the rest of its path, for a
-    /// path whose first sample has clearance `first_m`: `min(first_m, min_clearance_m,
-    /// margin_m)`, or `0` without the margin. (The check's bound at a sample, `margin(t) +
-    /// λ g / 2`, is at least this for every largest step `g ≥ 0`: the margin never falls
-    /// below `margin_m` unless capped, the cap never below `min(c₀, min_clearance_m)` with
-    /// `c₀ = first_m − λ g / 2`, and `min(first_m − λ g / 2, m) + λ g / 2 ≥ min(first_m, m)`.)
-    /// So a prediction may stop at the first such sample: the whole path would fail too.
+    /// path whose first sample has clearance `first_m`: `min(margin(t), max(first_m −
+    /// approach · t, min(first_m, min_clearance_m)))`, or `0` without the margin. (The check's
+    /// bound at a sample is `min(margin(t), cap(t)) + λ g / 2` for the largest step `g ≥ 0`,
+    /// the cap there only when `c₀ = first_m − λ g / 2` is below `margin_m`; and
+    /// `cap(t) + λ g / 2 = max(first_m − approach · t, min(first_m, min_clearance_m + λ g /
+    /// 2))`, at least the second term of the floor whatever `g`.) So a prediction may stop at
+    /// the first such sample: the whole path would fail too.
     #[must_use]
-    pub fn certain_failure_floor(&self, first_m: f64, with_margin: bool) -> f64 {
+    pub fn certain_failure_floor(&self, first_m: f64, t_s: f64, with_margin: bool) -> f64 {
         if with_margin {
-            first_m
-                .min(self.settings.min_clearance_m)
-                .min(self.settings.margin_m)
+            let s = &self.settings;
+            let cap = (first_m - s.approach_m_s * t_s.max(0.0)).max(first_m.min(s.min_clearance_m));
+            s.margin_at(t_s).min(cap)
         } else {
             0.0
         }
+    }
+
+    /// How far a robot resting at `reference` falls short of the rest clearance for sure, m:
+    /// `Some(shortfall)` when `h(reference) + λ r − d` is below
+    /// [`PathSettings::rest_clearance_m`], `r` the distance of the envelope's nearest point
+    /// to its origin (whatever the attitude, that point lies within `r` of the reference,
+    /// where `h` is at most `h(reference) + λ r`), so that [`check`](Self::check) fails
+    /// every flight that comes to rest there; `None` otherwise (or where `h` is not finite).
+    /// One barrier read.
+    #[must_use]
+    pub fn rest_fails_for_sure(
+        &self,
+        reference: &Vector3<f64>,
+        barrier: &dyn Barrier<3>,
+    ) -> Option<f64> {
+        let bound = barrier.value(reference) + self.settings.lipschitz * self.inner_radius_m
+            - self.offset_m;
+        let short = bound - self.settings.rest_clearance_m;
+        (short < -SLACK_TOLERANCE_M).then_some(short)
     }
 
     /// How far any envelope point moves between two samples: the translation plus the
@@ -563,7 +607,8 @@ impl PathCertifier {
 struct Watch<'a> {
     certifier: &'a PathCertifier,
     barrier: &'a dyn Barrier<3>,
-    floor: Option<f64>,
+    /// The clearance of the path's first sample (the floor's `first_m`).
+    first: Option<f64>,
     /// The last sample read and its clearance.
     anchor: Option<(PathPoint, f64)>,
     /// The sample that failed for sure: its slack below the floor and its time.
@@ -576,7 +621,7 @@ impl<'a> Watch<'a> {
         Self {
             certifier,
             barrier,
-            floor: None,
+            first: None,
             anchor: None,
             failed: None,
             evaluations: 0,
@@ -586,17 +631,16 @@ impl<'a> Watch<'a> {
     /// Whether the flight may go on after `p`.
     fn offer(&mut self, p: &PathPoint) -> bool {
         let c = &self.certifier;
-        if let (Some(floor), Some((a, clearance))) = (self.floor, &self.anchor)
-            && c.settings.lipschitz * c.moved(a, p) <= clearance - floor
+        let floor = |first| c.certain_failure_floor(first, p.t_s, true);
+        if let (Some(first), Some((a, clearance))) = (self.first, &self.anchor)
+            && c.settings.lipschitz * c.moved(a, p) <= clearance - floor(first)
         {
             return true;
         }
         let clearance = c.clearance(&p.position, &p.rotation, self.barrier);
         self.evaluations += c.body_points.len();
         // The floor from the path's first sample, as the check's `c₀`.
-        let floor = *self
-            .floor
-            .get_or_insert_with(|| c.certain_failure_floor(clearance, true));
+        let floor = floor(*self.first.get_or_insert(clearance));
         // A barrier that is not finite here is left to the check (which fails or covers it
         // exactly as without the watch).
         if !clearance.is_finite() {
@@ -695,7 +739,8 @@ impl Gatekeeper {
     }
 
     /// The last path predicted (of the last candidate checked; up to the sample where it
-    /// failed for sure when its prediction was stopped there).
+    /// failed for sure when its prediction was stopped there; empty when that candidate was
+    /// refused without a flight, [`PathCertifier::rest_fails_for_sure`]).
     #[must_use]
     pub fn last_path(&self) -> &[PathPoint] {
         &self.path
@@ -714,6 +759,18 @@ impl Gatekeeper {
             Early::Never => finite && predictor.predict(reference, &mut self.path),
             Early::Stop if !finite => false,
             Early::Stop => {
+                // A reference where no robot may rest fails without its flight.
+                if let Some(short) = self.certifier.rest_fails_for_sure(reference, barrier) {
+                    self.path.clear();
+                    self.settled = false;
+                    counts.1 += 1;
+                    return PathCheck {
+                        certified: false,
+                        min_slack_m: short,
+                        at_s: f64::INFINITY,
+                        evaluations: 1,
+                    };
+                }
                 let mut watch = Watch::new(&self.certifier, barrier);
                 let outcome =
                     predictor.predict_watched(reference, &mut self.path, &mut |p| watch.offer(p));
@@ -775,13 +832,14 @@ impl Gatekeeper {
     }
 
     /// The farthest certified point of the segment from `committed` (whose flight certified:
-    /// `base`) towards `operator` (whose flight failed), as its fraction of the segment and
-    /// its check (`0` and `base` when nothing beyond `committed` certifies).
+    /// `base`, coming to rest at the attitude `rest`) towards `operator` (whose flight
+    /// failed), as its fraction of the segment and its check (`0` and `base` when nothing
+    /// beyond `committed` certifies).
     fn search_segment(
         &mut self,
         committed: &Vector3<f64>,
         operator: &Vector3<f64>,
-        base: PathCheck,
+        (base, rest): (PathCheck, Option<UnitQuaternion<f64>>),
         predictor: &mut dyn PathPredictor,
         barrier: &dyn Barrier<3>,
         counts: &mut (usize, usize),
@@ -801,6 +859,27 @@ impl Gatekeeper {
         let segment = operator - committed;
         let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
             let candidate = committed + segment * f;
+            // A probe that would rest too close fails without its flight (for sure, or at the
+            // committed flight's resting attitude: see `REST_PRECHECK_TOLERANCE_M`).
+            if let Some(rest) = &rest
+                && gate
+                    .certifier
+                    .rest_fails_for_sure(&candidate, barrier)
+                    .is_none()
+            {
+                let c = &gate.certifier;
+                let clearance = c.clearance(&candidate, rest, barrier);
+                counts.1 += c.body_points.len();
+                let short = clearance - c.settings.rest_clearance_m;
+                if short < -REST_PRECHECK_TOLERANCE_M {
+                    return PathCheck {
+                        certified: false,
+                        min_slack_m: short,
+                        at_s: f64::INFINITY,
+                        evaluations: c.body_points.len(),
+                    };
+                }
+            }
             gate.check(&candidate, predictor, barrier, counts, Early::Stop)
         };
         let along = self.last_answer.map_or(0.0, |a| {
@@ -899,14 +978,17 @@ impl Gatekeeper {
         if op.certified {
             return Ok(verdict(*operator, GateStatus::Unchanged, op, counts));
         }
+        // The attitude the operator's flight ended with (where it came to rest, or where its
+        // prediction stopped at the sure failure); none when it was refused unflown.
+        let op_end = self.path.last().map(|end| end.rotation);
+        let base = self.check(committed, predictor, barrier, &mut counts, Early::Never);
+        let rest = self.path.last().map(|end| end.rotation);
         // The operator's reference moved out to where the robot could rest: level, at the
-        // heading of the last sample of its own flight (where it came to rest, or where its
-        // prediction stopped at the sure failure).
-        let projected = self
-            .path
-            .last()
+        // heading its own flight ended with (else the committed reference's flight's).
+        let projected = op_end
+            .or(rest)
             .map(|end| {
-                let (_, _, yaw) = end.rotation.euler_angles();
+                let (_, _, yaw) = end.euler_angles();
                 UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
             })
             .and_then(|rotation| {
@@ -914,10 +996,15 @@ impl Gatekeeper {
                 let target = s.rest_clearance_m.max(s.max_margin_m) + PROJECTION_EXTRA_M;
                 self.certifier.project(operator, &rotation, target, barrier)
             });
-        let base = self.check(committed, predictor, barrier, &mut counts, Early::Never);
         if base.certified {
-            let (lo, best) =
-                self.search_segment(committed, operator, base, predictor, barrier, &mut counts);
+            let (lo, best) = self.search_segment(
+                committed,
+                operator,
+                (base, rest),
+                predictor,
+                barrier,
+                &mut counts,
+            );
             let input = committed + (operator - committed) * lo;
             // (A non-finite operator reference leaves nothing to start from.)
             self.last_answer = input.iter().all(|v| v.is_finite()).then_some(input);
@@ -1159,6 +1246,93 @@ mod tests {
         );
     }
 
+    /// Brute force: a path with any sample below the sure-failure floor at its time fails the
+    /// check, whatever its first clearance (inside or outside the margin, or the safe set).
+    #[test]
+    fn a_sample_below_the_floor_fails_the_whole_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.1).unwrap();
+        let (mut below, mut certified) = (0, 0);
+        for _ in 0..3000 {
+            let from = Vector3::new(
+                rng.random_range(-1.0..1.5),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let to = Vector3::new(
+                rng.random_range(-1.0..3.5),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let mut path = Vec::new();
+            straight(from)(&to, &mut path);
+            let clearance = |p: &PathPoint| certifier.clearance(&p.position, &p.rotation, &posts);
+            let first = clearance(&path[0]);
+            let fails_for_sure = path
+                .iter()
+                .any(|p| clearance(p) < certifier.certain_failure_floor(first, p.t_s, true) - 1e-9);
+            let check = certifier.check(&path, true, &posts);
+            if fails_for_sure {
+                below += 1;
+                assert!(!check.certified, "from {from} to {to}");
+            }
+            certified += usize::from(check.certified);
+        }
+        assert!(
+            below > 500 && certified > 300,
+            "{below} below, {certified} certified"
+        );
+    }
+
+    /// Brute force: where a robot may rest for sure nowhere, it may rest at no attitude (a box
+    /// envelope of 26 points, random references and attitudes among the posts).
+    #[test]
+    fn a_reference_refused_at_rest_fails_at_every_attitude() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut box_points = Vec::new();
+        for i in -1..=1 {
+            for j in -1..=1 {
+                for k in -1..=1 {
+                    if (i, j, k) != (0, 0, 0) {
+                        box_points.push(Vector3::new(
+                            0.19 * i as f64,
+                            0.19 * j as f64,
+                            0.12 * k as f64,
+                        ));
+                    }
+                }
+            }
+        }
+        let certifier = PathCertifier::new(PathSettings::default(), &box_points, 0.134).unwrap();
+        let rest = certifier.settings().rest_clearance_m;
+        let (mut refused, mut resting) = (0, 0);
+        for _ in 0..2000 {
+            let r = Vector3::new(rng.random_range(0.0..3.0), rng.random_range(-1.5..1.5), 0.0);
+            let refused_here = certifier.rest_fails_for_sure(&r, &posts);
+            refused += usize::from(refused_here.is_some());
+            for _ in 0..20 {
+                let q = UnitQuaternion::from_euler_angles(
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-3.2..3.2),
+                );
+                let c = certifier.clearance(&r, &q, &posts);
+                if let Some(short) = refused_here {
+                    assert!(
+                        c < rest && c - rest <= short + 1e-12,
+                        "{r} {q:?}: {c} {short}"
+                    );
+                }
+                resting += usize::from(c >= rest);
+            }
+        }
+        assert!(
+            refused > 30 && resting > 5000,
+            "{refused} refused, {resting} resting"
+        );
+    }
+
     #[test]
     fn reads_only_where_the_slack_runs_out() {
         let certifier =
@@ -1205,8 +1379,10 @@ mod tests {
         assert!(v.chosen.certified && !v.operator.certified);
         // The next ticks, each from the last answer (as at 60 Hz, the reference flown now):
         // the boundary is a step or two out, then the committed reference is the boundary
-        // and one probe decides (the operator's, the committed one's and the probe's flights;
-        // the projection of (6, 0, 0) is out of reach). Bisection took 8 flights a tick.
+        // and one probe decides: it would rest too close to the wall. It and the operator's
+        // reference (beyond the wall, which failed the tick before) are refused without their
+        // flights: one flight, the committed reference's (the projection of (6, 0, 0) is out
+        // of reach). Bisection took 8 flights a tick.
         let v2 = gate
             .certify(&far, &v.input, true, &[], &mut predictor, &wall)
             .unwrap();
@@ -1214,7 +1390,8 @@ mod tests {
         let v3 = gate
             .certify(&far, &v2.input, true, &[], &mut predictor, &wall)
             .unwrap();
-        assert_eq!((v3.status, v3.checks), (GateStatus::Committed, 3), "{v3:?}");
+        assert_eq!((v3.status, v3.checks), (GateStatus::Committed, 1), "{v3:?}");
+        assert!(v3.operator.min_slack_m < -4.0 && v3.operator.evaluations == 1);
         assert!(v3.input.x <= limit + 1e-9, "{v3:?}");
         // NaN from the operator: never certified, the committed reference is kept.
         let nan = Vector3::new(f64::NAN, 0.0, 0.0);

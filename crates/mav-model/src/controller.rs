@@ -558,10 +558,12 @@ impl PositionController {
     }
 }
 
+/// Scales the horizontal part of `v` down to at most `max` (the root only where it is over).
+#[inline]
 pub(crate) fn limit_xy(v: &mut Vector3<f64>, max: f64) {
-    let n = v.xy().norm();
-    if n > max {
-        let scale = max / n;
+    let n2 = v.x * v.x + v.y * v.y;
+    if n2 > max * max {
+        let scale = max / n2.sqrt();
         v.x *= scale;
         v.y *= scale;
     }

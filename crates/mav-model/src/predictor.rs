@@ -283,6 +283,25 @@ impl LoopPredictor {
         mut keep_going: impl FnMut(&PredictedState) -> bool,
     ) -> Result<PredictionEnd, MavModelError> {
         path.clear();
+        self.predict_streamed(start, leading, reference, |sample| {
+            path.push(*sample);
+            keep_going(sample)
+        })
+    }
+
+    /// [`predict_while`](Self::predict_while) without keeping the path: each sample goes to
+    /// `visit` alone (for a caller that keeps the samples in a form of its own, or only
+    /// checks them).
+    ///
+    /// # Errors
+    /// As [`predict`](Self::predict); `visit` then saw no sample.
+    pub fn predict_streamed(
+        &self,
+        start: &PredictorStart,
+        leading: Option<(&PositionReference, f64)>,
+        reference: &PositionReference,
+        mut keep_going: impl FnMut(&PredictedState) -> bool,
+    ) -> Result<PredictionEnd, MavModelError> {
         if !start.is_finite() {
             return Err(MavModelError::NonFiniteState);
         }
@@ -331,21 +350,32 @@ impl LoopPredictor {
         // the same thrust axis; its body x is twisted about it from the controller's by up to
         // 4° at 30° of tilt (1.6 cm at the RMF-Owl's box corners, inside the margin).
         // `heading`: the yaw's half-angle and full-angle sines and cosines.
+        // (One root for the thrust's norm, one for the quaternion's, one division.)
         let attitude = |a: &Vector3<f64>, heading: &Heading| {
             let f = a + g;
-            let n = f.norm();
-            if n.is_nan() || n <= 1e-9 {
+            let n2 = f.norm_squared();
+            if n2.is_nan() || n2 <= 1e-18 {
                 return UnitQuaternion::from_euler_angles(0.0, 0.0, heading.yaw);
             }
-            // The thrust axis in the heading's frame.
+            let n = n2.sqrt();
+            // The thrust in the heading's frame (whose z is the world's).
             let (sy, cy) = heading.full;
-            let z = Vector3::new(cy * f.x + sy * f.y, -sy * f.x + cy * f.y, f.z) / n;
-            // The thrust points up (its vertical part is at least the controller's minimum
-            // thrust), so `1 + z.z > 0` and the tilt is a rotation.
-            let tilt = nalgebra::Quaternion::new((1.0 + z.z).max(1e-9), -z.y, z.x, 0.0);
+            let (fx, fy) = (cy * f.x + sy * f.y, -sy * f.x + cy * f.y);
+            // The tilt: the shortest rotation from z to the thrust axis, `(n + f_z, −f_y,
+            // f_x, 0)` before its normalisation. The thrust points up (its vertical part is
+            // at least the controller's minimum thrust), so `n + f_z > 0` and the tilt is a
+            // rotation.
+            let w = (n + f.z).max(1e-9 * n);
+            let (x, y) = (-fy, fx);
+            // The heading `(c, 0, 0, s)` times the tilt, normalised.
             let (s, c) = heading.half;
-            let q = nalgebra::Quaternion::new(c, 0.0, 0.0, s) * tilt;
-            UnitQuaternion::new_normalize(q)
+            let inv = 1.0 / (w * w + x * x + y * y).sqrt();
+            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+                c * w * inv,
+                (c * x - s * y) * inv,
+                (c * y + s * x) * inv,
+                s * w * inv,
+            ))
         };
         let mut heading = Heading::new(yaw);
         let first = PredictedState {
@@ -354,7 +384,6 @@ impl LoopPredictor {
             velocity_w: v,
             q_w_b: attitude(&a_cmd, &heading),
         };
-        path.push(first);
         let stop = |t: f64| PredictionEnd {
             settled: false,
             stopped: true,
@@ -441,7 +470,6 @@ impl LoopPredictor {
                     velocity_w: v,
                     q_w_b: attitude(&a_cmd, &heading),
                 };
-                path.push(sample);
                 if !keep_going(&sample) {
                     return Ok(stop(t));
                 }
@@ -769,6 +797,29 @@ mod tests {
             .predict_while(&start, None, &goal, &mut part, |_| false)
             .unwrap();
         assert!(end.stopped && part.len() == 1 && end.duration_s.abs() < 1e-15);
+        // Streamed, nothing kept: the same samples and the same end as the whole prediction.
+        let mut streamed = Vec::new();
+        let end_streamed = pred
+            .predict_streamed(&start, None, &goal, |s| {
+                streamed.push(*s);
+                true
+            })
+            .unwrap();
+        assert_eq!(streamed, whole);
+        assert_eq!(
+            end_streamed,
+            pred.predict(&start, None, &goal, &mut part).unwrap()
+        );
+        let nan = PositionReference::new(Vector3::new(f64::NAN, 0.0, 0.0), 0.0);
+        let mut seen = 0;
+        assert!(
+            pred.predict_streamed(&start, None, &nan, |_| {
+                seen += 1;
+                true
+            })
+            .is_err()
+        );
+        assert_eq!(seen, 0);
     }
 
     #[test]

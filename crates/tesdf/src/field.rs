@@ -140,6 +140,9 @@ pub struct Tesdf {
     /// Blocks whose samples may have changed since they were last computed (see
     /// [`Tesdf::update_around`]); none of them is in `blocks`.
     pub(crate) pending: Pending,
+    /// The last refresh's focus and [`Pending::marked`] then: the same focus with no block
+    /// marked since has nothing left to refresh.
+    refreshed: Option<([u64; 3], u64)>,
     last_revision: Option<u64>,
     scratch: Scratch,
     output: RegionOutput,
@@ -159,6 +162,7 @@ impl Tesdf {
             classes: BlockHashMap::default(),
             blocks: BlockHashMap::default(),
             pending: Pending::default(),
+            refreshed: None,
             last_revision: None,
             scratch: Scratch::default(),
             output: RegionOutput::default(),
@@ -418,6 +422,12 @@ impl Tesdf {
         if !focus.iter().all(|c| c.is_finite()) {
             return 0;
         }
+        // A repeat (the same point, as a reference held still tick after tick, and no block
+        // marked pending since) finds nothing: the look through the pending blocks is skipped.
+        let repeat = (focus.coords.map(f64::to_bits).into(), self.pending.marked());
+        if self.refreshed == Some(repeat) {
+            return 0;
+        }
         let geometry = Geometry::new(s, self.settings.truncation_m);
         let r = self.settings.focus_radius_m + 1e-6 * s;
         let r2 = r * r;
@@ -431,6 +441,7 @@ impl Tesdf {
         );
         let mut stats = UpdateStats::default();
         self.recompute(targets, &geometry, &mut stats);
+        self.refreshed = Some(repeat);
         stats.recomputed_blocks
     }
 

@@ -12,6 +12,9 @@ pub(crate) struct Pending {
     blocks: BlockHashSet,
     /// Chunk (see [`chunk_of`]) to its pending blocks.
     by_chunk: BlockHashMap<Vec<BlockIndex>>,
+    /// Blocks marked so far (never decreases): an unchanged count means no block became
+    /// pending in between.
+    marked: u64,
 }
 
 /// Blocks per chunk edge (the chunk also groups the distance transforms of an update).
@@ -31,6 +34,11 @@ impl Pending {
         self.blocks.is_empty()
     }
 
+    /// Blocks marked pending so far.
+    pub(crate) fn marked(&self) -> u64 {
+        self.marked
+    }
+
     pub(crate) fn contains(&self, b: BlockIndex) -> bool {
         self.blocks.contains(&b)
     }
@@ -43,6 +51,7 @@ impl Pending {
     /// Marks `b` pending (no-op when it is).
     pub(crate) fn insert(&mut self, b: BlockIndex) {
         if self.blocks.insert(b) {
+            self.marked += 1;
             self.by_chunk.entry(chunk_of(b)).or_default().push(b);
         }
     }

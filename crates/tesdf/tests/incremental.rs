@@ -467,6 +467,17 @@ fn refresh_around_brings_a_second_neighbourhood_up_to_date_from_the_last_update(
                 .all(|(a, b)| a.to_bits() == b.to_bits())
         );
     }
+    // The next update sees the change and leaves its blocks pending (far from its focus): a
+    // refresh at the same point as before is not a repeat, and brings them up to date.
+    field
+        .update_around(&map, &Point3::new(0.4, 0.4, 0.4))
+        .unwrap();
+    assert_eq!(field.sample(&other).status, tesdf::SampleStatus::Pending);
+    assert!(field.refresh_around(&other) > 0);
+    assert_eq!(field.refresh_around(&other), 0);
+    let changed = full(&map, settings);
+    assert_ne!(changed.sample(&other), reference.sample(&other));
+    assert_eq!(field.sample(&other), changed.sample(&other));
     // Before any update, and at a point that is not finite: nothing to do.
     let mut empty = Tesdf::new(settings).unwrap();
     assert_eq!(empty.refresh_around(&other), 0);
