@@ -32,8 +32,8 @@ pub trait Barrier<const N: usize> {
         self.value_and_gradient(x).0
     }
 
-    /// The smallest `h` over `points` (`+∞` for none), `−∞` when `h` is not finite at any of
-    /// them. The path check reads a whole collision envelope, a few tens of nearby points,
+    /// The smallest `h` over `points` (`+∞` for none), `−∞` when `h` is not finite at one
+    /// of them or more. The path check reads a whole collision envelope, a few tens of nearby points,
     /// through it. The default reads [`value`](Self::value) point by point; a barrier that
     /// reads nearby points faster together (a map that keeps the block it read last)
     /// overrides it, with the same values.

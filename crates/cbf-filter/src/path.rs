@@ -61,13 +61,6 @@ const SLACK_TOLERANCE_M: f64 = 1e-9;
 /// check adds the Lipschitz term of its last step).
 const PROJECTION_EXTRA_M: f64 = 0.02;
 
-/// A search probe whose resting place, at the attitude the committed reference's flight came
-/// to rest with, is short of the rest clearance by more than this counts as failed without
-/// its flight, m (its own flight would rest nearly level at the same heading: its check
-/// fails there too, unless the two attitudes differ by more than this tolerance covers,
-/// about 2° at the envelope's corners; a probe skipped wrongly costs only resolution).
-const REST_PRECHECK_TOLERANCE_M: f64 = 0.02;
-
 /// One sample of a predicted path.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathPoint {
@@ -266,11 +259,12 @@ pub struct PathCheck {
     pub certified: bool,
     /// Smallest slack `min(h − d) − margin(t)` over the samples evaluated, m (negative at the
     /// first that failed; `-∞` for a path that does not end at rest or is empty). For a
-    /// flight the [`Gatekeeper`] stopped early (at a sample that fails whatever the margin:
-    /// see [`PathCertifier::certain_failure_floor`]), the slack of that sample below the
-    /// floor.
+    /// flight the [`Gatekeeper`] stopped early (at a sample below the clearance under which
+    /// the whole path fails: [`PathCertifier::certain_failure_floor`]), the clearance of that
+    /// sample minus the floor; for a reference it refused without a flight
+    /// ([`PathCertifier::rest_fails_for_sure`]), the shortfall there.
     pub min_slack_m: f64,
-    /// Predicted time of that sample, s.
+    /// Predicted time of that sample, s (`+∞` for a reference refused without a flight).
     pub at_s: f64,
     /// Barrier evaluations made.
     pub evaluations: usize,
@@ -388,8 +382,8 @@ impl PathCertifier {
     /// [`PathSettings::rest_clearance_m`], `r` the distance of the envelope's nearest point
     /// to its origin (whatever the attitude, that point lies within `r` of the reference,
     /// where `h` is at most `h(reference) + λ r`), so that [`check`](Self::check) fails
-    /// every flight that comes to rest there; `None` otherwise (or where `h` is not finite).
-    /// One barrier read.
+    /// every flight that comes to rest there (`−∞` where `h = −∞`); `None` otherwise, or
+    /// where `h` is NaN or `+∞`. One barrier read.
     #[must_use]
     pub fn rest_fails_for_sure(
         &self,
@@ -639,14 +633,17 @@ impl<'a> Watch<'a> {
         }
         let clearance = c.clearance(&p.position, &p.rotation, self.barrier);
         self.evaluations += c.body_points.len();
-        // The floor from the path's first sample, as the check's `c₀`.
+        // The floor from the clearance of the path's first sample (the check's `c₀` before
+        // its Lipschitz term).
         let floor = floor(*self.first.get_or_insert(clearance));
         // A barrier that is not finite here is left to the check (which fails or covers it
         // exactly as without the watch).
         if !clearance.is_finite() {
             return true;
         }
-        if clearance < floor - SLACK_TOLERANCE_M {
+        // (Twice the check's tolerance: the check's bound and the floor, equal in exact
+        // arithmetic where the cap binds, may differ by a few rounding errors.)
+        if clearance < floor - 2.0 * SLACK_TOLERANCE_M {
             self.failed = Some((clearance - floor, p.t_s));
             return false;
         }
@@ -832,14 +829,13 @@ impl Gatekeeper {
     }
 
     /// The farthest certified point of the segment from `committed` (whose flight certified:
-    /// `base`, coming to rest at the attitude `rest`) towards `operator` (whose flight
-    /// failed), as its fraction of the segment and its check (`0` and `base` when nothing
-    /// beyond `committed` certifies).
+    /// `base`) towards `operator` (whose flight failed), as its fraction of the segment and
+    /// its check (`0` and `base` when nothing beyond `committed` certifies).
     fn search_segment(
         &mut self,
         committed: &Vector3<f64>,
         operator: &Vector3<f64>,
-        (base, rest): (PathCheck, Option<UnitQuaternion<f64>>),
+        base: PathCheck,
         predictor: &mut dyn PathPredictor,
         barrier: &dyn Barrier<3>,
         counts: &mut (usize, usize),
@@ -859,27 +855,6 @@ impl Gatekeeper {
         let segment = operator - committed;
         let mut probe = |f: f64, gate: &mut Self, counts: &mut (usize, usize)| {
             let candidate = committed + segment * f;
-            // A probe that would rest too close fails without its flight (for sure, or at the
-            // committed flight's resting attitude: see `REST_PRECHECK_TOLERANCE_M`).
-            if let Some(rest) = &rest
-                && gate
-                    .certifier
-                    .rest_fails_for_sure(&candidate, barrier)
-                    .is_none()
-            {
-                let c = &gate.certifier;
-                let clearance = c.clearance(&candidate, rest, barrier);
-                counts.1 += c.body_points.len();
-                let short = clearance - c.settings.rest_clearance_m;
-                if short < -REST_PRECHECK_TOLERANCE_M {
-                    return PathCheck {
-                        certified: false,
-                        min_slack_m: short,
-                        at_s: f64::INFINITY,
-                        evaluations: c.body_points.len(),
-                    };
-                }
-            }
             gate.check(&candidate, predictor, barrier, counts, Early::Stop)
         };
         let along = self.last_answer.map_or(0.0, |a| {
@@ -931,12 +906,14 @@ impl Gatekeeper {
     /// when `committed` itself still certifies; [`GateStatus::Committed`] when
     /// nothing beyond it does), or instead the operator's reference projected out to where
     /// the robot could rest ([`PathCertifier::project`], level at the heading its flight
-    /// ends with) when that is closer to it and its own flight certifies (also tried, when
-    /// `committed` fails, before keeping `committed`); else `committed` again ([`GateStatus::Committed`]) when it was
-    /// certified when it was chosen (`committed_certified`: a hold or a start position was
-    /// not) and its flight from here still stays in the safe set, margin aside (it was certified with the
-    /// margin when it was chosen: the margin is for the model's error, and a robot that
-    /// strays into it is still on a safe flight); else the first of `fallbacks` (e.g. where
+    /// ends with, or the committed reference's flight's when the operator's reference was
+    /// refused without a flight) when that is closer to it and its own flight certifies (also
+    /// tried, when `committed` fails, before keeping `committed`); else `committed` again
+    /// ([`GateStatus::Committed`]) when it was certified when it was chosen
+    /// (`committed_certified`: a hold or a start position was not) and its flight from here
+    /// still stays in the safe set, margin aside (it was certified with the margin when it was
+    /// chosen: the margin is for the model's error, and a robot that strays into it is still
+    /// on a safe flight); else the first of `fallbacks` (e.g. where
     /// the robot stops braking now, where it is) that certifies; else
     /// [`GateStatus::NoSafeReference`] with the candidate of the largest slack. A non-finite
     /// operator reference is never certified.
@@ -982,11 +959,11 @@ impl Gatekeeper {
         // prediction stopped at the sure failure); none when it was refused unflown.
         let op_end = self.path.last().map(|end| end.rotation);
         let base = self.check(committed, predictor, barrier, &mut counts, Early::Never);
-        let rest = self.path.last().map(|end| end.rotation);
+        let base_end = self.path.last().map(|end| end.rotation);
         // The operator's reference moved out to where the robot could rest: level, at the
         // heading its own flight ended with (else the committed reference's flight's).
         let projected = op_end
-            .or(rest)
+            .or(base_end)
             .map(|end| {
                 let (_, _, yaw) = end.euler_angles();
                 UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
@@ -997,14 +974,8 @@ impl Gatekeeper {
                 self.certifier.project(operator, &rotation, target, barrier)
             });
         if base.certified {
-            let (lo, best) = self.search_segment(
-                committed,
-                operator,
-                (base, rest),
-                predictor,
-                barrier,
-                &mut counts,
-            );
+            let (lo, best) =
+                self.search_segment(committed, operator, base, predictor, barrier, &mut counts);
             let input = committed + (operator - committed) * lo;
             // (A non-finite operator reference leaves nothing to start from.)
             self.last_answer = input.iter().all(|v| v.is_finite()).then_some(input);
@@ -1381,8 +1352,9 @@ mod tests {
         // the boundary is a step or two out, then the committed reference is the boundary
         // and one probe decides: it would rest too close to the wall. It and the operator's
         // reference (beyond the wall, which failed the tick before) are refused without their
-        // flights: one flight, the committed reference's (the projection of (6, 0, 0) is out
-        // of reach). Bisection took 8 flights a tick.
+        // flights (for a point robot the bound at rest is exact): one flight, the committed
+        // reference's (the projection of (6, 0, 0) is out of reach). Bisection took 8 flights
+        // a tick.
         let v2 = gate
             .certify(&far, &v.input, true, &[], &mut predictor, &wall)
             .unwrap();

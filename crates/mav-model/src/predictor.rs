@@ -290,11 +290,11 @@ impl LoopPredictor {
     }
 
     /// [`predict_while`](Self::predict_while) without keeping the path: each sample goes to
-    /// `visit` alone (for a caller that keeps the samples in a form of its own, or only
+    /// `keep_going` alone (for a caller that keeps the samples in a form of its own, or only
     /// checks them).
     ///
     /// # Errors
-    /// As [`predict`](Self::predict); `visit` then saw no sample.
+    /// As [`predict`](Self::predict); `keep_going` then saw no sample.
     pub fn predict_streamed(
         &self,
         start: &PredictorStart,
