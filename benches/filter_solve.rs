@@ -15,8 +15,8 @@ use cbf_filter::{
 };
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use mav_model::{
-    ControllerSettings, LoopPredictor, PositionReference, PredictedState, PredictorSettings,
-    PredictorStart, VehicleParams,
+    ControllerSettings, LoopPredictor, PositionReference, PredictorSettings, PredictorStart,
+    VehicleParams,
 };
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -221,22 +221,20 @@ fn trajectory(c: &mut Criterion) {
         acceleration_w: Some(V3::zeros()),
     };
     let committed = V3::new(-1.0, -1.0, 1.5);
-    let mut scratch: Vec<PredictedState> = Vec::with_capacity(1024);
     let mut paths = |r: &V3, path: &mut Vec<PathPoint>| {
         path.clear();
         let reference = PositionReference::new(*r, 0.0);
         let lead = PositionReference::new(committed, 0.0);
-        match predictor.predict(&start, Some((&lead, 1.0 / 60.0)), &reference, &mut scratch) {
-            Ok(end) => {
-                path.extend(scratch.iter().map(|s| PathPoint {
+        predictor
+            .predict_streamed(&start, Some((&lead, 1.0 / 60.0)), &reference, |s| {
+                path.push(PathPoint {
                     t_s: s.t_s,
                     position: s.position_w,
                     rotation: s.q_w_b,
-                }));
-                end.settled
-            }
-            Err(_) => false,
-        }
+                });
+                true
+            })
+            .is_ok_and(|end| end.settled)
     };
     let mut gate = Gatekeeper::new(PathSettings::default(), &envelope(26), 0.134).unwrap();
     let free = V3::new(-0.5, -1.0, 1.5);

@@ -33,9 +33,9 @@ pub trait Barrier<const N: usize> {
     }
 
     /// The smallest `h` over `points` (`+∞` for none), `−∞` when `h` is not finite at one
-    /// of them or more. The path check reads a whole collision envelope, a few tens of nearby points,
-    /// through it. The default reads [`value`](Self::value) point by point; a barrier that
-    /// reads nearby points faster together (a map that keeps the block it read last)
+    /// of them or more. The path check reads a whole collision envelope, a few tens of nearby
+    /// points, through it. The default reads [`value`](Self::value) point by point; a barrier
+    /// that reads nearby points faster together (a map that keeps the block it read last)
     /// overrides it, with the same values.
     fn min_value(&self, points: &[SVector<f64, N>]) -> f64 {
         let mut worst = f64::INFINITY;
