@@ -8,7 +8,9 @@ mod integrate_tests;
 pub mod io;
 mod map;
 mod mesh;
+mod render;
 mod settings;
+pub mod seven_scenes;
 mod source;
 pub mod tum;
 
@@ -17,6 +19,7 @@ pub use hash::{BlockHashMap, BlockHashSet, BlockHasher};
 pub use integrate::IntegrationReport;
 pub use map::{NodeSummary, OccupancyMap, RayHit, SUPER_EDGE, SuperIndex, super_of_block};
 pub use mesh::Mesh;
+pub use render::{DepthAgreement, compare_depth};
 pub use settings::MapSettings;
 pub use source::{
     BLOCK_EDGE, BLOCK_VOXELS, BlockIndex, BlockMapSource, Occupancy, OccupancySource, VoxelIndex,

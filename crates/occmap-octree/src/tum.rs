@@ -43,7 +43,7 @@ impl Default for TumOptions {
 
 /// What happened to one depth frame.
 #[derive(Clone, Debug, PartialEq)]
-pub struct TumFrameStats {
+pub struct FrameStats {
     /// The frame's timestamp.
     pub timestamp: Timestamp,
     /// Wall time of the integration, milliseconds (`None` if skipped for lack of a pose).
@@ -91,7 +91,7 @@ pub fn integrate_tum_folder(
     folder: impl AsRef<Path>,
     options: &TumOptions,
     map: &mut OccupancyMap,
-) -> Result<Vec<TumFrameStats>, MapError> {
+) -> Result<Vec<FrameStats>, MapError> {
     integrate_tum_folder_with_progress(folder, options, map, |_, _| {})
 }
 
@@ -102,7 +102,7 @@ pub fn integrate_tum_folder_with_progress(
     options: &TumOptions,
     map: &mut OccupancyMap,
     mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<TumFrameStats>, MapError> {
+) -> Result<Vec<FrameStats>, MapError> {
     let folder = folder.as_ref();
     let frames = read_tum_file_list(folder.join("depth.txt"))?;
     let mut poses = read_tum_trajectory(folder.join("groundtruth.txt"))?;
@@ -123,7 +123,7 @@ pub fn integrate_tum_folder_with_progress(
                 "no ground-truth pose near {}: frame skipped",
                 timestamp.to_decimal_secs()
             );
-            stats.push(TumFrameStats {
+            stats.push(FrameStats {
                 timestamp,
                 integrate_ms: None,
                 changed_blocks: 0,
@@ -143,7 +143,7 @@ pub fn integrate_tum_folder_with_progress(
         );
         let start = Instant::now();
         let report = map.integrate(&depth, &camera, &t_w_c)?;
-        stats.push(TumFrameStats {
+        stats.push(FrameStats {
             timestamp,
             integrate_ms: Some(start.elapsed().as_secs_f64() * 1e3),
             changed_blocks: report.changed_blocks.len(),

@@ -6,6 +6,7 @@ pub mod euroc;
 mod image;
 mod imu;
 pub mod png_io;
+pub mod seven_scenes;
 mod text;
 mod time;
 pub mod tum;
