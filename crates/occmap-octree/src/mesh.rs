@@ -1,16 +1,31 @@
-//! Mesh extraction on the occupied / not-occupied boundary, and PLY output.
+//! Mesh extraction on the continuous occupancy field, and PLY output.
 //!
-//! The field is `1` at the centres of occupied voxels and `0` elsewhere; the iso-surface at
-//! `0.5` is extracted cube by cube between 8 voxel centres (marching cubes), each cube split
-//! into 6 tetrahedra along its main diagonal (the Freudenthal / Kuhn subdivision, consistent
-//! across neighbouring cubes). This "marching tetrahedra" variant needs no 256-case table and
-//! has no ambiguous cases: the result is a closed, consistently oriented 2-manifold (every
-//! edge is shared by exactly two triangles), with normals pointing out of occupied space.
+//! The surface is the boundary between occupied and not-occupied voxels, extracted cube by
+//! cube between 8 voxel centres, each cube split into 6 tetrahedra along its main diagonal
+//! (the Freudenthal / Kuhn subdivision, consistent across neighbouring cubes). This "marching
+//! tetrahedra" variant needs no 256-case table and has no ambiguous cases: the result is a
+//! closed, consistently oriented 2-manifold (every edge is shared by exactly two triangles),
+//! with normals pointing out of occupied space.
+//!
+//! Where a vertex lies on its edge comes from the data, not from the voxel grid:
+//! - On an edge from an occupied voxel to one observed free, the vertex is where the occupancy
+//!   probability `P = 1 / (1 + exp(-L))`, interpolated linearly between the two centres,
+//!   crosses 0.5 (the occupied / free boundary). The sensor model marks occupied the band that
+//!   starts `band(d) ≥ occupied_band_min_m` in front of each measured surface
+//!   ([`MapSettings`](crate::MapSettings)), so the measured surface lies that far behind the
+//!   boundary: these *surface* vertices are then moved `occupied_band_min_m` into the occupied
+//!   side along the surface normal (the area-weighted normal of their triangles, averaged over
+//!   their neighbours).
+//! - On an edge from an occupied voxel to an unknown one, nothing was measured there: the
+//!   vertex is the edge's midpoint and stays (these *closure* vertices end the map's knowledge,
+//!   e.g. behind a wall seen from one side, and keep the mesh closed).
+//!
+//! Moving vertices changes no triangle, so the mesh stays closed and consistently oriented.
 
 use std::collections::{HashMap, HashSet};
 use std::io::Write;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 use crate::map::OccupancyMap;
 use crate::{BLOCK_EDGE, MapError, VoxelIndex};
@@ -23,24 +38,30 @@ pub struct Mesh {
     /// Triangles as indices into `vertices`, counter-clockwise seen from outside (from free or
     /// unknown space).
     pub triangles: Vec<[u32; 3]>,
+    /// Per vertex: `true` on the boundary with observed free space (a measured surface),
+    /// `false` on the boundary with unknown space (where the map's knowledge ends).
+    pub surface: Vec<bool>,
 }
 
 impl Mesh {
-    /// Writes the mesh as binary little-endian PLY.
+    /// Writes the mesh as binary little-endian PLY: vertex `x y z` and `surface` (1 for a
+    /// measured surface, 0 for the boundary with unknown space), faces as index lists.
     pub fn write_ply(&self, mut w: impl Write) -> Result<(), MapError> {
         write!(
             w,
             "ply\nformat binary_little_endian 1.0\ncomment occmap-octree occupied surface\n\
              element vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
+             property uchar surface\n\
              element face {}\nproperty list uchar uint vertex_indices\nend_header\n",
             self.vertices.len(),
             self.triangles.len()
         )?;
-        let mut buf = Vec::with_capacity(self.vertices.len() * 12 + self.triangles.len() * 13);
-        for v in &self.vertices {
+        let mut buf = Vec::with_capacity(self.vertices.len() * 13 + self.triangles.len() * 13);
+        for (i, v) in self.vertices.iter().enumerate() {
             for c in [v.x, v.y, v.z] {
                 buf.extend_from_slice(&c.to_le_bytes());
             }
+            buf.push(u8::from(self.surface.get(i).copied().unwrap_or(false)));
         }
         for t in &self.triangles {
             buf.push(3);
@@ -74,6 +95,11 @@ impl OccupancyMap {
     /// Extracts the boundary between occupied and not-occupied voxels as a triangle mesh.
     #[must_use]
     pub fn extract_mesh(&self) -> Mesh {
+        self.extract_mesh_moved(self.settings.occupied_band_min_m)
+    }
+
+    /// [`Self::extract_mesh`] with the surface vertices moved by `offset_m`.
+    pub(crate) fn extract_mesh_moved(&self, offset_m: f64) -> Mesh {
         let occupied = |v: VoxelIndex| self.voxel_log_odds(v) > 0.0;
         // Cubes (named by their lowest corner voxel) that touch an occupied voxel.
         let mut cubes: HashSet<VoxelIndex> = HashSet::new();
@@ -103,14 +129,26 @@ impl OccupancyMap {
         cubes.sort_unstable();
         let res = self.settings.resolution_m;
         let mut mesh = Mesh::default();
+        // Vertex positions in f64 until the surface vertices have moved.
+        let mut positions: Vec<Vector3<f64>> = Vec::new();
         let mut vertex_of_edge: HashMap<(VoxelIndex, VoxelIndex), u32> = HashMap::new();
+        let centre = |v: VoxelIndex| Vector3::from(v.map(|k| (f64::from(k) + 0.5) * res));
+        let probability = |l: f32| 1.0 / (1.0 + (-f64::from(l)).exp());
         let mut vertex = |a: VoxelIndex, b: VoxelIndex, mesh: &mut Mesh| -> u32 {
             let key = if a < b { (a, b) } else { (b, a) };
             *vertex_of_edge.entry(key).or_insert_with(|| {
-                let p = |k: usize| ((f64::from(a[k]) + f64::from(b[k])) * 0.5 + 0.5) * res;
-                mesh.vertices
-                    .push(Point3::new(p(0) as f32, p(1) as f32, p(2) as f32));
-                (mesh.vertices.len() - 1) as u32
+                let (occ, other) = if occupied(a) { (a, b) } else { (b, a) };
+                let (l_occ, l_other) = (self.voxel_log_odds(occ), self.voxel_log_odds(other));
+                let (t, surface) = if l_other < 0.0 {
+                    let (p_occ, p_other) = (probability(l_occ), probability(l_other));
+                    // Kept off the centres so that no triangle degenerates.
+                    (((p_occ - 0.5) / (p_occ - p_other)).clamp(0.1, 0.9), true)
+                } else {
+                    (0.5, false)
+                };
+                positions.push(centre(occ) + (centre(other) - centre(occ)) * t);
+                mesh.surface.push(surface);
+                (positions.len() - 1) as u32
             })
         };
         for c in cubes {
@@ -172,7 +210,56 @@ impl OccupancyMap {
                 }
             }
         }
+        move_surface_vertices(&mut positions, &mesh, offset_m);
+        mesh.vertices = positions
+            .iter()
+            .map(|p| Point3::new(p.x as f32, p.y as f32, p.z as f32))
+            .collect();
         mesh
+    }
+}
+
+const SMOOTHING_PASSES: usize = 8;
+
+/// Moves each surface vertex `offset_m` against its normal (into occupied space): the normal is
+/// the area-weighted sum of its triangles' outward normals, made unit and averaged with its
+/// neighbours'.
+fn move_surface_vertices(positions: &mut [Vector3<f64>], mesh: &Mesh, offset_m: f64) {
+    let n = positions.len();
+    let mut normals = vec![Vector3::zeros(); n];
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| positions[i as usize]);
+        // Twice the area times the unit normal.
+        let w = (b - a).cross(&(c - a));
+        for i in t {
+            normals[*i as usize] += w;
+        }
+    }
+    let unit: Vec<Vector3<f64>> = normals
+        .iter()
+        .map(|v| v.try_normalize(1e-12).unwrap_or_default())
+        .collect();
+    let mut smoothed = unit;
+    for _ in 0..SMOOTHING_PASSES {
+        let previous = smoothed.clone();
+        for t in &mesh.triangles {
+            for k in 0..3 {
+                let (i, j) = (t[k] as usize, t[(k + 1) % 3] as usize);
+                // Each edge is in two triangles: each neighbour counts twice, evenly.
+                smoothed[i] += previous[j];
+                smoothed[j] += previous[i];
+            }
+        }
+        for n in &mut smoothed {
+            *n = n.try_normalize(1e-12).unwrap_or_default();
+        }
+    }
+    for (i, p) in positions.iter_mut().enumerate() {
+        if mesh.surface[i]
+            && let Some(n) = smoothed[i].try_normalize(1e-12)
+        {
+            *p -= n * offset_m;
+        }
     }
 }
 
@@ -203,6 +290,101 @@ mod tests {
                 "edge {a}-{b} has no twin"
             );
         }
+    }
+
+    /// The room of the integration tests seen by 20 noisy D455-like 640 x 480 frames.
+    fn room_map(settings: MapSettings) -> (OccupancyMap, sim_sensors::World) {
+        use sim_sensors::{DepthCamera, DepthSettings, look_at};
+        let world = crate::integrate_tests::room();
+        let depth = DepthSettings {
+            seed: 11,
+            ..DepthSettings::default()
+        };
+        let cam = DepthCamera::new(sensor_types::PinholeCamera::d455_like(), depth).unwrap();
+        let mut map = OccupancyMap::new(settings).unwrap();
+        for i in 0u32..20 {
+            let a = f64::from(i) * std::f64::consts::TAU / 20.0;
+            let eye = Point3::new(0.8 * a.cos(), 0.8 * a.sin(), 1.0 + 0.3 * (3.0 * a).sin());
+            let target = Point3::new(2.5 * (a + 0.9).cos(), 2.5 * (a + 0.9).sin(), 0.7);
+            let t_w_c = look_at(&eye, &target);
+            let frame = cam.render_frame(&world, &t_w_c, u64::from(i));
+            map.integrate(&frame, cam.camera(), &t_w_c).unwrap();
+        }
+        (map, world)
+    }
+
+    fn median(mut v: Vec<f64>) -> f64 {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    }
+
+    #[test]
+    fn surface_vertices_lie_on_the_true_surfaces() {
+        let (map, world) = room_map(MapSettings::default());
+        let mesh = map.extract_mesh();
+        assert_closed(&mesh);
+        let distance = |v: &Point3<f32>| world.distance(&v.cast::<f64>()).abs();
+        let surface: Vec<f64> = (0..mesh.vertices.len())
+            .filter(|i| mesh.surface[*i])
+            .map(|i| distance(&mesh.vertices[i]))
+            .collect();
+        let all: Vec<f64> = mesh.vertices.iter().map(distance).collect();
+        let (n_surface, n_all) = (surface.len(), all.len());
+        let (m_surface, m_all) = (median(surface), median(all));
+        eprintln!(
+            "{n_surface} of {n_all} vertices on measured surfaces: median distance {m_surface:.4} m; all vertices {m_all:.4} m"
+        );
+        // Walls seen from one side are closed behind by vertices where nothing was measured.
+        assert!(n_surface * 3 > n_all, "{n_surface} of {n_all}");
+        assert!(m_surface <= 0.025, "median {m_surface} m");
+        // Shape by shape (the nearest one): the yawed box, the sphere and the cylinder are
+        // not aligned with the grid as the walls are.
+        let singles: Vec<sim_sensors::World> = world
+            .objects()
+            .iter()
+            .map(|o| sim_sensors::World::new(vec![o.clone()]).unwrap())
+            .collect();
+        let mut by_object = vec![Vec::new(); singles.len()];
+        for (v, _) in mesh.vertices.iter().zip(&mesh.surface).filter(|(_, s)| **s) {
+            let d: Vec<f64> = singles
+                .iter()
+                .map(|w| w.distance(&v.cast::<f64>()).abs())
+                .collect();
+            let (k, dk) = d
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .unwrap();
+            by_object[k].push(*dk);
+        }
+        for (k, name) in [(6, "box"), (7, "sphere"), (8, "cylinder")] {
+            let n = by_object[k].len();
+            let m = median(by_object[k].clone());
+            eprintln!("{name}: {n} surface vertices, median distance {m:.4} m");
+            assert!(n > 500 && m <= 0.025, "{name}: {n} vertices, median {m} m");
+        }
+        // Moving the vertices turns few triangles over (where the offset surface folds, in
+        // creases narrower than the band).
+        let unmoved = map.extract_mesh_moved(0.0);
+        assert_eq!(unmoved.triangles, mesh.triangles);
+        let normal = |m: &Mesh, t: &[u32; 3]| {
+            let [a, b, c] = t.map(|i| m.vertices[i as usize]);
+            (b - a).cross(&(c - a))
+        };
+        let flipped = mesh
+            .triangles
+            .iter()
+            .filter(|t| normal(&mesh, t).dot(&normal(&unmoved, t)) < 0.0)
+            .count();
+        eprintln!(
+            "{flipped} of {} triangles turned over",
+            mesh.triangles.len()
+        );
+        assert!(
+            flipped * 100 < mesh.triangles.len(),
+            "{flipped} of {} triangles turned over",
+            mesh.triangles.len()
+        );
     }
 
     #[test]
@@ -250,7 +432,7 @@ mod tests {
         let header_end = text.find("end_header\n").unwrap() + "end_header\n".len();
         assert_eq!(
             ply.len() - header_end,
-            mesh.vertices.len() * 12 + mesh.triangles.len() * 13
+            mesh.vertices.len() * 13 + mesh.triangles.len() * 13
         );
     }
 }
