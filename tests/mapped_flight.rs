@@ -107,6 +107,23 @@ fn unknown_space_is_not_entered() {
         );
     }
     assert!(report.summary.unsafe_teleop_ticks > 0);
+    // The operator asked the impossible: the floor of the mean correction is the mean of how
+    // far its references were outside the safe set, and the filter corrected at least that
+    // much (up to the trilinear field's Lipschitz constant, √3).
+    let s = &report.summary;
+    let n = report.ticks.len() as f64;
+    let floor = report
+        .ticks
+        .iter()
+        .map(|t| (-t.teleop_h_m).max(0.0))
+        .sum::<f64>()
+        / n;
+    assert!(floor > 0.005, "{floor}");
+    assert!((s.correction_floor_m - floor).abs() < 1e-9, "{s:?}");
+    assert!(
+        s.mean_correction_m * 3f64.sqrt() >= s.correction_floor_m,
+        "{s:?}"
+    );
 }
 
 #[test]

@@ -356,6 +356,10 @@ fn print_summary(name: &str, trial: &Trial) {
     println!("  h_min (mapped TESDF)      {:8.3} m", s.h_min_m);
     println!("  mean |du|                 {:8.3} m", s.mean_correction_m);
     println!(
+        "  floor of mean |du|        {:8.3} m (what the operator's references asked of any filter)",
+        s.correction_floor_m
+    );
+    println!(
         "  mean |du|, reference safe {:8.3} m ({:.0} % of the ticks)",
         s.mean_correction_safe_teleop_m,
         100.0 * trial.report.safe_teleop_share()

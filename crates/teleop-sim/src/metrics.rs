@@ -121,6 +121,14 @@ pub struct FlightSummary {
     pub h_min_m: f64,
     /// Mean correction `‖δu‖` over the ticks, m.
     pub mean_correction_m: f64,
+    /// The least mean correction a filter that passes only references with `h − d ≥ 0` could
+    /// make with this operator, m: the mean over the ticks of `max(0, −(h − d))` at the
+    /// operator's reference (as `mean_correction_m`, over every tick). `h` is a distance, so a
+    /// reference must move at least as far as its barrier has to rise. An estimate from below
+    /// where the operator's reference is deeper than the field's truncation (0.5 m) in occupied
+    /// or unknown space, and under a stricter clearance at rest; exact only for a 1-Lipschitz
+    /// field (the TESDF's trilinear interpolation is within `√3` of it).
+    pub correction_floor_m: f64,
     /// Filter ticks at which the operator's reference was in the safe set (`min h − d ≥ 0`
     /// over the envelope placed there).
     pub safe_teleop_ticks: usize,
@@ -166,6 +174,7 @@ impl Default for FlightSummary {
             unsafe_applied_ticks: 0,
             h_min_m: f64::INFINITY,
             mean_correction_m: 0.0,
+            correction_floor_m: 0.0,
             safe_teleop_ticks: 0,
             mean_correction_safe_teleop_m: 0.0,
             free_space_ticks: 0,
@@ -277,6 +286,9 @@ impl Metrics {
             summary.free_space_untouched_ticks += usize::from(same);
         }
         summary.mean_correction_m += correction_m;
+        if decision.teleop_h_m < 0.0 {
+            summary.correction_floor_m -= decision.teleop_h_m;
+        }
         if decision.teleop_h_m >= 0.0 {
             summary.safe_teleop_ticks += 1;
             summary.mean_correction_safe_teleop_m += correction_m;
@@ -320,6 +332,7 @@ impl Metrics {
         let mut summary = self.summary;
         if !self.records.is_empty() {
             summary.mean_correction_m /= self.records.len() as f64;
+            summary.correction_floor_m /= self.records.len() as f64;
         }
         if summary.safe_teleop_ticks > 0 {
             summary.mean_correction_safe_teleop_m /= summary.safe_teleop_ticks as f64;

@@ -122,6 +122,7 @@ pub fn summary_json(report: &FlightReport) -> serde_json::Value {
         "unsafe_applied_ticks": s.unsafe_applied_ticks,
         "h_min_m": finite(s.h_min_m),
         "mean_correction_m": s.mean_correction_m,
+        "correction_floor_m": s.correction_floor_m,
         "safe_teleop_ticks": s.safe_teleop_ticks,
         "mean_correction_safe_teleop_m": s.mean_correction_safe_teleop_m,
         "free_space_ticks": s.free_space_ticks,

@@ -86,13 +86,13 @@ pub struct Trial {
 #[must_use]
 pub fn markdown(trials: &[Trial]) -> String {
     let mut md = String::new();
-    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | mean \\|du\\| where the operator's reference was safe [m] (share of ticks) | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("| world | trial | d [m] | raw N_c | raw h_min [m] | filtered N_c | filtered h_min [m] | mean \\|du\\| [m] | floor of mean \\|du\\| [m] | mean \\|du\\| where the operator's reference was safe [m] (share of ticks) | untouched in free space | CBF violations raw / filtered | fail-safe ticks | collisions raw / filtered | true clearance filtered [m] | RTF | field reads: farthest from the camera [m] / on pending blocks |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for t in trials {
         let (raw, fil) = (&t.raw.summary, &t.filtered.summary);
         let _ = writeln!(
             md,
-            "| {} | {} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.3} ({:.0} %) | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |",
+            "| {} | {} | {:.2} | {} | {:.3} | {} | {:.3} | {:.3} | {:.3} | {:.3} ({:.0} %) | {:.1} % of {} | {} / {} | {} | {} / {} | {:.3} | {:.2} | {:.2} / {} |",
             t.world,
             t.seed,
             fil.distance_m,
@@ -101,6 +101,7 @@ pub fn markdown(trials: &[Trial]) -> String {
             fil.unsafe_applied_references,
             fil.h_min_m,
             fil.mean_correction_m,
+            fil.correction_floor_m,
             fil.mean_correction_safe_teleop_m,
             100.0 * t.filtered.safe_teleop_share(),
             100.0 * fil.transparency(),

@@ -88,6 +88,7 @@ fn append(total: &mut FlightReport, next: FlightReport) {
         unsafe_applied_ticks,
         h_min_m,
         mean_correction_m,
+        correction_floor_m,
         safe_teleop_ticks,
         mean_correction_safe_teleop_m,
         free_space_ticks,
@@ -107,6 +108,8 @@ fn append(total: &mut FlightReport, next: FlightReport) {
     a.h_min_m = a.h_min_m.min(h_min_m);
     if n_a + n_b > 0.0 {
         a.mean_correction_m = (a.mean_correction_m * n_a + mean_correction_m * n_b) / (n_a + n_b);
+        a.correction_floor_m =
+            (a.correction_floor_m * n_a + correction_floor_m * n_b) / (n_a + n_b);
     }
     let (s_a, s_b) = (a.safe_teleop_ticks as f64, safe_teleop_ticks as f64);
     if s_a + s_b > 0.0 {
@@ -178,6 +181,7 @@ mod tests {
             unsafe_applied_ticks: 1,
             h_min_m: ticks.iter().map(|t| t.h_m).fold(f64::INFINITY, f64::min),
             mean_correction_m: ticks.iter().map(|t| t.correction_m).sum::<f64>() / n,
+            correction_floor_m: ticks.iter().map(|t| (-t.teleop_h_m).max(0.0)).sum::<f64>() / n,
             safe_teleop_ticks: safe.len(),
             mean_correction_safe_teleop_m: safe.iter().map(|t| t.correction_m).sum::<f64>()
                 / safe.len().max(1) as f64,
@@ -219,6 +223,8 @@ mod tests {
         let (a, b) = (&merged.summary, &whole.summary);
         assert!((a.distance_m - b.distance_m).abs() < 1e-12);
         assert!((a.mean_correction_m - b.mean_correction_m).abs() < 1e-12);
+        assert!(b.correction_floor_m > 0.0);
+        assert!((a.correction_floor_m - b.correction_floor_m).abs() < 1e-12);
         // Six of the seven operator references are in the safe set, three in each run.
         assert_eq!((a.safe_teleop_ticks, b.safe_teleop_ticks), (6, 6));
         assert!((a.mean_correction_safe_teleop_m - b.mean_correction_safe_teleop_m).abs() < 1e-12);
