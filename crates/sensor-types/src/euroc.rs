@@ -4,11 +4,17 @@
 //! - `cam0/`, `cam1/`: `data.csv` (`#timestamp [ns],filename`), `data/<ts>.png` (8-bit gray),
 //!   `sensor.yaml` (`T_BS`, `resolution`, `intrinsics` fu fv cu cv, `distortion_coefficients`).
 //! - `imu0/`: `data.csv` (ts, gyro xyz rad/s, accel xyz m/s^2), `sensor.yaml` (noise densities).
-//! - `state_groundtruth_estimate0/data.csv`: ts, p xyz, q wxyz, v xyz, gyro bias, accel bias.
+//! - `state_groundtruth_estimate0/data.csv`: ts, p xyz, q wxyz, v xyz, gyro bias, accel bias
+//!   (17 columns), or ts, p xyz, q wxyz only (8 columns, as some published copies have it).
+//! - `leica0/data.csv`: ts, p xyz of the Leica prism (EuRoC's Vicon-less sequences), if present.
 //! - `depth/` (our extension, like a camera): 16-bit PNGs, value = depth_m * `depth_scale_factor`
 //!   (in its `sensor.yaml`, default 5000 as in TUM RGB-D), 0 = invalid.
 //!
-//! Rows whose image file is missing are skipped with a `log` warning, not an error.
+//! Rows whose image file is missing are skipped with a `log` warning, not an error. Malformed
+//! rows (a truncated line, a stray header, a number that is not one) are too, unless
+//! [`ReadOptions::strict`]; [`EurocDataset::skipped`] lists them. Lines may end in CRLF, rows in
+//! a trailing comma, and nanosecond timestamps may be written in scientific notation (read
+//! exactly).
 
 use std::fmt::Write as _;
 use std::fs;
@@ -21,7 +27,9 @@ use crate::error::DatasetError;
 use crate::image::{DepthImage, GrayImage, Image};
 use crate::imu::{ImuNoise, ImuSample};
 use crate::png_io;
-use crate::text::{csv_fields, data_lines, parse_f64s, parse_ns};
+use crate::text::{
+    ReadOptions, SkippedRow, csv_fields, csv_fields_of, parse_f64s, parse_ns, parse_rows,
+};
 use crate::{Timestamp, yaml};
 
 /// Default scale of depth PNGs: one unit = 0.2 mm (TUM RGB-D convention).
@@ -111,12 +119,21 @@ pub struct GroundTruthState {
     pub timestamp: Timestamp,
     /// Pose of the body in the world (`p_w = t_w_b * p_b`).
     pub t_w_b: Isometry3<f64>,
-    /// Velocity in the world frame, m/s.
-    pub velocity_m_s: Vector3<f64>,
-    /// Gyroscope bias, rad/s.
-    pub gyro_bias_rad_s: Vector3<f64>,
-    /// Accelerometer bias, m/s^2.
-    pub accel_bias_m_s2: Vector3<f64>,
+    /// Velocity in the world frame, m/s (`None` in an 8-column file).
+    pub velocity_m_s: Option<Vector3<f64>>,
+    /// Gyroscope bias, rad/s (`None` in an 8-column file).
+    pub gyro_bias_rad_s: Option<Vector3<f64>>,
+    /// Accelerometer bias, m/s^2 (`None` in an 8-column file).
+    pub accel_bias_m_s2: Option<Vector3<f64>>,
+}
+
+/// One position of the Leica laser tracker's prism (EuRoC `leica0`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LeicaPosition {
+    /// Time.
+    pub timestamp: Timestamp,
+    /// The prism's position in the tracker's frame, m.
+    pub position_m: Vector3<f64>,
 }
 
 /// An EuRoC/ASL dataset read from disk. Sensors whose folder is absent are `None` / empty.
@@ -136,6 +153,11 @@ pub struct EurocDataset {
     pub imu_calibration: Option<ImuCalibration>,
     /// Ground truth states.
     pub ground_truth: Vec<GroundTruthState>,
+    /// Leica prism positions, when `leica0/` exists.
+    pub leica: Vec<LeicaPosition>,
+    /// Rows skipped as malformed (never any under [`ReadOptions::strict`]); rows whose image is
+    /// missing are counted in [`CameraStream::skipped_missing`] instead.
+    pub skipped: Vec<SkippedRow>,
 }
 
 fn read_text(path: &Path) -> Result<String, DatasetError> {
@@ -232,75 +254,134 @@ pub fn parse_imu_yaml(path: &Path, text: &str) -> Result<ImuCalibration, Dataset
     })
 }
 
-/// Parses an image list `data.csv` (`timestamp,filename`), without checking files.
+/// Parses an image list `data.csv` (`timestamp,filename`), without checking files; a
+/// malformed row is an error.
 pub fn parse_image_csv(path: &Path, text: &str) -> Result<Vec<(Timestamp, String)>, DatasetError> {
-    data_lines(text)
-        .map(|(line, content)| {
-            let f = csv_fields(path, line, content, 2)?;
-            let ts = parse_ns(path, line, f[0])?;
-            if f[1].is_empty() || f[1].contains("..") || f[1].starts_with('/') {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!("bad image file name `{}`", f[1]),
-                ));
-            }
-            Ok((ts, f[1].to_string()))
-        })
-        .collect()
+    parse_image_csv_with(path, text, ReadOptions::STRICT, &mut Vec::new())
 }
 
-/// Parses an IMU `data.csv`.
+/// [`parse_image_csv`] under `options`: malformed rows skipped into `skipped` unless strict.
+pub fn parse_image_csv_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<(Timestamp, String)>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f = csv_fields(path, line, content, 2)?;
+        let ts = parse_ns(path, line, f[0])?;
+        if f[1].is_empty() || f[1].contains("..") || f[1].starts_with('/') {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!("bad image file name `{}`", f[1]),
+            ));
+        }
+        Ok((ts, f[1].to_string()))
+    })
+}
+
+/// Parses an IMU `data.csv`; a malformed row is an error.
 pub fn parse_imu_csv(path: &Path, text: &str) -> Result<Vec<ImuSample>, DatasetError> {
-    data_lines(text)
-        .map(|(line, content)| {
-            let f = csv_fields(path, line, content, 7)?;
-            let timestamp = parse_ns(path, line, f[0])?;
-            let v: [f64; 6] = parse_f64s(path, line, &f[1..])?;
-            Ok(ImuSample {
-                timestamp,
-                gyro_rad_s: Vector3::new(v[0], v[1], v[2]),
-                accel_m_s2: Vector3::new(v[3], v[4], v[5]),
-            })
-        })
-        .collect()
+    parse_imu_csv_with(path, text, ReadOptions::STRICT, &mut Vec::new())
 }
 
-/// Parses a ground-truth `data.csv` (17 columns; orientation as w, x, y, z).
+/// [`parse_imu_csv`] under `options`: malformed rows skipped into `skipped` unless strict.
+pub fn parse_imu_csv_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<ImuSample>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f = csv_fields(path, line, content, 7)?;
+        let timestamp = parse_ns(path, line, f[0])?;
+        let v: [f64; 6] = parse_f64s(path, line, &f[1..])?;
+        Ok(ImuSample {
+            timestamp,
+            gyro_rad_s: Vector3::new(v[0], v[1], v[2]),
+            accel_m_s2: Vector3::new(v[3], v[4], v[5]),
+        })
+    })
+}
+
+/// Parses a ground-truth `data.csv`: 17 columns (orientation as w, x, y, z, then velocity and
+/// biases) or 8 (pose only); a malformed row is an error. Quaternions are normalised.
 pub fn parse_ground_truth_csv(
     path: &Path,
     text: &str,
 ) -> Result<Vec<GroundTruthState>, DatasetError> {
-    data_lines(text)
-        .map(|(line, content)| {
-            let f = csv_fields(path, line, content, 17)?;
-            let timestamp = parse_ns(path, line, f[0])?;
-            let v: [f64; 16] = parse_f64s(path, line, &f[1..])?;
-            let q = Quaternion::new(v[3], v[4], v[5], v[6]);
-            if !(q.norm() > 0.5 && q.norm() < 2.0) {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!("quaternion norm {} is not close to 1", q.norm()),
-                ));
-            }
-            Ok(GroundTruthState {
-                timestamp,
-                t_w_b: Isometry3::from_parts(
-                    Translation3::new(v[0], v[1], v[2]),
-                    UnitQuaternion::from_quaternion(q),
-                ),
-                velocity_m_s: Vector3::new(v[7], v[8], v[9]),
-                gyro_bias_rad_s: Vector3::new(v[10], v[11], v[12]),
-                accel_bias_m_s2: Vector3::new(v[13], v[14], v[15]),
-            })
-        })
-        .collect()
+    parse_ground_truth_csv_with(path, text, ReadOptions::STRICT, &mut Vec::new())
 }
 
-fn read_image_list(dir: &Path) -> Result<(Vec<ImageEntry>, usize), DatasetError> {
+/// [`parse_ground_truth_csv`] under `options`: malformed rows skipped into `skipped` unless
+/// strict.
+pub fn parse_ground_truth_csv_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<GroundTruthState>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f = csv_fields_of(path, line, content, &[17, 8])?;
+        let timestamp = parse_ns(path, line, f[0])?;
+        let p: [f64; 7] = parse_f64s(path, line, &f[1..8])?;
+        let q = Quaternion::new(p[3], p[4], p[5], p[6]);
+        if !(q.norm() > 0.5 && q.norm() < 2.0) {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!("quaternion norm {} is not close to 1", q.norm()),
+            ));
+        }
+        let (velocity_m_s, gyro_bias_rad_s, accel_bias_m_s2) = if f.len() == 17 {
+            let m: [f64; 9] = parse_f64s(path, line, &f[8..])?;
+            (
+                Some(Vector3::new(m[0], m[1], m[2])),
+                Some(Vector3::new(m[3], m[4], m[5])),
+                Some(Vector3::new(m[6], m[7], m[8])),
+            )
+        } else {
+            (None, None, None)
+        };
+        Ok(GroundTruthState {
+            timestamp,
+            t_w_b: Isometry3::from_parts(
+                Translation3::new(p[0], p[1], p[2]),
+                UnitQuaternion::from_quaternion(q),
+            ),
+            velocity_m_s,
+            gyro_bias_rad_s,
+            accel_bias_m_s2,
+        })
+    })
+}
+
+/// Parses a Leica `leica0/data.csv` (`timestamp, p x, p y, p z`) under `options`.
+pub fn parse_leica_csv_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<LeicaPosition>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f = csv_fields(path, line, content, 4)?;
+        let timestamp = parse_ns(path, line, f[0])?;
+        let p: [f64; 3] = parse_f64s(path, line, &f[1..])?;
+        Ok(LeicaPosition {
+            timestamp,
+            position_m: Vector3::new(p[0], p[1], p[2]),
+        })
+    })
+}
+
+fn read_image_list(
+    dir: &Path,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<(Vec<ImageEntry>, usize), DatasetError> {
     let csv = dir.join("data.csv");
-    let rows = parse_image_csv(&csv, &read_text(&csv)?)?;
+    let rows = parse_image_csv_with(&csv, &read_text(&csv)?, options, skipped)?;
     let mut frames = Vec::with_capacity(rows.len());
     let mut skipped = 0;
     for (timestamp, name) in rows {
@@ -318,7 +399,11 @@ fn read_image_list(dir: &Path) -> Result<(Vec<ImageEntry>, usize), DatasetError>
     Ok((frames, skipped))
 }
 
-fn read_camera(dir: &Path) -> Result<Option<CameraStream>, DatasetError> {
+fn read_camera(
+    dir: &Path,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Option<CameraStream>, DatasetError> {
     if !dir.is_dir() {
         return Ok(None);
     }
@@ -328,7 +413,7 @@ fn read_camera(dir: &Path) -> Result<Option<CameraStream>, DatasetError> {
     } else {
         None
     };
-    let (frames, skipped_missing) = read_image_list(dir)?;
+    let (frames, skipped_missing) = read_image_list(dir, options, skipped)?;
     Ok(Some(CameraStream {
         calibration,
         frames,
@@ -336,7 +421,11 @@ fn read_camera(dir: &Path) -> Result<Option<CameraStream>, DatasetError> {
     }))
 }
 
-fn read_depth(dir: &Path) -> Result<Option<DepthStream>, DatasetError> {
+fn read_depth(
+    dir: &Path,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Option<DepthStream>, DatasetError> {
     if !dir.is_dir() {
         return Ok(None);
     }
@@ -357,7 +446,7 @@ fn read_depth(dir: &Path) -> Result<Option<DepthStream>, DatasetError> {
     } else {
         (None, DEFAULT_DEPTH_SCALE)
     };
-    let (frames, skipped_missing) = read_image_list(dir)?;
+    let (frames, skipped_missing) = read_image_list(dir, options, skipped)?;
     Ok(Some(DepthStream {
         calibration,
         depth_scale,
@@ -367,9 +456,16 @@ fn read_depth(dir: &Path) -> Result<Option<DepthStream>, DatasetError> {
 }
 
 impl EurocDataset {
-    /// Reads a dataset from `path` (the folder holding `mav0/`, or `mav0/` itself).
+    /// Reads a dataset from `path` (the folder holding `mav0/`, or `mav0/` itself), skipping
+    /// malformed rows with a warning ([`Self::skipped`] lists them).
     pub fn read(path: impl AsRef<Path>) -> Result<Self, DatasetError> {
+        Self::read_with(path, ReadOptions::default())
+    }
+
+    /// [`Self::read`] under `options` (`ReadOptions::STRICT`: a malformed row is an error).
+    pub fn read_with(path: impl AsRef<Path>, options: ReadOptions) -> Result<Self, DatasetError> {
         let path = path.as_ref();
+        let mut skipped = Vec::new();
         let mav0 = if path.join("mav0").is_dir() {
             path.join("mav0")
         } else if path.file_name().is_some_and(|n| n == "mav0") && path.is_dir() {
@@ -379,13 +475,13 @@ impl EurocDataset {
                 path: path.to_path_buf(),
             });
         };
-        let cam0 = read_camera(&mav0.join("cam0"))?;
-        let cam1 = read_camera(&mav0.join("cam1"))?;
-        let depth = read_depth(&mav0.join("depth"))?;
+        let cam0 = read_camera(&mav0.join("cam0"), options, &mut skipped)?;
+        let cam1 = read_camera(&mav0.join("cam1"), options, &mut skipped)?;
+        let depth = read_depth(&mav0.join("depth"), options, &mut skipped)?;
         let imu_dir = mav0.join("imu0");
         let (imu, imu_calibration) = if imu_dir.is_dir() {
             let csv = imu_dir.join("data.csv");
-            let samples = parse_imu_csv(&csv, &read_text(&csv)?)?;
+            let samples = parse_imu_csv_with(&csv, &read_text(&csv)?, options, &mut skipped)?;
             let y = imu_dir.join("sensor.yaml");
             let calib = if y.is_file() {
                 Some(parse_imu_yaml(&y, &read_text(&y)?)?)
@@ -398,10 +494,23 @@ impl EurocDataset {
         };
         let gt_csv = mav0.join("state_groundtruth_estimate0").join("data.csv");
         let ground_truth = if gt_csv.is_file() {
-            parse_ground_truth_csv(&gt_csv, &read_text(&gt_csv)?)?
+            parse_ground_truth_csv_with(&gt_csv, &read_text(&gt_csv)?, options, &mut skipped)?
         } else {
             Vec::new()
         };
+        let leica_csv = mav0.join("leica0").join("data.csv");
+        let leica = if leica_csv.is_file() {
+            parse_leica_csv_with(&leica_csv, &read_text(&leica_csv)?, options, &mut skipped)?
+        } else {
+            Vec::new()
+        };
+        if !skipped.is_empty() {
+            log::warn!(
+                "{}: {} malformed rows skipped",
+                mav0.display(),
+                skipped.len()
+            );
+        }
         Ok(Self {
             mav0,
             cam0,
@@ -410,6 +519,8 @@ impl EurocDataset {
             imu,
             imu_calibration,
             ground_truth,
+            leica,
+            skipped,
         })
     }
 
@@ -684,34 +795,35 @@ impl EurocWriter {
         if !self.ground_truth.is_empty() {
             let dir = self.mav0.join("state_groundtruth_estimate0");
             create_dir(&dir)?;
+            // 17 columns when every state has its velocity and biases, else the pose only.
+            let full = self.ground_truth.iter().all(|g| {
+                g.velocity_m_s.is_some()
+                    && g.gyro_bias_rad_s.is_some()
+                    && g.accel_bias_m_s2.is_some()
+            });
             let mut s = String::from(
-                "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]\n",
+                "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []",
             );
+            if full {
+                s.push_str(", v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]");
+            }
+            s.push('\n');
             for g in &self.ground_truth {
                 let p = g.t_w_b.translation.vector;
                 let q = g.t_w_b.rotation.quaternion();
-                let (v, bg, ba) = (g.velocity_m_s, g.gyro_bias_rad_s, g.accel_bias_m_s2);
-                let _ = writeln!(
+                let _ = write!(
                     s,
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                    g.timestamp,
-                    p.x,
-                    p.y,
-                    p.z,
-                    q.w,
-                    q.i,
-                    q.j,
-                    q.k,
-                    v.x,
-                    v.y,
-                    v.z,
-                    bg.x,
-                    bg.y,
-                    bg.z,
-                    ba.x,
-                    ba.y,
-                    ba.z
+                    "{},{},{},{},{},{},{},{}",
+                    g.timestamp, p.x, p.y, p.z, q.w, q.i, q.j, q.k
                 );
+                if let (true, Some(v), Some(bg), Some(ba)) =
+                    (full, g.velocity_m_s, g.gyro_bias_rad_s, g.accel_bias_m_s2)
+                {
+                    for c in [v, bg, ba] {
+                        let _ = write!(s, ",{},{},{}", c.x, c.y, c.z);
+                    }
+                }
+                s.push('\n');
             }
             write_file(&dir.join("data.csv"), &s)?;
             write_file(

@@ -339,3 +339,174 @@ fn distortion_coefficients_without_a_model_name_are_read() {
     assert_eq!(with.camera.distortion, without.camera.distortion);
     assert!(without.camera.distortion.k1 < -0.27);
 }
+
+/// The shared moving excerpt (8-column ground truth), or `None` with a note; fails under
+/// `CI=true`.
+fn moving_excerpt() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/euroc_mh01_moving");
+    if dir.join("mav0").is_dir() {
+        return Some(dir);
+    }
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "CI=true but the moving EuRoC excerpt is missing at {}",
+        dir.display()
+    );
+    eprintln!(
+        "SKIPPED: moving EuRoC excerpt not found at {}",
+        dir.display()
+    );
+    None
+}
+
+#[test]
+fn reads_the_moving_excerpt_with_its_8_column_ground_truth() {
+    let Some(dir) = moving_excerpt() else { return };
+    let ds = EurocDataset::read_with(&dir, ReadOptions::STRICT).unwrap();
+    assert!(ds.skipped.is_empty());
+    assert_eq!(ds.stereo_pairs().len(), 138);
+    assert_eq!(ds.imu.len(), 1771);
+    assert_eq!(ds.ground_truth.len(), 1771);
+    let g = &ds.ground_truth[0];
+    assert_eq!(
+        g.timestamp,
+        Timestamp::from_nanos(1_403_636_587_763_560_000)
+    );
+    assert!(g.velocity_m_s.is_none() && g.gyro_bias_rad_s.is_none());
+    // Quaternions given to 6 decimals come out normalised.
+    assert!((g.t_w_b.rotation.quaternion().norm() - 1.0).abs() < 1e-12);
+    // Written back, the pose-only ground truth stays 8 columns and reads the same.
+    let out = tempfile::tempdir().unwrap();
+    let mut w = EurocWriter::create(out.path()).unwrap();
+    ds.ground_truth.iter().for_each(|g| w.add_ground_truth(*g));
+    w.finish().unwrap();
+    let text =
+        std::fs::read_to_string(out.path().join("mav0/state_groundtruth_estimate0/data.csv"))
+            .unwrap();
+    assert_eq!(text.lines().nth(1).unwrap().split(',').count(), 8);
+    let back = EurocDataset::read_with(out.path(), ReadOptions::STRICT).unwrap();
+    assert_eq!(back.ground_truth.len(), 1771);
+    assert_eq!(back.ground_truth[5].timestamp, ds.ground_truth[5].timestamp);
+}
+
+/// A small dataset as text files in `dir`, returned with its `mav0`.
+fn write_files(dir: &Path, files: &[(&str, &str)]) -> PathBuf {
+    for (name, text) in files {
+        let path = dir.join("mav0").join(name);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, text).unwrap();
+    }
+    dir.join("mav0")
+}
+
+#[test]
+fn real_world_variants_are_read() {
+    // CRLF, trailing commas, a timestamp in scientific notation, 17 and 8 columns mixed in
+    // one ground-truth file, Leica positions.
+    let dir = tempfile::tempdir().unwrap();
+    let imu = "#timestamp [ns],w_x,w_y,w_z,a_x,a_y,a_z\r\n\
+               1403636587763560000,0.1,0.2,0.3,9.8,0.0,0.1,\r\n\
+               1.40363658776856e18,0.1,0.2,0.3,9.8,0.0,0.1\r\n";
+    let gt = "#t,px,py,pz,qw,qx,qy,qz\n\
+              1000,1,2,3,1,0,0,0\n\
+              2000,1,2,3,0.7071068,0.7071068,0,0,0.5,0,0,0.01,0,0,0,0,0.1\n";
+    let leica = "#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m]\n1000,4.5,1.5,0.25\n";
+    write_files(
+        dir.path(),
+        &[
+            ("imu0/data.csv", imu),
+            ("state_groundtruth_estimate0/data.csv", gt),
+            ("leica0/data.csv", leica),
+        ],
+    );
+    let ds = EurocDataset::read_with(dir.path(), ReadOptions::STRICT).unwrap();
+    assert_eq!(ds.imu.len(), 2);
+    assert_eq!(
+        ds.imu[1].timestamp,
+        Timestamp::from_nanos(1_403_636_587_768_560_000)
+    );
+    assert!((ds.imu[0].accel_m_s2.z - 0.1).abs() < 1e-15);
+    assert_eq!(ds.ground_truth.len(), 2);
+    assert!(ds.ground_truth[0].velocity_m_s.is_none());
+    assert_eq!(
+        ds.ground_truth[1].velocity_m_s,
+        Some(Vector3::new(0.5, 0.0, 0.0))
+    );
+    assert_eq!(
+        ds.ground_truth[1].accel_bias_m_s2,
+        Some(Vector3::new(0.0, 0.0, 0.1))
+    );
+    assert!((ds.ground_truth[1].t_w_b.rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+    assert_eq!(ds.leica.len(), 1);
+    assert_eq!(ds.leica[0].position_m, Vector3::new(4.5, 1.5, 0.25));
+}
+
+#[test]
+fn malformed_rows_are_skipped_and_counted_or_fail_when_strict() {
+    let dir = tempfile::tempdir().unwrap();
+    // Line 3 is truncated, line 4 a stray header, line 6 has a word for a number.
+    let imu = "#timestamp,w,w,w,a,a,a\n\
+               1000,0,0,0,9.8,0,0\n\
+               2000,0,0,0,9.8\n\
+               timestamp,w_x,w_y,w_z,a_x,a_y,a_z\n\
+               3000,0,0,0,9.8,0,0\n\
+               4000,0,zero,0,9.8,0,0\n\
+               5000,0,0,0,9.8,0,0\n";
+    let cam = "#timestamp,filename\n1000,1000.png\n2000\n";
+    let mav0 = write_files(
+        dir.path(),
+        &[("imu0/data.csv", imu), ("cam0/data.csv", cam)],
+    );
+    std::fs::create_dir_all(mav0.join("cam0/data")).unwrap();
+    crate::png_io::write_png_gray8(&mav0.join("cam0/data/1000.png"), &Image::new(4, 3, 9u8))
+        .unwrap();
+    let ds = EurocDataset::read(dir.path()).unwrap();
+    let times: Vec<i64> = ds.imu.iter().map(|s| s.timestamp.as_nanos()).collect();
+    assert_eq!(times, vec![1000, 3000, 5000]);
+    assert_eq!(ds.cam0.as_ref().unwrap().frames.len(), 1);
+    let lines: Vec<(String, usize)> = ds
+        .skipped
+        .iter()
+        .map(|s| {
+            (
+                s.path.file_name().unwrap().to_string_lossy().into_owned(),
+                s.line,
+            )
+        })
+        .collect();
+    assert_eq!(lines.len(), 4, "{:?}", ds.skipped);
+    assert!(ds.skipped.iter().all(|s| s.path.ends_with("data.csv")));
+    let imu_lines: Vec<usize> = ds
+        .skipped
+        .iter()
+        .filter(|s| s.path.parent().unwrap().ends_with("imu0"))
+        .map(|s| s.line)
+        .collect();
+    assert_eq!(imu_lines, vec![3, 4, 6]);
+    assert!(ds.skipped.iter().any(|s| s.reason.contains("expected 7")));
+    // Strict: the first bad line is the error, naming file and line.
+    let err = EurocDataset::read_with(dir.path(), ReadOptions::STRICT)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("data.csv:3:") || err.contains("data.csv:3"),
+        "{err}"
+    );
+}
+
+#[test]
+fn tum_files_are_read_leniently_too() {
+    use crate::tum::{parse_tum_trajectory, parse_tum_trajectory_with};
+    let p = Path::new("traj.txt");
+    let text = "# t x y z qx qy qz qw\r\n\
+                1.5 0 0 0 0 0 0 1\r\n\
+                2.0 0 0\r\n\
+                2.5e0 1 0 0 0 0 0 1\r\n";
+    assert!(parse_tum_trajectory(p, text).is_err());
+    let mut skipped = Vec::new();
+    let poses = parse_tum_trajectory_with(p, text, ReadOptions::default(), &mut skipped).unwrap();
+    assert_eq!(poses.len(), 2);
+    assert_eq!(poses[1].timestamp, Timestamp::from_nanos(2_500_000_000));
+    assert_eq!(skipped.len(), 1);
+    assert_eq!(skipped[0].line, 3);
+}

@@ -19,9 +19,10 @@ pub use camera::{PinholeCamera, RadialTangential, StereoRig, forward_camera_t_b_
 pub use error::{CameraError, DatasetError, ImageError};
 pub use euroc::{
     CameraCalibration, CameraId, CameraStream, DepthStream, EurocDataset, EurocWriter,
-    GroundTruthState, ImageEntry, ImuCalibration,
+    GroundTruthState, ImageEntry, ImuCalibration, LeicaPosition,
 };
 pub use image::{DepthImage, GrayImage, Image};
 pub use imu::{ImuNoise, ImuSample};
+pub use text::{ReadOptions, SkippedRow};
 pub use time::Timestamp;
 pub use tum::StampedPose;

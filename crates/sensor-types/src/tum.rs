@@ -4,7 +4,10 @@
 //!   Hamilton quaternion, `t_w_b`), `#` comments allowed.
 //! - File list (`depth.txt`, `rgb.txt`): `timestamp filename` per line.
 //!
-//! Timestamps are written with 9 decimals and parsed exactly (no float rounding).
+//! Timestamps are written with 9 decimals and parsed exactly (no float rounding), also in
+//! scientific notation. The `parse_*` / `read_*` functions fail on a malformed line; their
+//! `_with` variants skip it (with a warning, into a [`SkippedRow`] list) unless
+//! [`ReadOptions::strict`].
 
 use std::fmt::Write as _;
 use std::fs;
@@ -14,7 +17,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::Timestamp;
 use crate::error::DatasetError;
-use crate::text::{data_lines, parse_f64s};
+use crate::text::{ReadOptions, SkippedRow, parse_f64s, parse_rows};
 
 /// A timed pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -31,37 +34,46 @@ fn parse_ts(path: &Path, line: usize, s: &str) -> Result<Timestamp, DatasetError
     })
 }
 
-/// Parses a TUM trajectory text (`path` is only used in errors).
+/// Parses a TUM trajectory text (`path` is only used in errors); a malformed line is an error.
 pub fn parse_tum_trajectory(path: &Path, text: &str) -> Result<Vec<StampedPose>, DatasetError> {
-    data_lines(text)
-        .map(|(line, content)| {
-            let f: Vec<&str> = content.split_whitespace().collect();
-            if f.len() != 8 {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!("expected 8 fields, found {}", f.len()),
-                ));
-            }
-            let timestamp = parse_ts(path, line, f[0])?;
-            let v: [f64; 7] = parse_f64s(path, line, &f[1..])?;
-            let q = Quaternion::new(v[6], v[3], v[4], v[5]);
-            if !(q.norm() > 0.5 && q.norm() < 2.0) {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!("quaternion norm {} is not close to 1", q.norm()),
-                ));
-            }
-            Ok(StampedPose {
-                timestamp,
-                t_w_b: Isometry3::from_parts(
-                    Translation3::new(v[0], v[1], v[2]),
-                    UnitQuaternion::from_quaternion(q),
-                ),
-            })
+    parse_tum_trajectory_with(path, text, ReadOptions::STRICT, &mut Vec::new())
+}
+
+/// [`parse_tum_trajectory`] under `options`: malformed lines skipped into `skipped` unless
+/// strict.
+pub fn parse_tum_trajectory_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<StampedPose>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f: Vec<&str> = content.split_whitespace().collect();
+        if f.len() != 8 {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!("expected 8 fields, found {}", f.len()),
+            ));
+        }
+        let timestamp = parse_ts(path, line, f[0])?;
+        let v: [f64; 7] = parse_f64s(path, line, &f[1..])?;
+        let q = Quaternion::new(v[6], v[3], v[4], v[5]);
+        if !(q.norm() > 0.5 && q.norm() < 2.0) {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!("quaternion norm {} is not close to 1", q.norm()),
+            ));
+        }
+        Ok(StampedPose {
+            timestamp,
+            t_w_b: Isometry3::from_parts(
+                Translation3::new(v[0], v[1], v[2]),
+                UnitQuaternion::from_quaternion(q),
+            ),
         })
-        .collect()
+    })
 }
 
 /// Formats a TUM trajectory.
@@ -87,11 +99,21 @@ pub fn format_tum_trajectory(poses: &[StampedPose]) -> String {
     s
 }
 
-/// Reads a TUM trajectory file.
+/// Reads a TUM trajectory file; a malformed line is an error.
 pub fn read_tum_trajectory(path: impl AsRef<Path>) -> Result<Vec<StampedPose>, DatasetError> {
+    read_tum_trajectory_with(path, ReadOptions::STRICT, &mut Vec::new())
+}
+
+/// [`read_tum_trajectory`] under `options`: malformed lines skipped into `skipped` unless
+/// strict.
+pub fn read_tum_trajectory_with(
+    path: impl AsRef<Path>,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<StampedPose>, DatasetError> {
     let path = path.as_ref();
     let text = fs::read_to_string(path).map_err(|e| DatasetError::io(path, e))?;
-    parse_tum_trajectory(path, &text)
+    parse_tum_trajectory_with(path, &text, options, skipped)
 }
 
 /// Writes a TUM trajectory file.
@@ -103,33 +125,51 @@ pub fn write_tum_trajectory(
     fs::write(path, format_tum_trajectory(poses)).map_err(|e| DatasetError::io(path, e))
 }
 
-/// Parses a TUM file list (`timestamp filename`).
+/// Parses a TUM file list (`timestamp filename`); a malformed line is an error.
 pub fn parse_tum_file_list(
     path: &Path,
     text: &str,
 ) -> Result<Vec<(Timestamp, String)>, DatasetError> {
-    data_lines(text)
-        .map(|(line, content)| {
-            let f: Vec<&str> = content.split_whitespace().collect();
-            if f.len() != 2 {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!("expected `timestamp filename`, found {} fields", f.len()),
-                ));
-            }
-            Ok((parse_ts(path, line, f[0])?, f[1].to_string()))
-        })
-        .collect()
+    parse_tum_file_list_with(path, text, ReadOptions::STRICT, &mut Vec::new())
 }
 
-/// Reads a TUM file list.
+/// [`parse_tum_file_list`] under `options`: malformed lines skipped into `skipped` unless
+/// strict.
+pub fn parse_tum_file_list_with(
+    path: &Path,
+    text: &str,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<(Timestamp, String)>, DatasetError> {
+    parse_rows(path, text, options, skipped, |line, content| {
+        let f: Vec<&str> = content.split_whitespace().collect();
+        if f.len() != 2 {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!("expected `timestamp filename`, found {} fields", f.len()),
+            ));
+        }
+        Ok((parse_ts(path, line, f[0])?, f[1].to_string()))
+    })
+}
+
+/// Reads a TUM file list; a malformed line is an error.
 pub fn read_tum_file_list(
     path: impl AsRef<Path>,
 ) -> Result<Vec<(Timestamp, String)>, DatasetError> {
+    read_tum_file_list_with(path, ReadOptions::STRICT, &mut Vec::new())
+}
+
+/// [`read_tum_file_list`] under `options`.
+pub fn read_tum_file_list_with(
+    path: impl AsRef<Path>,
+    options: ReadOptions,
+    skipped: &mut Vec<SkippedRow>,
+) -> Result<Vec<(Timestamp, String)>, DatasetError> {
     let path = path.as_ref();
     let text = fs::read_to_string(path).map_err(|e| DatasetError::io(path, e))?;
-    parse_tum_file_list(path, &text)
+    parse_tum_file_list_with(path, &text, options, skipped)
 }
 
 /// Writes a TUM file list (file names must not contain whitespace).

@@ -127,9 +127,9 @@ pub fn record_run(
         w.add_ground_truth(GroundTruthState {
             timestamp: ts,
             t_w_b: truth.t_w_b,
-            velocity_m_s: truth.velocity_m_s,
-            gyro_bias_rad_s: bg,
-            accel_bias_m_s2: ba,
+            velocity_m_s: Some(truth.velocity_m_s),
+            gyro_bias_rad_s: Some(bg),
+            accel_bias_m_s2: Some(ba),
         });
         w.add_imu(imu.sample(&truth, ts));
     }

@@ -6,8 +6,10 @@
 //! cargo run --release -p vio-core --example euroc -- --help
 //! ```
 //!
-//! Prints the median / p90 / max processing time per stereo frame, the frames tracked, and,
-//! when the folder has ground truth, the ATE after a position + yaw alignment.
+//! Prints the median / p90 / max processing time per stereo frame, the frames tracked, the
+//! malformed rows skipped (`--strict` makes one an error), and, when the folder has ground
+//! truth (17 or 8 columns), the ATE after an SE(3) and after a position + yaw alignment and the
+//! RPE over 1 s.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -16,7 +18,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 use sensor_types::{EurocDataset, StampedPose};
-use vio_core::eval::{Alignment, ate};
+use vio_core::eval::{Alignment, ate, rpe};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
 /// Run the stereo-inertial odometry of vio-core on an EuRoC (ASL) folder: writes the
@@ -34,6 +36,9 @@ struct Args {
     /// Where to write the per-frame timing (CSV, milliseconds).
     #[arg(long, value_name = "FILE")]
     timing: Option<PathBuf>,
+    /// Stop at the first malformed row of a CSV file instead of skipping it with a warning.
+    #[arg(long)]
+    strict: bool,
 }
 
 /// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
@@ -55,7 +60,10 @@ fn percentile(v: &[f64], q: f64) -> f64 {
 #[allow(clippy::print_stdout, clippy::print_stderr)]
 fn run() -> Result<(), String> {
     let args = Args::parse();
-    let ds = EurocDataset::read(&args.folder).map_err(|e| e.to_string())?;
+    let options = sensor_types::ReadOptions {
+        strict: args.strict,
+    };
+    let ds = EurocDataset::read_with(&args.folder, options).map_err(|e| e.to_string())?;
     let settings =
         VioSettings::from_euroc(&ds).ok_or("the dataset has no cam0/cam1 calibration")?;
     let mut vio = VisualInertialOdometry::new(settings).map_err(|e| e.to_string())?;
@@ -136,6 +144,15 @@ fn run() -> Result<(), String> {
         trajectory.len(),
         args.out.display()
     );
+    if !ds.skipped.is_empty() {
+        println!(
+            "{} malformed rows skipped (first: {}:{}: {})",
+            ds.skipped.len(),
+            ds.skipped[0].path.display(),
+            ds.skipped[0].line,
+            ds.skipped[0].reason
+        );
+    }
     println!(
         "time per stereo frame (frontend + estimator), wall: median {:.1} ms, p90 {:.1} ms, max {:.1} ms; frontend alone median {:.1} ms",
         percentile(&totals, 0.5) * 1e3,
@@ -158,12 +175,26 @@ fn run() -> Result<(), String> {
                 t_w_b: g.t_w_b,
             })
             .collect();
-        match ate(&trajectory, &gt, Alignment::PositionYaw, 5_000_000) {
-            Ok(a) => println!(
-                "ATE (position + yaw aligned, {} poses): RMSE {:.4} m, max {:.4} m",
-                a.matched, a.rmse_m, a.max_m
+        for (alignment, name) in [
+            (Alignment::Se3, "SE(3)"),
+            (Alignment::PositionYaw, "position + yaw"),
+        ] {
+            match ate(&trajectory, &gt, alignment, 5_000_000) {
+                Ok(a) => println!(
+                    "ATE ({name} aligned, {} poses): RMSE {:.4} m, max {:.4} m",
+                    a.matched, a.rmse_m, a.max_m
+                ),
+                Err(e) => println!("ATE ({name}) not computed: {e}"),
+            }
+        }
+        match rpe(&trajectory, &gt, 1.0, 5_000_000) {
+            Ok(r) => println!(
+                "RPE over 1 s ({} pairs): translation RMSE {:.4} m, rotation RMSE {:.3} deg",
+                r.pairs,
+                r.translation_rmse_m,
+                r.rotation_rmse_rad.to_degrees()
             ),
-            Err(e) => println!("ATE not computed: {e}"),
+            Err(e) => println!("RPE not computed: {e}"),
         }
     }
     Ok(())

@@ -11,13 +11,14 @@ use vio_core::{Estimator, EstimatorSettings, NavState, Preintegration};
 mod euroc_data;
 use euroc_data::dataset;
 
+/// The state of a 17-column ground-truth row (V1_01's has velocity and biases).
 fn nav(g: &GroundTruthState) -> NavState {
     NavState {
         timestamp: g.timestamp,
         t_w_b: g.t_w_b,
-        velocity_w: g.velocity_m_s,
-        gyro_bias: g.gyro_bias_rad_s,
-        accel_bias: g.accel_bias_m_s2,
+        velocity_w: g.velocity_m_s.expect("V1_01's ground truth has velocities"),
+        gyro_bias: g.gyro_bias_rad_s.expect("and biases"),
+        accel_bias: g.accel_bias_m_s2.expect("and biases"),
     }
 }
 
@@ -45,8 +46,8 @@ fn half_second_windows_match_ground_truth() {
             &ds.imu,
             a.timestamp,
             b.timestamp,
-            a.gyro_bias_rad_s,
-            a.accel_bias_m_s2,
+            nav(a).gyro_bias,
+            nav(a).accel_bias,
             noise,
             20_000_000,
         ) else {
