@@ -39,6 +39,10 @@ struct Args {
     /// Stop at the first malformed row of a CSV file instead of skipping it with a warning.
     #[arg(long)]
     strict: bool,
+    /// Also write the dataset's ground truth as a TUM trajectory (for other tools: e.g.
+    /// `evo_ape tum GT traj.txt -a`).
+    #[arg(long, value_name = "FILE")]
+    ground_truth_out: Option<PathBuf>,
 }
 
 /// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
@@ -89,8 +93,14 @@ fn run() -> Result<(), String> {
     }
     for &(t, i0, i1) in &pairs {
         bar.inc(1);
+        // The IMU up to the first sample at or after the frame, so that it covers the frame's
+        // time (a real recording's clocks need not put a sample exactly on it; MH_01's are
+        // 10 µs apart from its images).
         while let Some(s) = imu.next_if(|s| s.timestamp <= t) {
             // Rejected samples and gaps are logged and reported with the next frame.
+            let _ = vio.push_imu(*s);
+        }
+        if let Some(s) = imu.next() {
             let _ = vio.push_imu(*s);
         }
         // Images are read outside the timed part (as a camera driver would deliver them).
@@ -175,13 +185,16 @@ fn run() -> Result<(), String> {
                 t_w_b: g.t_w_b,
             })
             .collect();
+        if let Some(path) = &args.ground_truth_out {
+            sensor_types::tum::write_tum_trajectory(path, &gt).map_err(|e| e.to_string())?;
+        }
         for (alignment, name) in [
             (Alignment::Se3, "SE(3)"),
             (Alignment::PositionYaw, "position + yaw"),
         ] {
             match ate(&trajectory, &gt, alignment, 5_000_000) {
                 Ok(a) => println!(
-                    "ATE ({name} aligned, {} poses): RMSE {:.4} m, max {:.4} m",
+                    "ATE ({name} aligned, {} poses): RMSE {:.6} m, max {:.6} m",
                     a.matched, a.rmse_m, a.max_m
                 ),
                 Err(e) => println!("ATE ({name}) not computed: {e}"),
@@ -189,7 +202,7 @@ fn run() -> Result<(), String> {
         }
         match rpe(&trajectory, &gt, 1.0, 5_000_000) {
             Ok(r) => println!(
-                "RPE over 1 s ({} pairs): translation RMSE {:.4} m, rotation RMSE {:.3} deg",
+                "RPE over 1 s ({} pairs): translation RMSE {:.6} m, rotation RMSE {:.4} deg",
                 r.pairs,
                 r.translation_rmse_m,
                 r.rotation_rmse_rad.to_degrees()

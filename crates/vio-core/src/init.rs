@@ -124,8 +124,16 @@ pub(crate) fn initialise_moving(
                 Translation3::from(prev.translation.vector + step),
                 prev.rotation * UnitQuaternion::from_rotation_matrix(&pre.delta_rotation()),
             );
-            let (pose, inliers) = track(st, &map, &fr.observations, guess)?;
+            let Some((pose, inliers)) = track(st, &map, &fr.observations, guess) else {
+                log::debug!("moving initialisation: frame {k} could not be tracked");
+                return None;
+            };
             if inliers < min_tracked {
+                log::debug!(
+                    "moving initialisation: frame {k} has {inliers} inliers of {} observations ({} landmarks mapped), fewer than {min_tracked}",
+                    fr.observations.len(),
+                    map.len()
+                );
                 return None;
             }
             pose

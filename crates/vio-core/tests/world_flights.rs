@@ -254,6 +254,40 @@ fn initialisation_while_moving_in_every_world() {
 }
 
 #[test]
+fn initialisation_while_moving_with_a_large_gyro_bias() {
+    // 0.1 rad/s, mostly about z as MH_01's (5.7° a second of apparent rotation): the moving
+    // initialisation takes the gyro bias as zero, the window then estimates it.
+    let bias = nalgebra::Vector3::<f64>::new(0.02, -0.03, 0.093);
+    assert!((bias.norm() - 0.1).abs() < 0.001);
+    let duration_s = 6.0;
+    for f in WorldFlight::all() {
+        let mut settings = FlightSettings {
+            duration_s,
+            start: StartMode::Moving,
+            ..FlightSettings::default()
+        };
+        settings.imu.initial_gyro_bias_rad_s = bias;
+        let r = run_flight(&f, &settings).unwrap();
+        print(&r, duration_s);
+        assert!(r.init_time_s <= 1.0 + 1e-6, "{}: {}", f.name, r.init_time_s);
+        assert!(
+            r.ate_m < 0.005 * r.distance_m,
+            "{}: ATE {} m over {} m",
+            f.name,
+            r.ate_m,
+            r.distance_m
+        );
+        assert!(
+            r.gyro_bias_error_rad_s < 0.01,
+            "{}: {}",
+            f.name,
+            r.gyro_bias_error_rad_s
+        );
+        check(&r, 0.005, 8.0, 0.03);
+    }
+}
+
+#[test]
 #[ignore = "60 s in each world, twice: about two minutes in release (cargo test --release -- --ignored)"]
 fn full_flights_in_every_world() {
     let duration_s = 60.0;

@@ -277,8 +277,10 @@ impl Estimator {
         self.initialize_with_velocity_sigma(state, self.settings.init_velocity_sigma_m_s);
     }
 
-    /// Adds a stereo frame of feature observations at `timestamp` (IMU up to it must have been
-    /// pushed) and runs one bounded optimisation of the window.
+    /// Adds a stereo frame of feature observations at `timestamp` and runs one bounded
+    /// optimisation of the window. The IMU must have been pushed up to a sample at or after
+    /// `timestamp` (a recording whose IMU and camera clocks do not put a sample exactly on the
+    /// frame needs the next one).
     pub fn push_stereo(
         &mut self,
         timestamp: Timestamp,

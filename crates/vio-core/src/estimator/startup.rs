@@ -174,6 +174,18 @@ impl Estimator {
         let Some(start) = (0..n).rev().find(|&k| span(&self.pending[k..]) >= duration) else {
             return Ok(outcome);
         };
+        // The IMU must reach the newest frame (a sample at or after it) for the frames to be
+        // preintegrated; say so rather than wait in silence.
+        if let (Some(newest), Some(imu)) = (self.pending.last(), self.imu.last())
+            && imu.timestamp < newest.timestamp
+        {
+            log::warn!(
+                "initialisation waits: the newest IMU sample ({} ns) is before the frame at {} ns; push the IMU up to a sample at or after each frame",
+                imu.timestamp,
+                newest.timestamp
+            );
+            return Ok(outcome);
+        }
         let Some(state) = init::initialise_moving(st, &self.imu, &self.pending[start..]) else {
             return Ok(outcome);
         };

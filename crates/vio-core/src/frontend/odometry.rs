@@ -352,7 +352,8 @@ impl VisualInertialOdometry {
         });
     }
 
-    /// Processes a stereo pair at `t` (the IMU up to `t` should have been pushed).
+    /// Processes a stereo pair at `t` (the IMU should have been pushed up to a sample at or
+    /// after `t`).
     pub fn push_stereo_images(
         &mut self,
         t: Timestamp,
