@@ -20,7 +20,7 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Quaternion, Vector3};
 
 use crate::camera::{PinholeCamera, RadialTangential, StereoRig};
 use crate::error::DatasetError;
@@ -28,7 +28,7 @@ use crate::image::{DepthImage, GrayImage, Image};
 use crate::imu::{ImuNoise, ImuSample};
 use crate::png_io;
 use crate::text::{
-    ReadOptions, SkippedRow, csv_fields, csv_fields_of, parse_f64s, parse_ns, parse_rows,
+    ReadOptions, SkippedRow, csv_fields, csv_fields_of, parse_f64s, parse_ns, parse_rows, pose_from,
 };
 use crate::{Timestamp, yaml};
 
@@ -326,14 +326,12 @@ pub fn parse_ground_truth_csv_with(
         let f = csv_fields_of(path, line, content, &[17, 8])?;
         let timestamp = parse_ns(path, line, f[0])?;
         let p: [f64; 7] = parse_f64s(path, line, &f[1..8])?;
-        let q = Quaternion::new(p[3], p[4], p[5], p[6]);
-        if !(q.norm() > 0.5 && q.norm() < 2.0) {
-            return Err(DatasetError::parse(
-                path,
-                line,
-                format!("quaternion norm {} is not close to 1", q.norm()),
-            ));
-        }
+        let t_w_b = pose_from(
+            path,
+            line,
+            [p[0], p[1], p[2]],
+            Quaternion::new(p[3], p[4], p[5], p[6]),
+        )?;
         let (velocity_m_s, gyro_bias_rad_s, accel_bias_m_s2) = if f.len() == 17 {
             let m: [f64; 9] = parse_f64s(path, line, &f[8..])?;
             (
@@ -346,10 +344,7 @@ pub fn parse_ground_truth_csv_with(
         };
         Ok(GroundTruthState {
             timestamp,
-            t_w_b: Isometry3::from_parts(
-                Translation3::new(p[0], p[1], p[2]),
-                UnitQuaternion::from_quaternion(q),
-            ),
+            t_w_b,
             velocity_m_s,
             gyro_bias_rad_s,
             accel_bias_m_s2,

@@ -44,6 +44,27 @@ pub(crate) fn parse_f64(path: &Path, line: usize, field: &str) -> Result<f64, Da
     }
 }
 
+/// A pose from a position and a quaternion read from a file: the quaternion must be within a
+/// factor 2 of unit norm (a typo, not a rounding) and is normalised.
+pub(crate) fn pose_from(
+    path: &Path,
+    line: usize,
+    position: [f64; 3],
+    q: nalgebra::Quaternion<f64>,
+) -> Result<nalgebra::Isometry3<f64>, DatasetError> {
+    if !(q.norm() > 0.5 && q.norm() < 2.0) {
+        return Err(DatasetError::parse(
+            path,
+            line,
+            format!("quaternion norm {} is not close to 1", q.norm()),
+        ));
+    }
+    Ok(nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(position[0], position[1], position[2]),
+        nalgebra::UnitQuaternion::from_quaternion(q),
+    ))
+}
+
 /// Parses `n` consecutive finite numbers.
 pub(crate) fn parse_f64s<const N: usize>(
     path: &Path,

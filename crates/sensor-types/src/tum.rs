@@ -13,11 +13,11 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::Path;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Quaternion};
 
 use crate::Timestamp;
 use crate::error::DatasetError;
-use crate::text::{ReadOptions, SkippedRow, parse_f64s, parse_rows};
+use crate::text::{ReadOptions, SkippedRow, parse_f64s, parse_rows, pose_from};
 
 /// A timed pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,20 +58,14 @@ pub fn parse_tum_trajectory_with(
         }
         let timestamp = parse_ts(path, line, f[0])?;
         let v: [f64; 7] = parse_f64s(path, line, &f[1..])?;
-        let q = Quaternion::new(v[6], v[3], v[4], v[5]);
-        if !(q.norm() > 0.5 && q.norm() < 2.0) {
-            return Err(DatasetError::parse(
-                path,
-                line,
-                format!("quaternion norm {} is not close to 1", q.norm()),
-            ));
-        }
         Ok(StampedPose {
             timestamp,
-            t_w_b: Isometry3::from_parts(
-                Translation3::new(v[0], v[1], v[2]),
-                UnitQuaternion::from_quaternion(q),
-            ),
+            t_w_b: pose_from(
+                path,
+                line,
+                [v[0], v[1], v[2]],
+                Quaternion::new(v[6], v[3], v[4], v[5]),
+            )?,
         })
     })
 }
