@@ -39,6 +39,18 @@ impl StateEstimate {
         }
     }
 
+    /// Whether every number of the estimate is finite (the acceleration when given; the time
+    /// may be anything, its age is checked on its own). A non-finite estimate says nothing of
+    /// where the vehicle is: the pipeline treats it as no estimate.
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        finite(&self.position_w)
+            && finite(&self.velocity_w)
+            && self.q_w_b.coords.iter().all(|x| x.is_finite())
+            && self.acceleration_w.as_ref().is_none_or(finite)
+    }
+
     /// The body pose.
     #[must_use]
     pub fn t_w_b(&self) -> Isometry3<f64> {

@@ -350,11 +350,36 @@ impl SafetyPipeline {
         health: &EstimatorHealth,
         perception: &mut dyn Perception,
     ) -> Result<Decision, PipelineError> {
-        let reference_w = &reference.position_w;
         let filtering = self.settings.filter.is_some();
+        // A reference with a non-finite coordinate says nothing of where to go: it is held as
+        // a request to hold (the last reference handed on), filtered or not; a non-finite
+        // heading keeps the last one.
+        let finite_reference = reference.position_w.iter().all(|x| x.is_finite());
+        let reference = &PositionReference::new(
+            if finite_reference {
+                reference.position_w
+            } else {
+                match (self.last_applied, estimate.filter(|e| e.is_finite())) {
+                    (Some(last), _) => last,
+                    (None, Some(e)) => e.position_w,
+                    (None, None) => return Err(PipelineError::NothingToHold),
+                }
+            },
+            if reference.yaw_rad.is_finite() {
+                reference.yaw_rad
+            } else {
+                self.last_yaw_rad
+                    .or(estimate
+                        .filter(|e| e.is_finite())
+                        .map(|e| e.q_w_b.euler_angles().2))
+                    .unwrap_or(0.0)
+            },
+        );
+        let reference_w = &reference.position_w;
         // A hold keeps the heading (the operator's is as uncertified as the rest of it).
         let held_yaw = self.last_yaw_rad.unwrap_or(reference.yaw_rad);
-        let Some(estimate) = estimate else {
+        // A non-finite estimate is no estimate.
+        let Some(estimate) = estimate.filter(|e| e.is_finite()) else {
             let applied = match (filtering, self.last_applied) {
                 (false, _) => *reference_w,
                 (true, Some(last)) => last,
@@ -419,9 +444,12 @@ impl SafetyPipeline {
         let map_age = perception.last_update_s().map(|t| t_s - t);
         let reason = if *health != EstimatorHealth::Trusted {
             Some(FailSafe::EstimatorUntrusted)
-        } else if t_s - estimate.based_on_s > self.settings.max_state_age_s {
+        // A NaN age (a NaN time) is stale.
+        } else if (t_s - estimate.based_on_s).is_nan()
+            || t_s - estimate.based_on_s > self.settings.max_state_age_s
+        {
             Some(FailSafe::StateStale)
-        } else if map_age.is_some_and(|a| a > self.settings.max_map_age_s) {
+        } else if map_age.is_some_and(|a| a.is_nan() || a > self.settings.max_map_age_s) {
             Some(FailSafe::MapStale)
         } else if matches!(verdict.status, FilterStatus::Infeasible { .. }) {
             Some(FailSafe::Infeasible)
@@ -741,5 +769,146 @@ mod tests {
         assert!(e.to_string().contains("unknown field `margin`"), "{e}");
         let e = toml::from_str::<PipelineSettings>("filter = 3").unwrap_err();
         assert!(e.to_string().contains("integer"), "{e}");
+    }
+}
+
+/// `certify` on arbitrary inputs: never a panic, never a non-finite reference handed on.
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use cbf_filter::Barrier;
+    use nalgebra::UnitQuaternion;
+    use proptest::prelude::*;
+
+    /// The free ball of radius 1.5 m around the origin as a truncated distance field.
+    struct Ball;
+
+    impl Barrier<3> for Ball {
+        fn value_and_gradient(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+            let n = p.norm();
+            let h = 1.5 - n;
+            if h.is_nan() || h.abs() >= 0.5 || n == 0.0 {
+                (h.clamp(-0.5, 0.5), Vector3::zeros())
+            } else {
+                (h, -p / n)
+            }
+        }
+    }
+
+    impl Perception for Ball {
+        fn last_update_s(&self) -> Option<f64> {
+            Some(f64::INFINITY)
+        }
+    }
+
+    /// Mostly ordinary numbers, often the ones that break things.
+    fn number() -> BoxedStrategy<f64> {
+        prop_oneof![
+            6 => -2.0..2.0f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+            1 => Just(1000.0),
+            1 => Just(-1e300),
+            1 => any::<f64>(),
+        ]
+        .boxed()
+    }
+
+    fn vector() -> BoxedStrategy<Vector3<f64>> {
+        (number(), number(), number())
+            .prop_map(|(x, y, z)| Vector3::new(x, y, z))
+            .boxed()
+    }
+
+    /// Position, velocity, attitude (scaled axis), acceleration, time of the estimate.
+    type RawEstimate = (
+        Vector3<f64>,
+        Vector3<f64>,
+        Vector3<f64>,
+        Option<Vector3<f64>>,
+        f64,
+    );
+
+    #[derive(Clone, Debug)]
+    struct Tick {
+        reference: Vector3<f64>,
+        yaw_rad: f64,
+        estimate: Option<RawEstimate>,
+        trusted: bool,
+    }
+
+    fn tick() -> BoxedStrategy<Tick> {
+        (
+            vector(),
+            number(),
+            proptest::option::weighted(
+                0.8,
+                (
+                    vector(),
+                    vector(),
+                    vector(),
+                    proptest::option::of(vector()),
+                    number(),
+                ),
+            ),
+            proptest::bool::weighted(0.8),
+        )
+            .prop_map(|(reference, yaw_rad, estimate, trusted)| Tick {
+                reference,
+                yaw_rad,
+                estimate,
+                trusted,
+            })
+            .boxed()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+        #[test]
+        fn certify_never_panics_nor_hands_on_a_non_finite_reference(
+            ticks in proptest::collection::vec(tick(), 1..10),
+            model in 0..3usize,
+            hold in proptest::bool::ANY,
+        ) {
+            let filter_model = [
+                FilterModel::Trajectory,
+                FilterModel::Position,
+                FilterModel::LOOKAHEAD,
+            ][model];
+            let settings = PipelineSettings {
+                filter_model,
+                ..PipelineSettings::default()
+            };
+            let mut pipeline = SafetyPipeline::new(settings).unwrap();
+            if hold {
+                pipeline = pipeline.with_hold(Vector3::zeros(), 0.0);
+            }
+            for (k, t) in ticks.iter().enumerate() {
+                let t_s = k as f64 / 60.0;
+                let estimate = t.estimate.map(|(p, v, axis, a, based)| StateEstimate {
+                    position_w: p,
+                    velocity_w: v,
+                    q_w_b: UnitQuaternion::from_scaled_axis(axis),
+                    acceleration_w: a,
+                    based_on_s: if based.is_finite() { t_s } else { based },
+                });
+                let health = if t.trusted {
+                    EstimatorHealth::Trusted
+                } else {
+                    EstimatorHealth::Untrusted("lost".into())
+                };
+                let reference = PositionReference::new(t.reference, t.yaw_rad);
+                // An error is allowed (non-finite data, nothing to hold); a panic is not, and
+                // a reference handed on is finite.
+                if let Ok(d) = pipeline.certify(t_s, &reference, estimate.as_ref(), &health, &mut Ball) {
+                    prop_assert!(
+                        d.applied_w.iter().all(|x| x.is_finite()) && d.applied_yaw_rad.is_finite(),
+                        "tick {k}: {d:?} from {t:?}"
+                    );
+                }
+            }
+        }
     }
 }
