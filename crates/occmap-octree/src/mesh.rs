@@ -3,9 +3,9 @@
 //! The surface is the boundary between occupied and not-occupied voxels, extracted cube by
 //! cube between 8 voxel centres, each cube split into 6 tetrahedra along its main diagonal
 //! (the Freudenthal / Kuhn subdivision, consistent across neighbouring cubes). This "marching
-//! tetrahedra" variant needs no 256-case table and has no ambiguous cases: the result is a
-//! closed, consistently oriented 2-manifold (every edge is shared by exactly two triangles),
-//! with normals pointing out of occupied space.
+//! tetrahedra" variant needs no 256-case table and has no ambiguous cases: the triangles form
+//! a closed, consistently oriented 2-manifold (every edge is shared by exactly two triangles,
+//! each directed edge by one), with normals pointing out of occupied space as built.
 //!
 //! Where a vertex lies on its edge comes from the data, not from the voxel grid:
 //! - On an edge from an occupied voxel to one observed free, the vertex is where the occupancy
@@ -20,7 +20,12 @@
 //!   vertex is the edge's midpoint and stays (these *closure* vertices end the map's knowledge,
 //!   e.g. behind a wall seen from one side, and keep the mesh closed).
 //!
-//! Moving vertices changes no triangle, so the mesh stays closed and consistently oriented.
+//! Moving vertices changes no triangle, so the mesh stays closed and consistently oriented as
+//! a surface; geometrically, a few triangles turn over where the moved surface folds (creases
+//! narrower than the band: 0.8 % in the accuracy test, which allows 1 %), and there the mesh
+//! may touch itself. The move is the band's minimum: beyond the range where the noise band
+//! exceeds it (2.8 m with the default D455-like noise, 0.16 m at 5 m) surfaces stay up to
+//! `band(d) − occupied_band_min_m` in front of where they were measured.
 
 use std::collections::{HashMap, HashSet};
 use std::io::Write;

@@ -306,7 +306,8 @@ pub fn parse_imu_csv_with(
 }
 
 /// Parses a ground-truth `data.csv`: 17 columns (orientation as w, x, y, z, then velocity and
-/// biases) or 8 (pose only); a malformed row is an error. Quaternions are normalised.
+/// biases) or 8 (pose only), the same in every row (the first good row decides); a malformed
+/// row is an error. Quaternions are normalised.
 pub fn parse_ground_truth_csv(
     path: &Path,
     text: &str,
@@ -322,8 +323,16 @@ pub fn parse_ground_truth_csv_with(
     options: ReadOptions,
     skipped: &mut Vec<SkippedRow>,
 ) -> Result<Vec<GroundTruthState>, DatasetError> {
+    // The first good row says which layout the file has; a row of the other (a 17-column
+    // row cut after 8 fields) is malformed.
+    let mut columns: Option<usize> = None;
     parse_rows(path, text, options, skipped, |line, content| {
-        let f = csv_fields_of(path, line, content, &[17, 8])?;
+        let allowed: &[usize] = match columns {
+            Some(17) => &[17],
+            Some(_) => &[8],
+            None => &[17, 8],
+        };
+        let f = csv_fields_of(path, line, content, allowed)?;
         let timestamp = parse_ns(path, line, f[0])?;
         let p: [f64; 7] = parse_f64s(path, line, &f[1..8])?;
         let t_w_b = pose_from(
@@ -342,6 +351,7 @@ pub fn parse_ground_truth_csv_with(
         } else {
             (None, None, None)
         };
+        columns = Some(f.len());
         Ok(GroundTruthState {
             timestamp,
             t_w_b,

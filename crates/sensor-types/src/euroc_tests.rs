@@ -401,14 +401,14 @@ fn write_files(dir: &Path, files: &[(&str, &str)]) -> PathBuf {
 
 #[test]
 fn real_world_variants_are_read() {
-    // CRLF, trailing commas, a timestamp in scientific notation, 17 and 8 columns mixed in
-    // one ground-truth file, Leica positions.
+    // CRLF, trailing commas, a timestamp in scientific notation, a 17-column ground truth,
+    // Leica positions.
     let dir = tempfile::tempdir().unwrap();
     let imu = "#timestamp [ns],w_x,w_y,w_z,a_x,a_y,a_z\r\n\
                1403636587763560000,0.1,0.2,0.3,9.8,0.0,0.1,\r\n\
                1.40363658776856e18,0.1,0.2,0.3,9.8,0.0,0.1\r\n";
-    let gt = "#t,px,py,pz,qw,qx,qy,qz\n\
-              1000,1,2,3,1,0,0,0\n\
+    let gt = "#t,px,py,pz,qw,qx,qy,qz,vx,vy,vz,bgx,bgy,bgz,bax,bay,baz\n\
+              1000,1,2,3,1,0,0,0,0,0,0,0,0,0,0,0,0\n\
               2000,1,2,3,0.7071068,0.7071068,0,0,0.5,0,0,0.01,0,0,0,0,0.1\n";
     let leica = "#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m]\n1000,4.5,1.5,0.25\n";
     write_files(
@@ -427,7 +427,7 @@ fn real_world_variants_are_read() {
     );
     assert!((ds.imu[0].accel_m_s2.z - 0.1).abs() < 1e-15);
     assert_eq!(ds.ground_truth.len(), 2);
-    assert!(ds.ground_truth[0].velocity_m_s.is_none());
+    assert_eq!(ds.ground_truth[0].velocity_m_s, Some(Vector3::zeros()));
     assert_eq!(
         ds.ground_truth[1].velocity_m_s,
         Some(Vector3::new(0.5, 0.0, 0.0))
@@ -509,4 +509,32 @@ fn tum_files_are_read_leniently_too() {
     assert_eq!(poses[1].timestamp, Timestamp::from_nanos(2_500_000_000));
     assert_eq!(skipped.len(), 1);
     assert_eq!(skipped[0].line, 3);
+}
+
+#[test]
+fn a_ground_truth_file_keeps_one_layout_and_a_bom_is_not_a_row() {
+    use crate::euroc::parse_ground_truth_csv_with;
+    let p = Path::new("gt.csv");
+    // A 17-column file with one row cut after 8 fields and one with two trailing commas.
+    let full = "1,0,0,0,1,0,0,0,0.1,0,0,0,0,0,0,0,0";
+    let text = format!("\u{feff}#t,...\n{full}\n2,0,0,0,1,0,0,0\n{full},,\n");
+    let mut skipped = Vec::new();
+    let rows = parse_ground_truth_csv_with(p, &text, ReadOptions::default(), &mut skipped).unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(skipped.len(), 1);
+    assert_eq!(skipped[0].line, 3);
+    assert!(
+        skipped[0].reason.contains("expected 17"),
+        "{:?}",
+        skipped[0]
+    );
+    // A pose-only file: 17 fields later are as wrong.
+    let text = format!("1,0,0,0,1,0,0,0\n{full}\n");
+    assert!(parse_ground_truth_csv(p, &text).is_err());
+    assert_eq!(
+        parse_ground_truth_csv(p, "1,0,0,0,1,0,0,0,\n")
+            .unwrap()
+            .len(),
+        1
+    );
 }

@@ -157,7 +157,7 @@ pub fn parse_pose_matrix(path: &Path, text: &str) -> Result<(Isometry3<f64>, f64
             ),
         ));
     }
-    // The nearest rotation (polar decomposition, iterated from the matrix itself).
+    // The nearest rotation (nalgebra's iteration towards the polar factor, from the identity).
     let r = Rotation3::from_matrix_eps(&m, 1e-12, 100, Rotation3::identity());
     let pose = Isometry3::from_parts(
         Translation3::from(Vector3::new(v[3], v[7], v[11])),
@@ -196,7 +196,15 @@ impl SevenScenes {
     /// whose pose file is missing is an error naming it (a pose is what places the frame).
     pub fn open(folder: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let folder = folder.as_ref();
-        let data = if folder.join("data").is_dir() {
+        // The frames' folder: `data/` when it holds frames, else the folder itself.
+        let holds_frames = |d: &Path| {
+            fs::read_dir(d).is_ok_and(|entries| {
+                entries
+                    .filter_map(Result::ok)
+                    .any(|e| frame_number(&e.file_name().to_string_lossy()).is_some())
+            })
+        };
+        let data = if holds_frames(&folder.join("data")) {
             folder.join("data")
         } else {
             folder.to_path_buf()
@@ -216,7 +224,12 @@ impl SevenScenes {
         numbered.sort();
         let mut frames = Vec::with_capacity(numbered.len());
         for (index, depth_path) in numbered {
-            let pose_path = data.join(format!("frame-{index:06}.pose.txt"));
+            // The pose file beside it, named as it is (however many digits).
+            let name = depth_path
+                .file_name()
+                .map(|n| n.to_string_lossy().replace(".depth.png", ".pose.txt"))
+                .unwrap_or_default();
+            let pose_path = data.join(name);
             let text =
                 fs::read_to_string(&pose_path).map_err(|e| DatasetError::io(&pose_path, e))?;
             let (t_w_c, orthonormality_error) = parse_pose_matrix(&pose_path, &text)?;

@@ -8,7 +8,10 @@ use crate::error::DatasetError;
 /// Data lines of a text file: 1-based line number and trimmed content, skipping blank lines
 /// and `#` comments.
 pub(crate) fn data_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
-    text.lines()
+    // A UTF-8 byte-order mark (some Windows tools write one) is not part of the first line.
+    text.strip_prefix('\u{feff}')
+        .unwrap_or(text)
+        .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
@@ -166,11 +169,8 @@ pub(crate) fn csv_fields_of<'a>(
     allowed: &[usize],
 ) -> Result<Vec<&'a str>, DatasetError> {
     let mut fields: Vec<&str> = content.split(',').map(str::trim).collect();
-    let largest = allowed.iter().copied().max().unwrap_or(0);
-    while fields.len() > largest && fields.last() == Some(&"") {
-        fields.pop();
-    }
-    if !allowed.contains(&fields.len()) && fields.last() == Some(&"") {
+    // Trailing commas (some exporters write one) are not fields.
+    while !allowed.contains(&fields.len()) && fields.last() == Some(&"") {
         fields.pop();
     }
     if !allowed.contains(&fields.len()) {

@@ -136,10 +136,11 @@ fn a_damaged_copy_gives_warnings_and_a_trajectory_for_the_usable_frames() {
         .map(|f| f.path.clone())
         .collect();
     let file = |p: &Path| mav0.join("cam0/data").join(p.file_name().unwrap());
-    // Two left images missing, one right image truncated to half its bytes.
+    // Two left images missing, one right image (2 s in, long before the IMU gap) truncated to
+    // half its bytes.
     std::fs::remove_file(file(&names[60])).unwrap();
     std::fs::remove_file(file(&names[61])).unwrap();
-    let right = mav0.join("cam1/data").join(names[90].file_name().unwrap());
+    let right = mav0.join("cam1/data").join(names[40].file_name().unwrap());
     let bytes = std::fs::read(&right).unwrap();
     std::fs::write(&right, &bytes[..bytes.len() / 2]).unwrap();
     // The IMU: 0.2 s cut out after 4 s of images, a garbage line and a stray header.
@@ -176,9 +177,9 @@ fn a_damaged_copy_gives_warnings_and_a_trajectory_for_the_usable_frames() {
         r.frames.len(),
         r.trajectory.len()
     );
-    // The pair whose right image is truncated is not trusted (pair 88: two pairs before it
-    // lost their left image).
-    assert!(!r.frames[88].1);
+    // The pair whose right image is truncated is not trusted, and the ones around it are.
+    assert!(!r.frames[40].1);
+    assert!(r.frames[39].1 && r.frames[41].1, "{:?}", &r.frames[38..43]);
     // Tracked before the damage, and again after the gap once re-initialised.
     assert!(r.frames.iter().filter(|(t, ok)| *ok && *t < 2.9).count() > 30);
     assert!(after_gap > 10, "{after_gap} frames tracked after the gap");

@@ -140,6 +140,8 @@ pub struct Estimator {
     newest_covariance: Option<Matrix15>,
     /// Frames buffered for the initialisation while moving.
     pending: Vec<PendingFrame>,
+    /// Whether the initialisation has warned that the IMU does not reach the frames (once).
+    warned_imu_behind: bool,
 }
 
 impl Estimator {
@@ -157,6 +159,7 @@ impl Estimator {
             status: EstimatorStatus::Initializing,
             newest_covariance: None,
             pending: Vec::new(),
+            warned_imu_behind: false,
         })
     }
 

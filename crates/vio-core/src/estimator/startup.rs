@@ -175,15 +175,23 @@ impl Estimator {
             return Ok(outcome);
         };
         // The IMU must reach the newest frame (a sample at or after it) for the frames to be
-        // preintegrated; say so rather than wait in silence.
-        if let (Some(newest), Some(imu)) = (self.pending.last(), self.imu.last())
-            && imu.timestamp < newest.timestamp
-        {
-            log::warn!(
-                "initialisation waits: the newest IMU sample ({} ns) is before the frame at {} ns; push the IMU up to a sample at or after each frame",
-                imu.timestamp,
-                newest.timestamp
-            );
+        // preintegrated; say so (once) rather than wait in silence.
+        let imu_reaches = match (self.pending.last(), self.imu.last()) {
+            (Some(newest), Some(imu)) => imu.timestamp >= newest.timestamp,
+            _ => false,
+        };
+        if !imu_reaches {
+            if !self.warned_imu_behind {
+                log::warn!(
+                    "initialisation waits: the IMU ({}) does not reach the frame at {} ns; push the IMU up to a sample at or after each frame (said once)",
+                    self.imu.last().map_or("no sample".to_string(), |s| format!(
+                        "newest sample {} ns",
+                        s.timestamp
+                    )),
+                    self.pending.last().map_or(0, |f| f.timestamp.as_nanos())
+                );
+                self.warned_imu_behind = true;
+            }
             return Ok(outcome);
         }
         let Some(state) = init::initialise_moving(st, &self.imu, &self.pending[start..]) else {
