@@ -22,8 +22,10 @@ use vio_core::eval::{Alignment, ate, rpe};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
 /// Run the stereo-inertial odometry of vio-core on an EuRoC (ASL) folder: writes the
-/// trajectory (TUM format) and, on request, the time taken per stereo frame; prints the timing
-/// summary and, when the folder has ground truth, the ATE after a position + yaw alignment.
+/// trajectory (TUM format) and, on request, the time taken per stereo frame, the ground truth
+/// as TUM and a top-down figure; prints the timing summary, the malformed rows skipped and,
+/// when the folder has ground truth, the ATE after SE(3) and after position + yaw alignment
+/// and the RPE over 1 s.
 /// Warnings (skipped rows, missing images, IMU gaps) go to stderr; RUST_LOG=info for more.
 #[derive(Debug, Parser)]
 #[command(version)]
@@ -43,6 +45,9 @@ struct Args {
     /// `evo_ape tum GT traj.txt -a`).
     #[arg(long, value_name = "FILE")]
     ground_truth_out: Option<PathBuf>,
+    /// Draw the estimate, SE(3)-aligned, over the ground truth, seen from above (SVG).
+    #[arg(long, value_name = "FILE.svg")]
+    figure: Option<PathBuf>,
 }
 
 /// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
@@ -193,10 +198,35 @@ fn run() -> Result<(), String> {
             (Alignment::PositionYaw, "position + yaw"),
         ] {
             match ate(&trajectory, &gt, alignment, 5_000_000) {
-                Ok(a) => println!(
-                    "ATE ({name} aligned, {} poses): RMSE {:.6} m, max {:.6} m",
-                    a.matched, a.rmse_m, a.max_m
-                ),
+                Ok(a) => {
+                    println!(
+                        "ATE ({name} aligned, {} poses): RMSE {:.6} m, max {:.6} m",
+                        a.matched, a.rmse_m, a.max_m
+                    );
+                    if let (Some(path), Alignment::Se3) = (&args.figure, alignment) {
+                        // The truth over the estimate's time span.
+                        let span = |p: &&StampedPose| match (trajectory.first(), trajectory.last())
+                        {
+                            (Some(a), Some(b)) => {
+                                p.timestamp >= a.timestamp && p.timestamp <= b.timestamp
+                            }
+                            _ => false,
+                        };
+                        let truth: Vec<StampedPose> = gt.iter().filter(span).copied().collect();
+                        let title = format!(
+                            "{}: ATE {:.1} mm over {} poses",
+                            args.folder
+                                .file_name()
+                                .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
+                            a.rmse_m * 1e3,
+                            a.matched
+                        );
+                        let svg =
+                            vio_core::eval::top_down_svg(&truth, &trajectory, &a.alignment, &title);
+                        std::fs::write(path, svg)
+                            .map_err(|e| format!("{}: {e}", path.display()))?;
+                    }
+                }
                 Err(e) => println!("ATE ({name}) not computed: {e}"),
             }
         }

@@ -1,6 +1,7 @@
 //! Trajectory evaluation: absolute trajectory error after Umeyama alignment (SE(3) or
 //! position + yaw) and relative pose error. Trajectories are `sensor_types::StampedPose`
-//! lists, read and written as TUM files with [`sensor_types::tum`].
+//! lists, read and written as TUM files with [`sensor_types::tum`]. [`top_down_svg`] draws an
+//! aligned estimate over the truth.
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{StampedPose, Timestamp};
@@ -193,6 +194,140 @@ pub fn rpe(
     })
 }
 
+/// A top-down figure (x right, y up, one scale for both) of the truth (grey) and of the
+/// estimate after `alignment` (blue), as a standalone SVG document: the two paths, a frame
+/// with ticks and their values in metres, a legend and `title`. SVG draws its text with the
+/// viewer's fonts, so no font ships with it (the harness's PNG figures carry their own).
+#[must_use]
+pub fn top_down_svg(
+    truth: &[StampedPose],
+    estimate: &[StampedPose],
+    alignment: &Isometry3<f64>,
+    title: &str,
+) -> String {
+    use std::fmt::Write as _;
+    let xy = |p: &Vector3<f64>| (p.x, p.y);
+    let t: Vec<(f64, f64)> = truth
+        .iter()
+        .map(|s| xy(&s.t_w_b.translation.vector))
+        .collect();
+    let e: Vec<(f64, f64)> = estimate
+        .iter()
+        .map(|s| xy(&(alignment * s.t_w_b).translation.vector))
+        .collect();
+    let all = || {
+        t.iter()
+            .chain(&e)
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+    };
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (x, y) in all() {
+        (x0, x1, y0, y1) = (x0.min(*x), x1.max(*x), y0.min(*y), y1.max(*y));
+    }
+    if !x0.is_finite() {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    // A square plot: the larger extent, 5 % either side.
+    let span = (x1 - x0).max(y1 - y0).max(1e-3) * 1.1;
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (lo_x, lo_y) = (cx - span / 2.0, cy - span / 2.0);
+    let (size, margin) = (480.0, 70.0);
+    let px = |x: f64| margin + (x - lo_x) / span * size;
+    let py = |y: f64| margin + size - (y - lo_y) / span * size;
+    let mut svg = String::new();
+    let w = size + 2.0 * margin;
+    let _ = writeln!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">"#,
+        h = w + 20.0
+    );
+    let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        svg,
+        r#"<text x="{}" y="30" text-anchor="middle" font-size="15">{}</text>"#,
+        w / 2.0,
+        title.replace('&', "&amp;").replace('<', "&lt;")
+    );
+    let _ = writeln!(
+        svg,
+        r#"<rect x="{margin}" y="{margin}" width="{size}" height="{size}" fill="none" stroke="black"/>"#
+    );
+    // Ticks at a round step giving 4 to 10 of them.
+    let step = [
+        0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0,
+    ]
+    .into_iter()
+    .find(|s| span / s <= 10.0)
+    .unwrap_or(span / 5.0);
+    let mut k = (lo_x / step).ceil();
+    while k * step <= lo_x + span {
+        let x = px(k * step);
+        let _ = writeln!(
+            svg,
+            r#"<line x1="{x:.1}" y1="{b}" x2="{x:.1}" y2="{t}" stroke="black"/><text x="{x:.1}" y="{l}" text-anchor="middle">{v:.2}</text>"#,
+            b = margin + size,
+            t = margin + size - 6.0,
+            l = margin + size + 18.0,
+            v = k * step
+        );
+        k += 1.0;
+    }
+    let mut k = (lo_y / step).ceil();
+    while k * step <= lo_y + span {
+        let y = py(k * step);
+        let _ = writeln!(
+            svg,
+            r#"<line x1="{margin}" y1="{y:.1}" x2="{r}" y2="{y:.1}" stroke="black"/><text x="{l}" y="{ty:.1}" text-anchor="end">{v:.2}</text>"#,
+            r = margin + 6.0,
+            l = margin - 6.0,
+            ty = y + 4.0,
+            v = k * step
+        );
+        k += 1.0;
+    }
+    let _ = writeln!(
+        svg,
+        r#"<text x="{}" y="{}" text-anchor="middle">x [m]</text><text x="18" y="{}" text-anchor="middle" transform="rotate(-90 18 {})">y [m]</text>"#,
+        w / 2.0,
+        margin + size + 40.0,
+        margin + size / 2.0,
+        margin + size / 2.0
+    );
+    for (points, colour, width, label, row) in [
+        (&t, "#888888", 3.0, "ground truth", 0.0),
+        (&e, "#1f5fbf", 1.5, "estimate, aligned", 1.0),
+    ] {
+        let mut d = String::new();
+        for (x, y) in points
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+        {
+            let _ = write!(d, "{:.2},{:.2} ", px(*x), py(*y));
+        }
+        let _ = writeln!(
+            svg,
+            r#"<polyline fill="none" stroke="{colour}" stroke-width="{width}" points="{}"/>"#,
+            d.trim_end()
+        );
+        let ly = margin + 18.0 + 18.0 * row;
+        let _ = writeln!(
+            svg,
+            r#"<line x1="{a}" y1="{ly}" x2="{b}" y2="{ly}" stroke="{colour}" stroke-width="{width}"/><text x="{tx}" y="{ty}">{label}</text>"#,
+            a = margin + 12.0,
+            b = margin + 40.0,
+            tx = margin + 46.0,
+            ty = ly + 4.0
+        );
+    }
+    svg.push_str("</svg>\n");
+    svg
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -302,5 +437,46 @@ mod tests {
             ..crate::NavState::identity(est[3].timestamp)
         };
         assert_eq!(s.to_stamped_pose(), est[3]);
+    }
+
+    #[test]
+    fn the_top_down_figure_draws_both_paths_where_they_are() {
+        let pose = |k: i64, x: f64, y: f64| StampedPose {
+            timestamp: Timestamp::from_nanos(k),
+            t_w_b: Isometry3::translation(x, y, 0.3),
+        };
+        let truth: Vec<StampedPose> = (0..5).map(|k| pose(k, k as f64 * 0.5, 0.0)).collect();
+        let estimate: Vec<StampedPose> = (0..5).map(|k| pose(k, 0.0, k as f64 * 0.5)).collect();
+        // The estimate turned by -90° about z lands on the truth.
+        let align = Isometry3::rotation(Vector3::z() * -std::f64::consts::FRAC_PI_2);
+        let svg = top_down_svg(&truth, &estimate, &align, "a <test> & more");
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert!(svg.contains("a &lt;test> &amp; more"));
+        let lines: Vec<Vec<(f64, f64)>> = svg
+            .lines()
+            .filter_map(|l| l.split("points=\"").nth(1))
+            .map(|p| {
+                p.split('"')
+                    .next()
+                    .unwrap_or("")
+                    .split_whitespace()
+                    .map(|xy| {
+                        let (x, y) = xy.split_once(',').unwrap();
+                        (x.parse().unwrap(), y.parse().unwrap())
+                    })
+                    .collect()
+            })
+            .collect();
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0].len(), 5);
+        // Aligned, the two paths coincide; x grows to the right, and the path is horizontal.
+        for (a, b) in lines[0].iter().zip(&lines[1]) {
+            assert!(
+                (a.0 - b.0).abs() < 0.02 && (a.1 - b.1).abs() < 0.02,
+                "{a:?} {b:?}"
+            );
+        }
+        assert!(lines[0][4].0 > lines[0][0].0 + 400.0);
+        assert!((lines[0][4].1 - lines[0][0].1).abs() < 1e-9);
     }
 }

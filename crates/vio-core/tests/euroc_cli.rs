@@ -43,7 +43,15 @@ fn help_and_a_bad_command_line() {
     let help = Command::new(&exe).arg("--help").output().unwrap();
     assert_eq!(help.status.code(), Some(0));
     let text = String::from_utf8_lossy(&help.stdout);
-    for option in ["--out", "--timing", "<FOLDER>", "[default: traj.txt]"] {
+    for option in [
+        "--out",
+        "--timing",
+        "--strict",
+        "--ground-truth-out",
+        "--figure",
+        "<FOLDER>",
+        "[default: traj.txt]",
+    ] {
         assert!(text.contains(option), "{option} missing:\n{text}");
     }
     let bad = Command::new(&exe).arg("--frobnicate").output().unwrap();
