@@ -1,0 +1,7 @@
+#![no_main]
+//! Fuzz target `flight_settings_toml`: see `../targets.rs`.
+
+#[path = "../targets.rs"]
+mod targets;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| targets::run("flight_settings_toml", data));

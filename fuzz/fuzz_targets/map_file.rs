@@ -1,0 +1,7 @@
+#![no_main]
+//! Fuzz target `map_file`: see `../targets.rs`.
+
+#[path = "../targets.rs"]
+mod targets;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| targets::run("map_file", data));
