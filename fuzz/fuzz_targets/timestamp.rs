@@ -1,6 +1,8 @@
 #![no_main]
 //! Fuzz target `timestamp`: see `../targets.rs`.
 
+// `TARGETS` is for the corpus replay test.
+#[allow(dead_code)]
 #[path = "../targets.rs"]
 mod targets;
 
