@@ -57,6 +57,9 @@ use crate::{Barrier, FilterError};
 /// Slack below zero by no more than this counts as zero (floating-point rounding), m.
 const SLACK_TOLERANCE_M: f64 = 1e-9;
 
+/// The longest step of [`PathCertifier::slide`], m.
+const SLIDE_STEP_M: f64 = 0.25;
+
 /// A projected reference aims this much beyond the clearance a resting robot needs, m (the
 /// check adds the Lipschitz term of its last step).
 const PROJECTION_EXTRA_M: f64 = 0.02;
@@ -127,7 +130,7 @@ where
 /// robot inside that margin may approach the boundary at 0.1 m/s down to 0.08 m, and comes to
 /// rest at least 0.2 m inside; the
 /// Lipschitz constant `√3` of a trilinear interpolant of distance samples, a search along
-/// the segment to `2^-6` of its length, and 4 projection steps.
+/// the segment to `2^-6` of its length, 4 projection steps and a slide of 12 steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -171,6 +174,11 @@ pub struct PathSettings {
     /// projected reference is flown instead of the segment's answer when its own flight
     /// certifies and it is closer to the operator's (`0`: no projection).
     pub projection_steps: usize,
+    /// Steps of at most 0.25 m of the slide along the boundary from the segment's answer
+    /// towards the operator's reference ([`PathCertifier::slide`]) when the operator's flight
+    /// fails: where the operator pushes into a wall, the segment stops at the wall and the
+    /// projection of a reference deep in it finds no gradient (`0`: no slide).
+    pub slide_steps: usize,
 }
 
 impl Default for PathSettings {
@@ -186,6 +194,7 @@ impl Default for PathSettings {
             lipschitz: 3f64.sqrt(),
             search_steps: 6,
             projection_steps: 4,
+            slide_steps: 12,
         }
     }
 }
@@ -233,6 +242,13 @@ impl PathSettings {
                 name: "projection_steps",
                 value: self.projection_steps as f64,
                 requirement: "<= 30",
+            });
+        }
+        if self.slide_steps > 64 {
+            return Err(FilterError::InvalidSetting {
+                name: "slide_steps",
+                value: self.slide_steps as f64,
+                requirement: "at most 64",
             });
         }
         if self.search_steps > 30 {
@@ -428,16 +444,7 @@ impl PathCertifier {
         }
         let mut r = *reference;
         for step in 0..=self.settings.projection_steps {
-            let mut worst = (f64::INFINITY, Vector3::zeros());
-            for e in &self.body_points {
-                let (h, g) = barrier.value_and_gradient(&(r + rotation * e));
-                if !(h.is_finite() && g.iter().all(|v| v.is_finite())) {
-                    return None;
-                }
-                if h < worst.0 {
-                    worst = (h, g);
-                }
-            }
+            let worst = self.worst_point(&r, rotation, barrier)?;
             let deficit = target_m - (worst.0 - self.offset_m);
             if deficit <= SLACK_TOLERANCE_M {
                 return (step > 0).then_some(r);
@@ -449,6 +456,123 @@ impl PathCertifier {
             r += worst.1 / norm * (deficit / norm).min(MAX_STEP_M);
         }
         None
+    }
+
+    /// `h` and `∇h` at the envelope's point with the least `h` at `position` turned by
+    /// `rotation`; `None` where either is not finite at a point.
+    fn worst_point(
+        &self,
+        position: &Vector3<f64>,
+        rotation: &UnitQuaternion<f64>,
+        barrier: &dyn Barrier<3>,
+    ) -> Option<(f64, Vector3<f64>)> {
+        let mut worst = (f64::INFINITY, Vector3::zeros());
+        for e in &self.body_points {
+            let (h, g) = barrier.value_and_gradient(&(position + rotation * e));
+            if !(h.is_finite() && g.iter().all(|v| v.is_finite())) {
+                return None;
+            }
+            if h < worst.0 {
+                worst = (h, g);
+            }
+        }
+        Some(worst)
+    }
+
+    /// A slide from `from` towards `towards` along the boundary of the places where a robot
+    /// resting at `rotation` keeps `h − d ≥ target_m`: `from` is first brought there if it
+    /// lies short of it ([`project`](Self::project)); then, while a straight step towards
+    /// `towards` (at most 0.25 m) would land short of the target, each step goes instead along
+    /// the boundary (the part of the way on that does not go against the gradient: onto the
+    /// boundary first, when `from` lies off it), projected back out where the boundary curves.
+    /// It stops where the straight way on opens (the segment towards `towards` is the
+    /// [`Gatekeeper`]'s search), when a step moves it less than 1 mm or would take it farther, after
+    /// [`PathSettings::slide_steps`] steps, or where the projection finds no way out. Against
+    /// a wall the operator pushes into, it reaches the resting place nearest the operator's
+    /// reference (the projected gradient descent of the distance to it over the resting
+    /// places), where the operator's reference itself may lie deeper than the field's
+    /// truncation and have no gradient. `None` where `from` cannot be brought to the target
+    /// or the barrier is not finite. The answer is a candidate only: its flight must still be
+    /// checked.
+    #[must_use]
+    pub fn slide(
+        &self,
+        from: &Vector3<f64>,
+        towards: &Vector3<f64>,
+        rotation: &UnitQuaternion<f64>,
+        target_m: f64,
+        barrier: &dyn Barrier<3>,
+    ) -> Option<Vector3<f64>> {
+        const PROGRESS_M: f64 = 1e-3;
+        if !(from.iter().chain(towards.iter()).all(|v| v.is_finite())) {
+            return None;
+        }
+        let clear = |x: &Vector3<f64>| self.clearance(x, rotation, barrier);
+        let at_target = |c: f64| c >= target_m - SLACK_TOLERANCE_M;
+        let start = clear(from);
+        if !start.is_finite() {
+            return None;
+        }
+        let mut r = if at_target(start) {
+            *from
+        } else {
+            self.project(from, rotation, target_m, barrier)?
+        };
+        let mut r_clear = clear(&r);
+        for _ in 0..self.settings.slide_steps {
+            let to_go = towards - r;
+            let distance = to_go.norm();
+            if distance < PROGRESS_M {
+                break;
+            }
+            let step = |way: Vector3<f64>| r + way * (SLIDE_STEP_M / way.norm()).min(1.0);
+            let trial = step(to_go);
+            let c = clear(&trial);
+            if !c.is_finite() {
+                break;
+            }
+            let next = if at_target(c) {
+                break;
+            } else if r_clear > target_m + PROGRESS_M * 10.0 {
+                // Not at the boundary yet: onto it.
+                match self.project(&trial, rotation, target_m, barrier) {
+                    Some(p) => p,
+                    None => break,
+                }
+            } else {
+                // Along the boundary: the way on, less its part against the gradient here.
+                let Some((_, g)) = self.worst_point(&r, rotation, barrier) else {
+                    break;
+                };
+                let n = g.norm();
+                if n < f64::MIN_POSITIVE {
+                    break;
+                }
+                let normal = g / n;
+                let along = to_go - normal * to_go.dot(&normal).min(0.0);
+                if along.norm() < PROGRESS_M {
+                    break;
+                }
+                let slid = step(along);
+                let c = clear(&slid);
+                if at_target(c) {
+                    slid
+                } else {
+                    match self.project(&slid, rotation, target_m, barrier) {
+                        Some(p) => p,
+                        None => break,
+                    }
+                }
+            };
+            // (A slide along the boundary nears the goal only to second order: the step's
+            // length is the progress; the distance must only not grow.)
+            if (next - r).norm() < PROGRESS_M || (towards - next).norm() > distance {
+                break;
+            }
+            r = next;
+            r_clear = clear(&r);
+        }
+        Some(r)
     }
 
     /// Checks `path` (which `settled` says ends at rest): every point must keep
@@ -650,6 +774,12 @@ impl<'a> Watch<'a> {
         self.anchor = Some((*p, clearance));
         true
     }
+}
+
+/// `rotation` turned level: the heading alone.
+fn level(rotation: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let (_, _, yaw) = rotation.euler_angles();
+    UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
 }
 
 /// Whether the [`Gatekeeper`] may stop a flight's prediction at a sample that fails for sure:
@@ -958,33 +1088,53 @@ impl Gatekeeper {
         // The attitude the operator's flight ended with (where it came to rest, or where its
         // prediction stopped at the sure failure); none when it was refused unflown.
         let op_end = self.path.last().map(|end| end.rotation);
+        let s = &self.certifier.settings;
+        let target = s.rest_clearance_m.max(s.max_margin_m) + PROJECTION_EXTRA_M;
         let base = self.check(committed, predictor, barrier, &mut counts, Early::Never);
         let base_end = self.path.last().map(|end| end.rotation);
         // The operator's reference moved out to where the robot could rest: level, at the
         // heading its own flight ended with (else the committed reference's flight's).
-        let projected = op_end
-            .or(base_end)
-            .map(|end| {
-                let (_, _, yaw) = end.euler_angles();
-                UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
-            })
-            .and_then(|rotation| {
-                let s = &self.certifier.settings;
-                let target = s.rest_clearance_m.max(s.max_margin_m) + PROJECTION_EXTRA_M;
-                self.certifier.project(operator, &rotation, target, barrier)
-            });
+        let rest_rotation = op_end.or(base_end).map(|end| level(&end));
+        let projected = rest_rotation
+            .and_then(|rotation| self.certifier.project(operator, &rotation, target, barrier));
         if base.certified {
             let (lo, best) =
                 self.search_segment(committed, operator, base, predictor, barrier, &mut counts);
             let input = committed + (operator - committed) * lo;
             // (A non-finite operator reference leaves nothing to start from.)
             self.last_answer = input.iter().all(|v| v.is_finite()).then_some(input);
-            if let Some(p) = projected
-                && (p - operator).norm() < (input - operator).norm()
+            // Two candidates nearer the operator's reference than the segment's answer, the
+            // nearer tried first, each flown when its own flight certifies: the operator's
+            // reference projected out to where the robot could rest, and the segment's
+            // answer slid along the boundary towards it (where the operator pushes into a
+            // wall, the segment stops at the wall; a reference deeper in the wall than the
+            // field's truncation has no gradient to project along).
+            let gap = (input - operator).norm();
+            // (Along the level of the segment's answer where that lies deeper inside than a
+            // resting place needs: its flight certified, and one to a place beside it at the
+            // same clearance differs least from it.)
+            let slid = rest_rotation
+                .and_then(|rotation| {
+                    let level = self.certifier.clearance(&input, &rotation, barrier);
+                    let along = if level.is_finite() {
+                        level.max(target)
+                    } else {
+                        target
+                    };
+                    self.certifier
+                        .slide(&input, operator, &rotation, along, barrier)
+                })
+                .filter(|w| (w - operator).norm() < gap - PROJECTION_EXTRA_M);
+            let mut candidates = [projected.filter(|p| (p - operator).norm() < gap), slid];
+            if let [Some(a), Some(b)] = candidates
+                && (b - operator).norm() < (a - operator).norm()
             {
-                let c = self.check(&p, predictor, barrier, &mut counts, Early::Stop);
+                candidates.swap(0, 1);
+            }
+            for candidate in candidates.into_iter().flatten() {
+                let c = self.check(&candidate, predictor, barrier, &mut counts, Early::Stop);
                 if c.certified {
-                    return Ok(verdict(p, GateStatus::Corrected, c, counts));
+                    return Ok(verdict(candidate, GateStatus::Corrected, c, counts));
                 }
             }
             return Ok(if lo > 0.0 {
@@ -1399,6 +1549,121 @@ mod tests {
     }
 
     #[test]
+    fn the_slide_follows_a_wall_to_the_resting_place_nearest_a_deep_reference() {
+        // A wall at x = 2 as a TESDF sees it: truncated at ±0.5 m, so 1.5 m inside it the
+        // field is flat and the projection finds no way out. The nearest place to (3.5, 1.5)
+        // where a point robot of radius 0.2 keeps h − d ≥ 0.22 is (1.58, 1.5).
+        let wall = |p: &Vector3<f64>| {
+            let h = 2.0 - p.x;
+            if h.abs() < 0.5 {
+                (h, Vector3::new(-1.0, 0.0, 0.0))
+            } else {
+                (h.clamp(-0.5, 0.5), Vector3::zeros())
+            }
+        };
+        let mut gate = Gatekeeper::new(PathSettings::default(), &[Vector3::zeros()], 0.2).unwrap();
+        let id = UnitQuaternion::identity();
+        let operator = Vector3::new(3.5, 1.5, 0.0);
+        let nearest = Vector3::new(2.0 - 0.2 - 0.22, 1.5, 0.0);
+        let slide = |from: &Vector3<f64>| gate.certifier().slide(from, &operator, &id, 0.22, &wall);
+        assert_eq!(gate.certifier().project(&operator, &id, 0.22, &wall), None);
+        // From a place near the wall (0.08 m off the boundary): onto it, then along it.
+        let by_the_wall = Vector3::new(1.5, 0.0, 0.0);
+        let w = slide(&by_the_wall).unwrap();
+        assert!((w - nearest).norm() < 1e-9, "{w}");
+        // From inside the band: first brought out to the target.
+        let w = slide(&Vector3::new(1.9, 0.0, 0.0)).unwrap();
+        assert!((w - nearest).norm() < 1e-9, "{w}");
+        // From 1.1 m off the wall the straight way on is open: that is the segment's, and
+        // the slide stays where it is.
+        let off = Vector3::new(0.5, 0.5, 0.0);
+        assert_eq!(slide(&off), Some(off));
+        // Deep in the wall (flat), or not a point: nowhere.
+        assert_eq!(slide(&Vector3::new(3.0, 0.0, 0.0)), None);
+        assert_eq!(slide(&Vector3::new(f64::NAN, 0.0, 0.0)), None);
+        // The gate flies it from the committed reference by the wall (the robot there): the
+        // segment towards the operator's stops at the wall, (1.58, 0.06), 2.4 m from the
+        // operator's; the slide's answer is the analytic nearest, 1.92 m from it.
+        let mut predictor = straight(by_the_wall);
+        let v = gate
+            .certify(&operator, &by_the_wall, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert_eq!(v.status, GateStatus::Corrected);
+        assert!((v.input - nearest).norm() < 1e-9, "{v:?}");
+        // Its flight, brute force at 1 mm: the start's margin everywhere.
+        for k in 0..=1000 {
+            let x = by_the_wall + (v.input - by_the_wall) * (f64::from(k) / 1000.0);
+            assert!(wall(&x).0 - 0.2 >= 0.1 - 1e-9, "{x}");
+        }
+        // Without the slide: the segment's answer.
+        let mut no_slide = Gatekeeper::new(
+            PathSettings {
+                slide_steps: 0,
+                ..PathSettings::default()
+            },
+            &[Vector3::zeros()],
+            0.2,
+        )
+        .unwrap();
+        let v0 = no_slide
+            .certify(&operator, &by_the_wall, true, &[], &mut predictor, &wall)
+            .unwrap();
+        assert!(
+            (v0.input - operator).norm() > (v.input - operator).norm() + 0.4,
+            "{v0:?}"
+        );
+        assert!(v0.input.y < 0.1, "{v0:?}");
+    }
+
+    #[test]
+    fn a_slide_ends_where_the_robot_could_rest_and_never_farther_brute_force() {
+        // Random starts and goals among the thin posts and a wall (truncated): wherever a
+        // slide ends, a robot resting there keeps the target clearance (checked on the
+        // field itself), and a slide from a resting place ends no farther from the goal.
+        let value = |q: &Vector3<f64>| posts(q).0.min((3.0 - q.x).clamp(-0.5, 0.5));
+        let field = |p: &Vector3<f64>| {
+            // The gradient by central differences (0 where the field is flat).
+            let e = 1e-6;
+            let g = Vector3::new(
+                value(&(p + Vector3::x() * e)) - value(&(p - Vector3::x() * e)),
+                value(&(p + Vector3::y() * e)) - value(&(p - Vector3::y() * e)),
+                0.0,
+            ) / (2.0 * e);
+            (value(p), g)
+        };
+        let certifier =
+            PathCertifier::new(PathSettings::default(), &[Vector3::zeros()], 0.05).unwrap();
+        let id = UnitQuaternion::identity();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut ended, mut slid) = (0, 0);
+        for _ in 0..4000 {
+            let from = Vector3::new(
+                rng.random_range(-1.0..2.8),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let to = Vector3::new(
+                rng.random_range(-1.0..4.0),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            );
+            let Some(w) = certifier.slide(&from, &to, &id, 0.1, &field) else {
+                continue;
+            };
+            ended += 1;
+            assert!(value(&w) - 0.05 >= 0.1 - 1e-9, "{from} -> {to}: {w}");
+            if value(&from) - 0.05 >= 0.1 {
+                assert!(
+                    (w - to).norm() <= (from - to).norm() + 1e-9,
+                    "{from} -> {to}: {w}"
+                );
+                slid += usize::from((w - from).norm() > 0.01);
+            }
+        }
+        assert!(ended > 3000 && slid > 100, "{ended} {slid}");
+    }
+
+    #[test]
     fn a_reference_in_the_wall_is_projected_to_the_nearest_resting_place() {
         // A wall at x = 2 (an exact distance field, truncated at 0.5 m outside it as a TESDF
         // is). The nearest place to (2.5, 1) where a point robot of radius 0.2 keeps h − d ≥
@@ -1453,11 +1718,31 @@ mod tests {
             .certify(&operator, &here, true, &[], &mut predictor, &post)
             .unwrap();
         assert_eq!(v.status, GateStatus::Corrected);
+        // What is flown instead is the segment's answer slid around the post, nearer the
+        // operator's than that answer (checked below, without the slide), and its straight
+        // flight keeps the start's margin from the post and the wall (1 mm steps).
+        for k in 0..=1000 {
+            let x = v.input * (f64::from(k) / 1000.0);
+            assert!(post(&x).0 - 0.2 >= 0.1 - 1e-9, "{x}");
+        }
+        let mut no_slide = Gatekeeper::new(
+            PathSettings {
+                slide_steps: 0,
+                ..PathSettings::default()
+            },
+            &[Vector3::zeros()],
+            0.2,
+        )
+        .unwrap();
+        let v0 = no_slide
+            .certify(&operator, &here, true, &[], &mut predictor, &post)
+            .unwrap();
         let direction = operator.normalize();
         assert!(
-            (v.input - direction * v.input.norm()).norm() < 1e-9,
-            "{v:?}"
+            (v0.input - direction * v0.input.norm()).norm() < 1e-9,
+            "{v0:?}"
         );
+        assert!((v.input - operator).norm() < (v0.input - operator).norm());
         // With no projection steps, the segment's answer as well.
         let mut segment_only = Gatekeeper::new(
             PathSettings {
