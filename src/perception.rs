@@ -251,7 +251,8 @@ impl Perception for MappedPerception {
         self.field.update_around(&self.map, &focus)?;
         self.focus = focus;
         self.frames += 1;
-        self.last_frame_s = Some(t_s);
+        // A frame older than the newest (a late one) does not make the map older.
+        self.last_frame_s = Some(self.last_frame_s.map_or(t_s, |last| last.max(t_s)));
         Ok(())
     }
 

@@ -24,13 +24,14 @@
 use clap::{ArgAction, Parser, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use nalgebra::{Isometry3, Translation3};
 use sim_sensors::{World, worlds};
 use teleop_safety::{FilterModel, MappedPerception, PerceptionSettings, PipelineSettings};
-use teleop_sim::campaign::Campaign;
+use teleop_sim::campaign::{Campaign, CampaignSettings, Shard};
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
 use teleop_sim::{
     Flight, FlightReport, FlightSettings, KeyboardLink, Operator, RandomOperator, ReplayOperator,
@@ -84,6 +85,28 @@ struct Options {
     /// campaign.csv and campaign.md; exits non-zero if any episode touched the geometry.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..), value_name = "N")]
     campaign: Option<u64>,
+    /// Under --campaign: fly only part I of N of the episodes (the seeds whose offset from
+    /// --seed is I modulo N), for a batch system to spread a campaign over machines (a Slurm
+    /// array job: --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT); join the parts with
+    /// --merge [default: 0/1, all].
+    #[arg(long, requires = "campaign", value_name = "I/N")]
+    shard: Option<Shard>,
+    /// Under --campaign: each episode with the fault its seed picks (in eight of nine: depth
+    /// or stereo drop-out, IMU gap, accelerometer bias jump, stale map, bad depth pixels,
+    /// timestamp jitter, bad operator references; see docs/reliability.md).
+    #[arg(long, requires = "campaign")]
+    faults: bool,
+    /// Join the campaign.csv of each DIR (the shards of one campaign) into --out's
+    /// campaign.csv and campaign.md; exits non-zero if a seed is missing or collided.
+    #[arg(long, num_args = 1.., value_name = "DIR", conflicts_with_all = ["campaign", "table1"])]
+    merge: Option<Vec<PathBuf>>,
+    /// A long flight of M minutes with a seeded random operator (a new reference up to 3 m
+    /// away every 2 s), in 10 s parts: long_flight.csv gives, after each part, the process's
+    /// resident size, the map's observed volume and memory, the field's blocks and the wall
+    /// time per controller tick, to show that memory follows the map and the tick's time does
+    /// not grow; exits non-zero on a collision.
+    #[arg(long, value_parser = parse_positive, value_name = "M", conflicts_with_all = ["campaign", "table1", "merge"])]
+    long_flight: Option<f64>,
     /// Where the references come from: scripted (the paper's script through the obstacles),
     /// random (a seeded random walk), keyboard (you, from this terminal; the keys are in the
     /// README), a CSV file of `t_s,x,y,z[,yaw]` lines, or a recorded flight's ticks.csv
@@ -435,12 +458,11 @@ fn table1(o: &Options) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
-/// `--campaign N`: N seeded episodes (seeds `--seed` .. `--seed + N`) on all cores, one CSV
-/// row each (`campaign.csv`) and a summary with the worst cases by seed (`campaign.md`); an
-/// episode is flown again alone by its seed with `--campaign 1 --seed S`.
+/// `--campaign N`: N seeded episodes (seeds `--seed` .. `--seed + N`, those of `--shard`) on
+/// all cores, one CSV row each (`campaign.csv`) and a summary with the worst cases by seed
+/// (`campaign.md`); an episode is flown again alone by its seed with `--campaign 1 --seed S`.
 fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&o.out)?;
-    let count = usize::try_from(n)?;
     if o.seed().checked_add(n - 1).is_none() {
         return Err(format!(
             "--seed {} --campaign {n}: the seeds run past {}",
@@ -449,36 +471,131 @@ fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
         )
         .into());
     }
+    let settings = CampaignSettings {
+        first_seed: o.seed(),
+        count: n,
+        shard: o.shard.unwrap_or_default(),
+        faults: o.faults,
+        duration_s: o.duration_s.unwrap_or(20.0),
+    };
     let bar = progress_bar(
-        n,
+        settings.seeds().len() as u64,
         "campaign {bar:30} {pos}/{len} episodes, {elapsed}, about {eta} left",
     );
-    let duration_s = o.duration_s.unwrap_or(20.0);
-    let perception = &o.base.perception;
-    let campaign = Campaign::run(
-        o.seed(),
-        count,
-        &flight_settings(o),
-        perception,
-        duration_s,
-        |_| bar.inc(1),
-    );
+    let campaign = Campaign::run(&settings, &flight_settings(o), &o.base.perception, |_| {
+        bar.inc(1)
+    });
     bar.finish_and_clear();
+    write_campaign(o, &campaign)
+}
+
+/// `--merge DIR...`: the shards' `campaign.csv` joined.
+fn merge(o: &Options, dirs: &[PathBuf]) -> Result<(), Box<dyn std::error::Error>> {
+    let mut parts = Vec::new();
+    for d in dirs {
+        let path = d.join("campaign.csv");
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        parts.push((path.display().to_string(), text));
+    }
+    let campaign = Campaign::merge(&parts)?;
+    std::fs::create_dir_all(&o.out)?;
+    write_campaign(o, &campaign)
+}
+
+/// `campaign.csv` and `campaign.md` in `--out`, the summary printed; an error when an
+/// episode collided, failed to run, or is missing.
+fn write_campaign(o: &Options, campaign: &Campaign) -> Result<(), Box<dyn std::error::Error>> {
     std::fs::write(o.out.join("campaign.csv"), campaign.csv())?;
     let md = campaign.markdown();
     std::fs::write(o.out.join("campaign.md"), &md)?;
     println!("{md}");
     let collisions = campaign.collided_seeds();
-    if collisions.is_empty() && campaign.failed.is_empty() {
+    if collisions.is_empty() && campaign.failed.is_empty() && campaign.missing.is_empty() {
         Ok(())
     } else {
         Err(format!(
-            "{} episodes collided, {} failed to run",
+            "{} episodes collided, {} failed to run, {} missing",
             collisions.len(),
-            campaign.failed.len()
+            campaign.failed.len(),
+            campaign.missing.len()
         )
         .into())
     }
+}
+
+/// `--long-flight M`: M minutes in 10 s parts, one row of `long_flight.csv` a part.
+fn long_flight(o: &Options, world: &World, minutes: f64) -> Result<(), Box<dyn std::error::Error>> {
+    const PART_S: f64 = 10.0;
+    std::fs::create_dir_all(&o.out)?;
+    let start = worlds::START_POINT;
+    let mut operator = RandomOperator::new(o.seed(), 3.0, 2.0);
+    let mut perception = MappedPerception::new(&start.coords, o.base.perception.clone())?;
+    let settings = flight_settings(o);
+    let ticks_per_part = (PART_S * settings.control_rate_hz).round();
+    let mut flight = Flight::new(world, settings)?;
+    let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
+    let mut estimator = o.state.estimator_with(take_off, &o.base.vio)?;
+    let parts = (minutes * 60.0 / PART_S).ceil().max(1.0) as u64;
+    let bar = progress_bar(
+        parts,
+        "long flight {bar:30} {pos}/{len} parts of 10 s, {elapsed}, about {eta} left",
+    );
+    let mut csv = String::from(
+        "t_s,wall_s,ms_per_tick,rss_mib,map_observed_m3,map_mib,field_blocks,distance_m,collision_steps,fail_safe_ticks\n",
+    );
+    let (mut distance, mut collisions, mut wall) = (0.0, 0, 0.0);
+    for k in 1..=parts {
+        let report = flight.run_with(&mut operator, &mut perception, estimator.as_mut(), PART_S)?;
+        let s = &report.summary;
+        distance += s.distance_m;
+        collisions += s.collision_steps;
+        wall += report.wall_time_s;
+        let map = perception.map();
+        let voxel = map.settings().resolution_m;
+        let _ = writeln!(
+            csv,
+            "{:.0},{:.2},{:.3},{:.1},{:.1},{:.2},{},{:.2},{},{}",
+            k as f64 * PART_S,
+            wall,
+            1e3 * report.wall_time_s / ticks_per_part,
+            resident_mib(),
+            map.observed_voxel_count() as f64 * voxel.powi(3),
+            map.memory_bytes() as f64 / (1024.0 * 1024.0),
+            perception.field().stored_blocks(),
+            s.distance_m,
+            s.collision_steps,
+            s.fail_safe_ticks,
+        );
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    std::fs::write(o.out.join("long_flight.csv"), &csv)?;
+    print!("{csv}");
+    println!(
+        "{:.0} s flown, {distance:.0} m, {collisions} collision steps, {wall:.0} s wall time; \
+         long_flight.csv in {}",
+        parts as f64 * PART_S,
+        o.out.display()
+    );
+    if collisions > 0 {
+        return Err(format!("{collisions} collision steps").into());
+    }
+    Ok(())
+}
+
+/// The process's resident set size, MiB (`VmRSS` of `/proc/self/status`; NaN where there is
+/// none, off Linux).
+fn resident_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|status| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
 /// A progress bar on stderr with `template` (indicatif's), drawn only when stderr is a
@@ -526,6 +643,12 @@ fn main() -> ExitCode {
     }
     let result = if let Some(n) = o.campaign {
         campaign(&o, n)
+    } else if let Some(dirs) = &o.merge {
+        merge(&o, dirs)
+    } else if let Some(minutes) = o.long_flight {
+        load_world(&o.world)
+            .map_err(Into::into)
+            .and_then(|world| long_flight(&o, &world, minutes))
     } else if o.table1 {
         table1(&o)
     } else {
@@ -615,6 +738,11 @@ mod tests {
             (&["--campaign", "0"][..], "--campaign"),
             (&["--model", "fast"][..], "--model"),
             (&["--table1", "--campaign", "3"][..], "--campaign"),
+            (&["--campaign", "3", "--shard", "3/3"][..], "--shard"),
+            (&["--campaign", "3", "--shard", "x"][..], "--shard"),
+            (&["--shard", "0/2"][..], "--campaign"),
+            (&["--faults"][..], "--campaign"),
+            (&["--merge", "a", "--campaign", "2"][..], "--merge"),
             (&["--frobnicate"][..], "--frobnicate"),
         ] {
             let e = parse(args).map(|_| ()).unwrap_err();

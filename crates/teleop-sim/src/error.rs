@@ -32,6 +32,14 @@ pub enum SimError {
         /// What is wrong, with the line number where it applies.
         reason: String,
     },
+    /// A campaign's CSV could not be read back (`--merge`).
+    #[error("campaign file {path}: {reason}")]
+    CampaignFile {
+        /// The file.
+        path: String,
+        /// What is wrong, with the line number where it applies.
+        reason: String,
+    },
     /// A figure could not be drawn.
     #[error("figure: {0}")]
     Figure(String),

@@ -14,6 +14,7 @@ use teleop_safety::{
     FilterModel, PipelineSettings, SafetyPipeline, StateEstimate, TrajectorySettings,
 };
 
+use crate::faults::Fault;
 use crate::metrics::Metrics;
 use crate::sensors::{DepthCameraSettings, Sensors, whole_ratio};
 use crate::{
@@ -59,8 +60,11 @@ pub struct FlightSettings {
     /// Landmarks per square metre of the world's surfaces for the simulated feature tracker.
     pub landmarks_per_m2: f64,
     /// Seed of the simulated IMU and feature tracker (the depth camera's noise has its own, in
-    /// `depth_camera.depth`).
+    /// `depth_camera.depth`) and of the faults' noise.
     pub seed: u64,
+    /// Faults injected into the sensors and the operator's references, each over its own
+    /// window ([`Fault`]); none by default.
+    pub faults: Vec<Fault>,
 }
 
 impl Default for FlightSettings {
@@ -77,6 +81,7 @@ impl Default for FlightSettings {
             stereo_rate_hz: 20.0,
             landmarks_per_m2: 32.0,
             seed: 1,
+            faults: Vec::new(),
         }
     }
 }
@@ -145,6 +150,7 @@ impl<'w> Flight<'w> {
             &settings.depth_camera,
             settings.landmarks_per_m2,
             settings.seed,
+            &settings.faults,
         )?;
         // The step bound, the age limits and the margin are checked by `SafetyPipeline::new`.
         let start = QuadrotorState::hover(settings.start_w, 0.0, &settings.vehicle);
@@ -274,7 +280,8 @@ impl<'w> Flight<'w> {
                 &mut *perception,
             )?;
             if tick % self.ticks_per_filter == 0 {
-                let reference = operator.reference(t_s, &truth.position_w);
+                let mut reference = operator.reference(t_s, &truth.position_w);
+                reference.position_w = self.sensors.faults.reference(t_s, reference.position_w);
                 let decision = self.pipeline.certify(
                     t_s,
                     &PositionReference::new(reference.position_w, reference.yaw_rad),

@@ -3,6 +3,7 @@
 pub mod campaign;
 mod drivers;
 mod error;
+pub mod faults;
 pub mod figures;
 mod flight;
 mod keyboard;

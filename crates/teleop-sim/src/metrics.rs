@@ -285,7 +285,11 @@ impl Metrics {
                 .all(|(a, b)| a.to_bits() == b.to_bits());
             summary.free_space_untouched_ticks += usize::from(same);
         }
-        summary.mean_correction_m += correction_m;
+        // (An operator's reference that is not a point has no distance to correct: a NaN would
+        // spoil the mean. A reference 1 km away counts its 1 km.)
+        if correction_m.is_finite() {
+            summary.mean_correction_m += correction_m;
+        }
         if decision.teleop_h_m < 0.0 {
             summary.correction_floor_m -= decision.teleop_h_m;
         }

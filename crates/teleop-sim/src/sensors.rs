@@ -10,6 +10,7 @@ use sim_sensors::{
 };
 use vio_core::sim::{SimulatedTracker, TrackerSettings};
 
+use crate::faults::{Fault, FaultInjector, LateFrame};
 use crate::{EstimatorInputs, SimError, SimulatedEstimator, SimulatedPerception};
 
 /// The simulated depth camera of a flight, rendered for a perception that maps
@@ -65,6 +66,8 @@ pub(crate) struct Sensors {
     t_b_d: Isometry3<f64>,
     depth_period_s: f64,
     next_depth_s: f64,
+    /// The flight's faults (the operator's too: the flight asks it for references).
+    pub(crate) faults: FaultInjector,
 }
 
 impl Sensors {
@@ -80,6 +83,7 @@ impl Sensors {
         depth: &DepthCameraSettings,
         landmarks_per_m2: f64,
         seed: u64,
+        faults: &[Fault],
     ) -> Result<Self, SimError> {
         let steps_per_imu =
             whole_ratio(dynamics_rate_hz / imu.rate_hz).ok_or(SimError::InvalidSetting {
@@ -118,6 +122,7 @@ impl Sensors {
             t_b_d: sim_sensors::forward_camera_t_b_c(depth.offset_m),
             depth_period_s: 1.0 / depth.rate_hz,
             next_depth_s: 0.0,
+            faults: FaultInjector::new(faults, seed)?,
         })
     }
 
@@ -157,10 +162,11 @@ impl Sensors {
         Ok(())
     }
 
-    /// At a controller tick: the depth frame due by `t_s`, if any (at most one per call: the
-    /// frame is taken at the current pose), rendered at the true pose and placed in the map
-    /// at the estimated one. A frame without an estimated pose cannot be placed and is
-    /// dropped.
+    /// At a controller tick: the frames a stale map held back that are due by `t_s`, then the
+    /// depth frame due by `t_s`, if any (at most one per call: the frame is taken at the
+    /// current pose), rendered at the true pose and placed in the map at the estimated one,
+    /// as the faults active then deliver it (dropped, broken pixels, a shifted stamp, late).
+    /// A frame without an estimated pose cannot be placed and is dropped.
     ///
     /// # Errors
     /// The perception's map and field errors.
@@ -172,6 +178,9 @@ impl Sensors {
         estimated_t_w_b: Option<&Isometry3<f64>>,
         perception: &mut dyn SimulatedPerception,
     ) -> Result<(), SimError> {
+        for late in self.faults.due_frames(t_s + 1e-9) {
+            perception.push_depth(late.t_s, &late.depth, &late.camera, &late.t_w_c)?;
+        }
         let Some(camera) = self.depth.as_mut() else {
             return Ok(());
         };
@@ -186,9 +195,26 @@ impl Sensors {
         let Some(estimated) = estimated_t_w_b else {
             return Ok(());
         };
-        let depth = camera.render(world, &(true_t_w_b * self.t_b_d));
+        if !self.faults.depth_delivered(t_s) {
+            return Ok(());
+        }
+        let mut depth = camera.render(world, &(true_t_w_b * self.t_b_d));
         let intrinsics = *camera.camera();
-        perception.push_depth(t_s, &depth, &intrinsics, &(estimated * self.t_b_d))?;
+        self.faults
+            .corrupt_depth(t_s, &mut depth, self.depth_settings.depth.max_range_m);
+        let stamp = self.faults.stamp(t_s);
+        let t_w_c = estimated * self.t_b_d;
+        if let Some(latency) = self.faults.map_latency(t_s) {
+            self.faults.hold_back(LateFrame {
+                due_s: t_s + latency,
+                t_s: stamp,
+                depth,
+                camera: intrinsics,
+                t_w_c,
+            });
+        } else {
+            perception.push_depth(stamp, &depth, &intrinsics, &t_w_c)?;
+        }
         Ok(())
     }
 
@@ -220,24 +246,46 @@ impl Sensors {
                 angular_velocity_rad_s: state.angular_velocity_b,
             };
             self.imu_velocity = state.velocity_w;
-            let sample = self.imu.sample(&truth, now);
-            estimator.push_imu(&sample)?;
+            // (Sampled in a gap too, so that the noise after it is the same.)
+            let mut sample = self.imu.sample(&truth, now);
+            let t = now.as_secs_f64();
+            if self.faults.imu_delivered(t) {
+                sample.accel_m_s2 += self.faults.accel_bias(t);
+                sample.timestamp = jittered(&mut self.faults, now);
+                estimator.push_imu(&sample)?;
+            }
         }
-        let stereo_due = step.is_multiple_of(self.steps_per_stereo);
+        let stereo_due = step.is_multiple_of(self.steps_per_stereo)
+            && self.faults.stereo_delivered(now.as_secs_f64());
         if inputs.stereo_images
             && stereo_due
             && let Some(camera) = self.stereo.as_mut()
         {
             let frame = camera.render(world, &(t_w_b * self.t_b_l));
-            estimator.push_stereo(now, &frame.left, &frame.right)?;
+            let stamp = jittered(&mut self.faults, now);
+            estimator.push_stereo(stamp, &frame.left, &frame.right)?;
         }
         if let (Some((rig, t_b_c)), Some(tracker)) = (&inputs.features, self.tracker.as_mut())
             && stereo_due
         {
             let observations = tracker.observe(world, rig, t_w_b, t_b_c);
-            estimator.push_features(now, &observations)?;
+            let stamp = jittered(&mut self.faults, now);
+            estimator.push_features(stamp, &observations)?;
         }
         Ok(())
+    }
+}
+
+/// `now` as the timestamp faults active then deliver.
+fn jittered(faults: &mut FaultInjector, now: Timestamp) -> Timestamp {
+    let t = now.as_secs_f64();
+    let stamp = faults.stamp(t);
+    // (Bit for bit: without jitter the stamp is the sample time itself, not its round trip
+    // through seconds.)
+    if stamp.to_bits() == t.to_bits() {
+        now
+    } else {
+        Timestamp::from_secs_f64(stamp)
     }
 }
 
