@@ -17,6 +17,7 @@ pub(crate) const TARGETS: &[&str] = &[
     "map_file",
     "operator_csv",
     "flight_settings_toml",
+    "mavlink",
 ];
 
 /// Runs target `name` on `data`; an unknown name panics (a test's mistake, not an input's).
@@ -81,6 +82,31 @@ pub(crate) fn run(name: &str, data: &[u8]) {
         }
         "flight_settings_toml" => {
             let _ = toml::from_str::<teleop_sim::FlightSettings>(&text);
+        }
+        "mavlink" => {
+            use teleop_mavlink::{Counters, FrameDecoder, encode};
+            // As one UDP datagram: every frame found is counted as one.
+            let mut counters = Counters::default();
+            let frames = FrameDecoder::new().decode_datagram(data, &mut counters);
+            assert_eq!(frames.len() as u64, counters.frames);
+            // As a serial stream cut where the first byte says: the same frames (a datagram
+            // drops only what a stream would still wait for).
+            let cut = data
+                .first()
+                .map_or(0, |&b| usize::from(b) % (data.len() + 1));
+            let mut stream = FrameDecoder::new();
+            let mut c = Counters::default();
+            let mut streamed = stream.decode_stream(&data[..cut], &mut c);
+            streamed.extend(stream.decode_stream(&data[cut..], &mut c));
+            assert_eq!(streamed.len(), frames.len());
+            // Every frame decoded encodes to bytes that decode to a frame encoding to the
+            // same bytes (compared as bytes: a NaN field is not equal to itself).
+            for f in &frames {
+                let bytes = encode(f.header, &f.message);
+                let back = FrameDecoder::new().decode_datagram(&bytes, &mut Counters::default());
+                assert_eq!(back.len(), 1);
+                assert_eq!(encode(back[0].header, &back[0].message), bytes);
+            }
         }
         other => panic!("no fuzz target `{other}`"),
     }

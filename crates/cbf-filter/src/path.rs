@@ -7,10 +7,11 @@
 //! backup manoeuvre of a reference is the flight to it, which ends at rest. The
 //! [`Gatekeeper`] passes the operator's reference untouched when its flight certifies,
 //! otherwise returns the certified reference closest to it along the segment from the
-//! reference it flies now, or the operator's reference moved out to the nearest place the
-//! robot could rest ([`PathCertifier::project`]) when that is closer and its flight
-//! certifies, and otherwise keeps that committed reference, whose flight was certified when
-//! it was chosen.
+//! reference it flies now, or, when closer and its flight certifies, that point slid along the
+//! boundary towards the operator's reference ([`PathCertifier::slide`]) or the operator's
+//! reference moved out to the nearest place the robot could rest
+//! ([`PathCertifier::project`]), and otherwise keeps that committed reference, whose flight
+//! was certified when it was chosen.
 //!
 //! Where the robot will go is the caller's [`PathPredictor`] (for a quadrotor:
 //! `mav_model::LoopPredictor`); how far the real robot may stray from the prediction is the
@@ -59,6 +60,10 @@ const SLACK_TOLERANCE_M: f64 = 1e-9;
 
 /// The longest step of [`PathCertifier::slide`], m.
 const SLIDE_STEP_M: f64 = 0.25;
+
+/// Gradient steps of [`PathCertifier::slide`]'s way back out to its clearance (its own:
+/// [`PathSettings::projection_steps`] is the operator's reference's projection).
+const SLIDE_PROJECTION_STEPS: usize = 4;
 
 /// A projected reference aims this much beyond the clearance a resting robot needs, m (the
 /// check adds the Lipschitz term of its last step).
@@ -436,21 +441,39 @@ impl PathCertifier {
         target_m: f64,
         barrier: &dyn Barrier<3>,
     ) -> Option<Vector3<f64>> {
+        self.project_within(
+            reference,
+            rotation,
+            target_m,
+            barrier,
+            self.settings.projection_steps,
+        )
+    }
+
+    /// [`project`](Self::project) in at most `steps` steps.
+    fn project_within(
+        &self,
+        reference: &Vector3<f64>,
+        rotation: &UnitQuaternion<f64>,
+        target_m: f64,
+        barrier: &dyn Barrier<3>,
+        steps: usize,
+    ) -> Option<Vector3<f64>> {
         const MAX_STEP_M: f64 = 0.25;
         // Below this gradient norm the field is flat (truncated): no direction to go.
         const MIN_GRADIENT: f64 = 0.3;
-        if self.settings.projection_steps == 0 || !reference.iter().all(|v| v.is_finite()) {
+        if steps == 0 || !reference.iter().all(|v| v.is_finite()) {
             return None;
         }
         let mut r = *reference;
-        for step in 0..=self.settings.projection_steps {
+        for step in 0..=steps {
             let worst = self.worst_point(&r, rotation, barrier)?;
             let deficit = target_m - (worst.0 - self.offset_m);
             if deficit <= SLACK_TOLERANCE_M {
                 return (step > 0).then_some(r);
             }
             let norm = worst.1.norm();
-            if step == self.settings.projection_steps || norm < MIN_GRADIENT {
+            if step == steps || norm < MIN_GRADIENT {
                 return None;
             }
             r += worst.1 / norm * (deficit / norm).min(MAX_STEP_M);
@@ -516,7 +539,7 @@ impl PathCertifier {
         let mut r = if at_target(start) {
             *from
         } else {
-            self.project(from, rotation, target_m, barrier)?
+            self.project_within(from, rotation, target_m, barrier, SLIDE_PROJECTION_STEPS)?
         };
         let mut r_clear = clear(&r);
         for _ in 0..self.settings.slide_steps {
@@ -535,7 +558,13 @@ impl PathCertifier {
                 break;
             } else if r_clear > target_m + PROGRESS_M * 10.0 {
                 // Not at the boundary yet: onto it.
-                match self.project(&trial, rotation, target_m, barrier) {
+                match self.project_within(
+                    &trial,
+                    rotation,
+                    target_m,
+                    barrier,
+                    SLIDE_PROJECTION_STEPS,
+                ) {
                     Some(p) => p,
                     None => break,
                 }
@@ -558,7 +587,13 @@ impl PathCertifier {
                 if at_target(c) {
                     slid
                 } else {
-                    match self.project(&slid, rotation, target_m, barrier) {
+                    match self.project_within(
+                        &slid,
+                        rotation,
+                        target_m,
+                        barrier,
+                        SLIDE_PROJECTION_STEPS,
+                    ) {
                         Some(p) => p,
                         None => break,
                     }
@@ -1034,8 +1069,10 @@ impl Gatekeeper {
     /// point of the segment from `committed` (the reference flown now) towards it (searched
     /// from the last answer outwards, then by bisection, to [`PathSettings::search_steps`],
     /// when `committed` itself still certifies; [`GateStatus::Committed`] when
-    /// nothing beyond it does), or instead the operator's reference projected out to where
-    /// the robot could rest ([`PathCertifier::project`], level at the heading its flight
+    /// nothing beyond it does), or instead, when nearer the operator's and its own flight
+    /// certifies, that answer slid along the boundary towards it ([`PathCertifier::slide`],
+    /// at the answer's clearance or the resting target, whichever is more) or the operator's
+    /// reference projected out to where the robot could rest ([`PathCertifier::project`], level at the heading its flight
     /// ends with, or the committed reference's flight's when the operator's reference was
     /// refused without a flight) when that is closer to it and its own flight certifies (also
     /// tried, when `committed` fails, before keeping `committed`); else `committed` again
@@ -1112,8 +1149,12 @@ impl Gatekeeper {
             let gap = (input - operator).norm();
             // (Along the level of the segment's answer where that lies deeper inside than a
             // resting place needs: its flight certified, and one to a place beside it at the
-            // same clearance differs least from it.)
+            // same clearance differs least from it. Only where the segment is stuck at the
+            // committed reference: while it makes way, the straight line towards the
+            // operator's reference is the way on, and a slide off it may lead where no
+            // straight flight towards the operator's certifies.)
             let slid = rest_rotation
+                .filter(|_| lo == 0.0)
                 .and_then(|rotation| {
                     let level = self.certifier.clearance(&input, &rotation, barrier);
                     let along = if level.is_finite() {
@@ -1581,15 +1622,28 @@ mod tests {
         // Deep in the wall (flat), or not a point: nowhere.
         assert_eq!(slide(&Vector3::new(3.0, 0.0, 0.0)), None);
         assert_eq!(slide(&Vector3::new(f64::NAN, 0.0, 0.0)), None);
-        // The gate flies it from the committed reference by the wall (the robot there): the
-        // segment towards the operator's stops at the wall, (1.58, 0.06), 2.4 m from the
-        // operator's; the slide's answer is the analytic nearest, 1.92 m from it.
+        // The gate flies it from the committed reference by the wall (the robot there). The
+        // segment towards the operator's makes its way, and its answer is flown: (1.5625,
+        // 0.047), short of the wall at its resolution (2^-6 of the segment: h − d = 0.2375 m
+        // there), 2.4 m from the operator's.
         let mut predictor = straight(by_the_wall);
-        let v = gate
+        let first = gate
             .certify(&operator, &by_the_wall, true, &[], &mut predictor, &wall)
             .unwrap();
+        assert_eq!(first.status, GateStatus::Corrected);
+        let answer = Vector3::new(1.5625, 0.046875, 0.0);
+        assert!((first.input - answer).norm() < 1e-9, "{first:?}");
+        // At the next tick, the robot there, the segment is stuck at the wall: the gate slides
+        // at that clearance, to the analytic nearest place at it, (1.5625, 1.5), 1.94 m from
+        // the operator's (1.75 cm farther than the nearest resting place).
+        let mut predictor = straight(answer);
+        let v = gate
+            .certify(&operator, &answer, true, &[], &mut predictor, &wall)
+            .unwrap();
         assert_eq!(v.status, GateStatus::Corrected);
-        assert!((v.input - nearest).norm() < 1e-9, "{v:?}");
+        let at_its_level = Vector3::new(1.5625, 1.5, 0.0);
+        assert!((v.input - at_its_level).norm() < 1e-9, "{v:?}");
+        let by_the_wall = answer;
         // Its flight, brute force at 1 mm: the start's margin everywhere.
         for k in 0..=1000 {
             let x = by_the_wall + (v.input - by_the_wall) * (f64::from(k) / 1000.0);
@@ -1608,11 +1662,11 @@ mod tests {
         let v0 = no_slide
             .certify(&operator, &by_the_wall, true, &[], &mut predictor, &wall)
             .unwrap();
+        assert_eq!(v0.status, GateStatus::Committed, "{v0:?}");
         assert!(
             (v0.input - operator).norm() > (v.input - operator).norm() + 0.4,
             "{v0:?}"
         );
-        assert!(v0.input.y < 0.1, "{v0:?}");
     }
 
     #[test]
@@ -1703,7 +1757,7 @@ mod tests {
             assert!(wall(&x).0 - 0.2 >= 0.1, "{x}");
         }
         // A post on the way to the projected reference (but not on the segment): its flight
-        // fails, so the segment's answer is flown.
+        // fails, so the segment's answer is flown (the segment makes its way: no slide).
         let post = |p: &Vector3<f64>| {
             let d = ((p.x - 0.79).powi(2) + (p.y - 0.5).powi(2)).sqrt() - 0.015;
             let (w, g) = wall(p);
@@ -1718,35 +1772,45 @@ mod tests {
             .certify(&operator, &here, true, &[], &mut predictor, &post)
             .unwrap();
         assert_eq!(v.status, GateStatus::Corrected);
-        // What is flown instead is the segment's answer slid around the post, nearer the
-        // operator's than that answer (checked below, without the slide), and its straight
-        // flight keeps the start's margin from the post and the wall (1 mm steps).
-        for k in 0..=1000 {
-            let x = v.input * (f64::from(k) / 1000.0);
-            assert!(post(&x).0 - 0.2 >= 0.1 - 1e-9, "{x}");
-        }
-        let mut no_slide = Gatekeeper::new(
+        let direction = operator.normalize();
+        assert!(
+            (v.input - direction * v.input.norm()).norm() < 1e-9,
+            "{v:?}"
+        );
+        // With no projection steps, the segment's answer; at the next ticks (the robot at the
+        // reference flown), the segment creeps to the wall's resting clearance and, stuck
+        // there, the answer slides along the wall to the operator's y.
+        let mut slide_only = Gatekeeper::new(
             PathSettings {
-                slide_steps: 0,
+                projection_steps: 0,
                 ..PathSettings::default()
             },
             &[Vector3::zeros()],
             0.2,
         )
         .unwrap();
-        let v0 = no_slide
-            .certify(&operator, &here, true, &[], &mut predictor, &post)
+        let first = slide_only
+            .certify(&operator, &here, true, &[], &mut predictor, &wall)
             .unwrap();
-        let direction = operator.normalize();
         assert!(
-            (v0.input - direction * v0.input.norm()).norm() < 1e-9,
-            "{v0:?}"
+            (first.input - direction * first.input.norm()).norm() < 1e-9,
+            "{first:?}"
         );
-        assert!((v.input - operator).norm() < (v0.input - operator).norm());
-        // With no projection steps, the segment's answer as well.
+        let mut flown = first.input;
+        for _ in 0..10 {
+            let mut from_there = straight(flown);
+            flown = slide_only
+                .certify(&operator, &flown, true, &[], &mut from_there, &wall)
+                .unwrap()
+                .input;
+        }
+        assert!((flown.y - operator.y).abs() < 1e-9, "{flown}");
+        assert!((flown.x - nearest.x).abs() < 0.03, "{flown}");
+        // With neither, the segment's answer.
         let mut segment_only = Gatekeeper::new(
             PathSettings {
                 projection_steps: 0,
+                slide_steps: 0,
                 ..PathSettings::default()
             },
             &[Vector3::zeros()],
