@@ -45,7 +45,9 @@ fn output_error(path: &Path, e: &dyn std::fmt::Display) -> SimError {
 /// estimated position, teleop and applied reference, `h − d`, correction, the filter's
 /// status, the fail-safe reason, the true clearance bound, whether the body collided, and the
 /// operator's heading. [`ReplayOperator`](crate::ReplayOperator) flies the operator's
-/// references of such a file again.
+/// references of such a file again: they are written to the bit (the shortest decimal that
+/// reads back as the same `f64`), the rest to 0.1 mm; a filter's choices (a search's
+/// bisection, a slide taken or not) can turn on less than 0.1 mm.
 ///
 /// # Errors
 /// [`SimError::Output`] if the file cannot be written.
@@ -61,7 +63,7 @@ pub fn write_ticks_csv(report: &FlightReport, path: impl AsRef<Path>) -> Result<
                 .unwrap_or_else(|| nalgebra::Vector3::repeat(f64::NAN));
             writeln!(
                 w,
-                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.4},{},{:.6}",
+                "{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{},{:.4},{},{}",
                 t.t_s,
                 t.position_w.x,
                 t.position_w.y,

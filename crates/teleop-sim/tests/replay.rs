@@ -1,5 +1,5 @@
 //! A recorded flight's `ticks.csv`, replayed as the operator, flies the same operator
-//! references again (to the file's precision: 0.1 mm, 1 µrad), and so the same flight.
+//! references again (the file keeps them to the bit), and so the same flight.
 
 // Test code: a panic is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::float_cmp)]
@@ -41,21 +41,15 @@ fn a_recorded_flight_replayed_as_the_operator_gives_the_same_references() {
     assert_eq!(replayed.ticks.len(), recorded.ticks.len());
     for (a, b) in recorded.ticks.iter().zip(&replayed.ticks) {
         assert_eq!(a.t_s.to_bits(), b.t_s.to_bits());
-        assert!(
-            (a.teleop_w - b.teleop_w).amax() <= 0.5e-4 + 1e-12,
-            "at {} s: {} vs {}",
-            a.t_s,
-            a.teleop_w,
-            b.teleop_w
-        );
-        assert!((a.teleop_yaw_rad - b.teleop_yaw_rad).abs() <= 0.5e-6 + 1e-12);
+        assert_eq!(a.teleop_w, b.teleop_w, "at {} s", a.t_s);
+        assert_eq!(a.teleop_yaw_rad.to_bits(), b.teleop_yaw_rad.to_bits());
     }
-    // So the vehicle flies the same flight, to the same precision.
+    // So the vehicle flies the same flight, to the bit.
     let (ea, eb) = (
         recorded.ticks.last().unwrap().position_w,
         replayed.ticks.last().unwrap().position_w,
     );
-    assert!((ea - eb).norm() < 1e-3, "{ea} vs {eb}");
+    assert_eq!(ea, eb);
 }
 
 #[test]
