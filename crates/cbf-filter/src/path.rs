@@ -1223,6 +1223,11 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// A gatekeeper for a point robot of radius 0.2 m with `settings`.
+    fn point_gate(settings: PathSettings) -> Gatekeeper {
+        Gatekeeper::new(settings, &[Vector3::zeros()], 0.2).unwrap()
+    }
+
     /// A robot that flies straight at 1 m/s to its reference, sampled every 1 cm.
     fn straight(from: Vector3<f64>) -> impl FnMut(&Vector3<f64>, &mut Vec<PathPoint>) -> bool {
         move |r: &Vector3<f64>, path: &mut Vec<PathPoint>| {
@@ -1650,15 +1655,10 @@ mod tests {
             assert!(wall(&x).0 - 0.2 >= 0.1 - 1e-9, "{x}");
         }
         // Without the slide: the segment's answer.
-        let mut no_slide = Gatekeeper::new(
-            PathSettings {
-                slide_steps: 0,
-                ..PathSettings::default()
-            },
-            &[Vector3::zeros()],
-            0.2,
-        )
-        .unwrap();
+        let mut no_slide = point_gate(PathSettings {
+            slide_steps: 0,
+            ..PathSettings::default()
+        });
         let v0 = no_slide
             .certify(&operator, &by_the_wall, true, &[], &mut predictor, &wall)
             .unwrap();
@@ -1780,15 +1780,10 @@ mod tests {
         // With no projection steps, the segment's answer; at the next ticks (the robot at the
         // reference flown), the segment creeps to the wall's resting clearance and, stuck
         // there, the answer slides along the wall to the operator's y.
-        let mut slide_only = Gatekeeper::new(
-            PathSettings {
-                projection_steps: 0,
-                ..PathSettings::default()
-            },
-            &[Vector3::zeros()],
-            0.2,
-        )
-        .unwrap();
+        let mut slide_only = point_gate(PathSettings {
+            projection_steps: 0,
+            ..PathSettings::default()
+        });
         let first = slide_only
             .certify(&operator, &here, true, &[], &mut predictor, &wall)
             .unwrap();
@@ -1807,16 +1802,11 @@ mod tests {
         assert!((flown.y - operator.y).abs() < 1e-9, "{flown}");
         assert!((flown.x - nearest.x).abs() < 0.03, "{flown}");
         // With neither, the segment's answer.
-        let mut segment_only = Gatekeeper::new(
-            PathSettings {
-                projection_steps: 0,
-                slide_steps: 0,
-                ..PathSettings::default()
-            },
-            &[Vector3::zeros()],
-            0.2,
-        )
-        .unwrap();
+        let mut segment_only = point_gate(PathSettings {
+            projection_steps: 0,
+            slide_steps: 0,
+            ..PathSettings::default()
+        });
         let v = segment_only
             .certify(&operator, &here, true, &[], &mut predictor, &wall)
             .unwrap();

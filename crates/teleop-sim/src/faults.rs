@@ -310,14 +310,11 @@ impl FaultInjector {
     /// A timestamp taken at `t_s`, shifted by the jitter active then, s.
     pub(crate) fn stamp(&mut self, t_s: f64) -> f64 {
         let jitter = self
-            .faults
-            .iter()
-            .filter(|f| f.active(t_s))
-            .map(|f| match f {
-                Fault::TimestampJitter { jitter_s, .. } => *jitter_s,
-                _ => 0.0,
+            .largest(t_s, |f| match f {
+                Fault::TimestampJitter { jitter_s, .. } => Some(*jitter_s),
+                _ => None,
             })
-            .fold(0.0, f64::max);
+            .unwrap_or(0.0);
         if jitter > 0.0 {
             (t_s + self.rng.random_range(-jitter..=jitter)).max(0.0)
         } else {
@@ -328,14 +325,11 @@ impl FaultInjector {
     /// Breaks the share of `depth`'s pixels the faults active at `t_s` ask for.
     pub(crate) fn corrupt_depth(&mut self, t_s: f64, depth: &mut DepthImage, max_range_m: f64) {
         let fraction = self
-            .faults
-            .iter()
-            .filter(|f| f.active(t_s))
-            .map(|f| match f {
-                Fault::BadPixels { fraction, .. } => *fraction,
-                _ => 0.0,
+            .largest(t_s, |f| match f {
+                Fault::BadPixels { fraction, .. } => Some(*fraction),
+                _ => None,
             })
-            .fold(0.0, f64::max);
+            .unwrap_or(0.0);
         if fraction <= 0.0 {
             return;
         }
@@ -353,13 +347,18 @@ impl FaultInjector {
 
     /// How late a frame taken at `t_s` reaches the map, s (`None`: on time).
     pub(crate) fn map_latency(&self, t_s: f64) -> Option<f64> {
+        self.largest(t_s, |f| match f {
+            Fault::StaleMap { latency_s, .. } => Some(*latency_s),
+            _ => None,
+        })
+    }
+
+    /// The largest number `of` gives for the faults active at `t_s` (`None`: none gives one).
+    fn largest(&self, t_s: f64, of: impl Fn(&Fault) -> Option<f64>) -> Option<f64> {
         self.faults
             .iter()
             .filter(|f| f.active(t_s))
-            .filter_map(|f| match f {
-                Fault::StaleMap { latency_s, .. } => Some(*latency_s),
-                _ => None,
-            })
+            .filter_map(of)
             .reduce(f64::max)
     }
 
