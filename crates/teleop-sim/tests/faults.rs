@@ -188,7 +188,7 @@ fn an_imu_gap_holds_at_once_and_resumes_once_the_vio_has_started_again() {
             .iter()
             .all(|r| *r == FailSafe::EstimatorUntrusted)
     );
-    // It starts again from rest once the IMU is back (about a second here).
+    // It initialises again once the IMU is back (about a second here).
     let resumed = o.resumed_s.unwrap();
     assert!(resumed <= 1.5, "{o:?}");
 }
