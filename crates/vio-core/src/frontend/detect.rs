@@ -202,6 +202,13 @@ impl Grid {
 
 /// Detects at most one corner (the best-scored FAST corner) in every free cell of `grid`,
 /// best first, and marks those cells taken.
+///
+/// The same corners and scores as testing every pixel of a free cell with
+/// [`is_fast_corner`] and scoring it with [`shi_tomasi`] (half size 3), computed faster: the
+/// FAST test of a row of the cell as bit masks over its pixels (one pass per circle pixel,
+/// which the compiler vectorises), and the structure tensors of the cell from integer
+/// summed-area tables of the gradient products (exact: the sums of the per-pixel test are
+/// exact in `f32` as well, so the scores are the same numbers).
 #[must_use]
 pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> Vec<Corner> {
     let (w, h) = (img.width(), img.height());
@@ -210,7 +217,7 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
     if w <= 2 * b || h <= 2 * b {
         return out;
     }
-    let offsets = circle_offsets(w);
+    let mut scratch = CellScratch::default();
     for r in 0..grid.rows {
         for c in 0..grid.cols {
             let i = r * grid.cols + c;
@@ -222,19 +229,11 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
                 ((c + 1) * grid.cell).min(w - b),
                 ((r + 1) * grid.cell).min(h - b),
             );
-            let mut best: Option<Corner> = None;
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    if !fast_at(img.as_slice(), y * w + x, &offsets, settings.fast_threshold) {
-                        continue;
-                    }
-                    let score = shi_tomasi(img, x, y, 3);
-                    if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
-                        best = Some(Corner { x, y, score });
-                    }
-                }
+            if x0 >= x1 || y0 >= y1 {
+                continue;
             }
-            if let Some(corner) = best {
+            let cell = Cell { x0, y0, x1, y1 };
+            if let Some(corner) = best_in_cell(img, &cell, settings, &mut scratch) {
                 grid.occupied[i] = true;
                 out.push(corner);
             }
@@ -242,6 +241,146 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
     }
     out.sort_by(|a, b| b.score.total_cmp(&a.score));
     out
+}
+
+/// Half size of the Shi-Tomasi window of [`detect`].
+const SCORE_HALF: usize = 3;
+
+/// A cell's pixel range, `x0..x1` by `y0..y1`, at least 4 pixels from every border.
+struct Cell {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+/// Buffers reused from cell to cell.
+#[derive(Default)]
+struct CellScratch {
+    bright: Vec<u32>,
+    dark: Vec<u32>,
+    /// Summed-area tables of `kx^2`, `kx ky`, `ky^2` (`k` the undivided central differences).
+    sat: [Vec<i32>; 3],
+}
+
+/// `true` where a 16-bit circular mask has 9 contiguous set bits.
+fn has_arc9(m: u32) -> bool {
+    let m = m | (m << 16);
+    let r2 = m & (m >> 1);
+    let r4 = r2 & (r2 >> 2);
+    let r8 = r4 & (r4 >> 4);
+    r8 & (m >> 8) != 0
+}
+
+/// The best-scored FAST corner of a cell whose score reaches `min_score`.
+fn best_in_cell(
+    img: &GrayImage,
+    cell: &Cell,
+    settings: &DetectorSettings,
+    scratch: &mut CellScratch,
+) -> Option<Corner> {
+    let w = img.width();
+    let d = img.as_slice();
+    let offsets = circle_offsets(w);
+    let t = i16::from(settings.fast_threshold);
+    let n = cell.x1 - cell.x0;
+    scratch.bright.resize(n, 0);
+    scratch.dark.resize(n, 0);
+    let mut best: Option<Corner> = None;
+    let mut sat_ready = false;
+    for y in cell.y0..cell.y1 {
+        let c0 = y * w + cell.x0;
+        let centre = &d[c0..c0 + n];
+        scratch.bright.fill(0);
+        scratch.dark.fill(0);
+        for (k, &o) in offsets.iter().enumerate() {
+            let start = c0.wrapping_add_signed(o);
+            let ring = &d[start..start + n];
+            for (((&p, &v), bm), dm) in centre
+                .iter()
+                .zip(ring)
+                .zip(scratch.bright.iter_mut())
+                .zip(scratch.dark.iter_mut())
+            {
+                let (p, v) = (i16::from(p), i16::from(v));
+                *bm |= u32::from(v > p + t) << k;
+                *dm |= u32::from(v < p - t) << k;
+            }
+        }
+        for (j, (&bm, &dm)) in scratch.bright.iter().zip(&scratch.dark).enumerate() {
+            if !(has_arc9(bm) || has_arc9(dm)) {
+                continue;
+            }
+            if !sat_ready {
+                fill_tables(img, cell, &mut scratch.sat);
+                sat_ready = true;
+            }
+            let score = table_score(cell, &scratch.sat, cell.x0 + j, y);
+            if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
+                best = Some(Corner {
+                    x: cell.x0 + j,
+                    y,
+                    score,
+                });
+            }
+        }
+    }
+    best
+}
+
+/// Side of the summed-area tables of a cell: the cell grown by the score window, plus the
+/// tables' zero row and column.
+fn table_width(cell: &Cell) -> usize {
+    cell.x1 - cell.x0 + 2 * SCORE_HALF + 1
+}
+
+/// Fills the summed-area tables of the gradient products over the cell grown by
+/// [`SCORE_HALF`] (the cell keeps 4 pixels from the border, so every difference is inside).
+fn fill_tables(img: &GrayImage, cell: &Cell, sat: &mut [Vec<i32>; 3]) {
+    let (w, d) = (img.width(), img.as_slice());
+    let tw = table_width(cell);
+    let th = cell.y1 - cell.y0 + 2 * SCORE_HALF + 1;
+    for table in sat.iter_mut() {
+        table.clear();
+        table.resize(tw * th, 0);
+    }
+    let (gx0, gy0) = (cell.x0 - SCORE_HALF, cell.y0 - SCORE_HALF);
+    for ry in 1..th {
+        let v = gy0 + ry - 1;
+        let (mut rxx, mut rxy, mut ryy) = (0i32, 0i32, 0i32);
+        for rx in 1..tw {
+            let u = gx0 + rx - 1;
+            let i = v * w + u;
+            let kx = i32::from(d[i + 1]) - i32::from(d[i - 1]);
+            let ky = i32::from(d[i + w]) - i32::from(d[i - w]);
+            rxx += kx * kx;
+            rxy += kx * ky;
+            ryy += ky * ky;
+            let (at, up) = (ry * tw + rx, (ry - 1) * tw + rx);
+            sat[0][at] = sat[0][up] + rxx;
+            sat[1][at] = sat[1][up] + rxy;
+            sat[2][at] = sat[2][up] + ryy;
+        }
+    }
+}
+
+/// [`shi_tomasi`] (half size [`SCORE_HALF`]) at `(x, y)` of the cell, from its tables.
+fn table_score(cell: &Cell, sat: &[Vec<i32>; 3], x: usize, y: usize) -> f32 {
+    let tw = table_width(cell);
+    let side = 2 * SCORE_HALF + 1;
+    // Window rows `y - 3 ..= y + 3` are table rows `y - y0 + 1 ..= y - y0 + 7`.
+    let (rx0, ry0) = (x - cell.x0, y - cell.y0);
+    let (rx1, ry1) = (rx0 + side, ry0 + side);
+    let sum =
+        |t: &[i32]| t[ry1 * tw + rx1] - t[ry0 * tw + rx1] - t[ry1 * tw + rx0] + t[ry0 * tw + rx0];
+    let n = (side * side) as f32;
+    // `kx^2 / 4` summed is exact in f32 (below 2^24), as in `shi_tomasi`.
+    let (a, b, c) = (
+        0.25 * sum(&sat[0]) as f32 / n,
+        0.25 * sum(&sat[1]) as f32 / n,
+        0.25 * sum(&sat[2]) as f32 / n,
+    );
+    0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt())
 }
 
 #[cfg(test)]
@@ -319,6 +458,94 @@ mod tests {
         // A second pass finds nothing new in the cells now taken.
         let again = detect(&img, &mut grid, &DetectorSettings::default());
         assert!(again.is_empty(), "{again:?}");
+    }
+
+    /// [`detect`] by its definition: every pixel of a free cell tested with
+    /// [`is_fast_corner`] and scored with [`shi_tomasi`].
+    fn detect_by_definition(
+        img: &GrayImage,
+        grid: &mut Grid,
+        settings: &DetectorSettings,
+    ) -> Vec<Corner> {
+        let (w, h) = (img.width(), img.height());
+        let b = settings.border_px.max(4);
+        let mut out = Vec::new();
+        for r in 0..grid.rows {
+            for c in 0..grid.cols {
+                let i = r * grid.cols + c;
+                if grid.occupied[i] {
+                    continue;
+                }
+                let mut best: Option<Corner> = None;
+                for y in (r * grid.cell).max(b)..((r + 1) * grid.cell).min(h - b) {
+                    for x in (c * grid.cell).max(b)..((c + 1) * grid.cell).min(w - b) {
+                        if !is_fast_corner(img, x, y, settings.fast_threshold) {
+                            continue;
+                        }
+                        let score = shi_tomasi(img, x, y, 3);
+                        if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
+                            best = Some(Corner { x, y, score });
+                        }
+                    }
+                }
+                if let Some(corner) = best {
+                    grid.occupied[i] = true;
+                    out.push(corner);
+                }
+            }
+        }
+        out.sort_by(|a, b| b.score.total_cmp(&a.score));
+        out
+    }
+
+    /// Blocky random texture with noise: corners of every contrast, FAST firing densely.
+    fn random_texture(w: usize, h: usize, seed: u64) -> GrayImage {
+        let mut rng = crate::frontend::geometry::SplitMix64::new(seed);
+        let blocks: Vec<u8> = (0..(w / 5 + 1) * (h / 5 + 1))
+            .map(|_| (rng.next_u64() >> 56) as u8)
+            .collect();
+        let mut img = GrayImage::new(w, h, 0);
+        for y in 0..h {
+            for x in 0..w {
+                let base = i32::from(blocks[(y / 5) * (w / 5 + 1) + x / 5]);
+                let noise = (rng.next_u64() >> 60) as i32 - 8;
+                *img.get_mut(x, y).unwrap() = (base + noise).clamp(0, 255) as u8;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn detection_equals_the_per_pixel_definition() {
+        let (squares, _) = squares();
+        let images = [
+            squares,
+            random_texture(160, 120, 1),
+            random_texture(203, 117, 2),
+            random_texture(640, 480, 3),
+        ];
+        for (k, img) in images.iter().enumerate() {
+            for (threshold, cell) in [(12u8, 32usize), (5, 16), (40, 13)] {
+                let settings = DetectorSettings {
+                    fast_threshold: threshold,
+                    cell_px: cell,
+                    ..DetectorSettings::default()
+                };
+                let mut fast_grid = Grid::new(img.width(), img.height(), cell);
+                // Some cells already taken by tracks.
+                for i in (0..fast_grid.occupied.len()).step_by(3) {
+                    fast_grid.occupied[i] = true;
+                }
+                let mut slow_grid = fast_grid.clone();
+                let fast = detect(img, &mut fast_grid, &settings);
+                let slow = detect_by_definition(img, &mut slow_grid, &settings);
+                assert_eq!(fast, slow, "image {k}, threshold {threshold}, cell {cell}");
+                assert_eq!(fast_grid, slow_grid);
+                if k > 0 {
+                    assert!(fast.len() > 10, "image {k}: {} corners", fast.len());
+                }
+            }
+        }
     }
 
     #[test]

@@ -273,6 +273,7 @@ impl Template {
         let (mut cx, mut cy) = (f64::from(gx), f64::from(gy));
         let mut a = *a;
         let mut residual = f32::INFINITY;
+        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
         for _ in 0..s.max_iterations {
             if !(cx.is_finite() && cy.is_finite() && a.iter().all(|v| v.is_finite())) {
                 return None;
@@ -289,14 +290,7 @@ impl Template {
                 a[(1, 0)] as f32,
                 a[(1, 1)] as f32,
             );
-            let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
-            let mut sum = 0.0f32;
-            for (k, p) in patch[..n].iter_mut().enumerate() {
-                let u = ((k % side) as i32 - half) as f32;
-                let v = ((k / side) as i32 - half) as f32;
-                *p = target.bilinear(fx + a00 * u + a01 * v, fy + a10 * u + a11 * v);
-                sum += *p;
-            }
+            let sum = target.warped_patch(fx, fy, [a00, a01, a10, a11], self.half, &mut patch[..n]);
             let mean_i = sum / n as f32;
             let mut b = [0.0f32; 6];
             let mut abs_sum = 0.0f32;

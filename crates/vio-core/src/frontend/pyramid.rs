@@ -110,6 +110,53 @@ impl FloatImage {
         true
     }
 
+    /// Samples the `(2 half + 1)^2` patch whose offset `(u, v)` from its centre lands at
+    /// `(x + a0 u + a1 v, y + a2 u + a3 v)` (row-major into `out`, bilinear, the same numbers
+    /// as [`Self::bilinear`] at each of those points); returns the sum of the samples. The
+    /// caller keeps the warped window inside (see [`Self::window_inside`] with the warp's
+    /// reach plus one pixel); a sample outside is read at the nearest border pixel, as
+    /// [`Self::bilinear`] does, and a non-finite input gives a patch of pixel `(0, 0)`.
+    pub fn warped_patch(&self, x: f32, y: f32, a: [f32; 4], half: usize, out: &mut [f32]) -> f32 {
+        let (w, h) = (self.width(), self.height());
+        let side = 2 * half + 1;
+        let inside =
+            w >= 2 && h >= 2 && [x, y, a[0], a[1], a[2], a[3]].iter().all(|v| v.is_finite()) && {
+                let reach = half as f32 * (a[0].abs() + a[1].abs()).max(a[2].abs() + a[3].abs());
+                // Half a pixel of margin against the rounding of the sample coordinates.
+                self.window_inside(x, y, reach + 0.5)
+            };
+        if !inside {
+            let mut sum = 0.0;
+            for (k, o) in out.iter_mut().take(side * side).enumerate() {
+                let u = ((k % side) as i32 - half as i32) as f32;
+                let v = ((k / side) as i32 - half as i32) as f32;
+                *o = self.bilinear(x + a[0] * u + a[1] * v, y + a[2] * u + a[3] * v);
+                sum += *o;
+            }
+            return sum;
+        }
+        let d = self.image.as_slice();
+        let mut sum = 0.0f32;
+        for (r, row_out) in out.chunks_exact_mut(side).take(side).enumerate() {
+            let v = (r as i32 - half as i32) as f32;
+            for (c, o) in row_out.iter_mut().enumerate() {
+                let u = (c as i32 - half as i32) as f32;
+                let (sx, sy) = (x + a[0] * u + a[1] * v, y + a[2] * u + a[3] * v);
+                // Inside the window every coordinate is above 0 and below the last pixel
+                // less a margin: truncation is the floor, `bilinear`'s clamp does nothing,
+                // and `i + w + 1` is in the image.
+                let (x0, y0) = (sx as usize, sy as usize);
+                let (ax, ay) = (sx - x0 as f32, sy - y0 as f32);
+                let i = y0 * w + x0;
+                let top = d[i] + ax * (d[i + 1] - d[i]);
+                let bottom = d[i + w] + ax * (d[i + w + 1] - d[i + w]);
+                *o = top + ay * (bottom - top);
+                sum += *o;
+            }
+        }
+        sum
+    }
+
     /// The image at half resolution (2 x 2 block means; an odd last row/column is dropped).
     #[must_use]
     pub fn half(&self) -> Self {
@@ -211,6 +258,47 @@ mod tests {
         }
         assert!(!img.patch(1.0, 4.6, 3, &mut patch));
         assert!(!img.window_inside(2.0, 5.0, 3.0));
+    }
+
+    #[test]
+    fn warped_patch_is_bilinear_at_every_warped_offset() {
+        // A non-linear image, so that any other interpolation would differ.
+        let (w, h) = (40, 30);
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                (x * 0.7).sin() * 50.0 + (y * y * 0.05) + 100.0
+            })
+            .collect();
+        let img = FloatImage::from_vec(w, h, data).unwrap();
+        let warps = [
+            [1.0f32, 0.0, 0.0, 1.0],
+            [1.1, 0.2, -0.15, 0.9],
+            [0.6, -0.4, 0.5, 1.7],
+        ];
+        // Centres well inside (fast path), at the border and outside (clamped path), and
+        // non-finite.
+        let centres = [
+            (20.3f32, 14.7f32),
+            (6.1, 6.2),
+            (38.5, 2.0),
+            (-3.0, 50.0),
+            (f32::NAN, 3.0),
+        ];
+        for a in warps {
+            for &(x, y) in &centres {
+                let mut patch = [0.0f32; 49];
+                let sum = img.warped_patch(x, y, a, 3, &mut patch);
+                let mut expected_sum = 0.0f32;
+                for (k, &v) in patch.iter().enumerate() {
+                    let (u, r) = ((k % 7) as f32 - 3.0, (k / 7) as f32 - 3.0);
+                    let e = img.bilinear(x + a[0] * u + a[1] * r, y + a[2] * u + a[3] * r);
+                    expected_sum += e;
+                    assert_eq!(v.to_bits(), e.to_bits(), "warp {a:?} at {x} {y}, tap {k}");
+                }
+                assert_eq!(sum.to_bits(), expected_sum.to_bits());
+            }
+        }
     }
 
     #[test]
