@@ -257,15 +257,20 @@ struct Cell {
 /// Buffers reused from cell to cell.
 #[derive(Default)]
 struct CellScratch {
-    bright: Vec<u32>,
-    dark: Vec<u32>,
-    /// Summed-area tables of `kx^2`, `kx ky`, `ky^2` (`k` the undivided central differences).
-    sat: [Vec<i32>; 3],
+    bright: Vec<u16>,
+    dark: Vec<u16>,
+    /// The FAST corners of the cell, `(column - x0, row)`, row-major.
+    candidates: Vec<(usize, usize)>,
+    /// Gradient products `kx^2`, `kx ky`, `ky^2` (`k` the undivided central differences)
+    /// over the cell grown by the score window, row-major.
+    products: [Vec<i32>; 3],
+    /// The products summed over the score window's rows, for the current row of the cell.
+    columns: [Vec<i32>; 3],
 }
 
 /// `true` where a 16-bit circular mask has 9 contiguous set bits.
-fn has_arc9(m: u32) -> bool {
-    let m = m | (m << 16);
+fn has_arc9(m: u16) -> bool {
+    let m = u32::from(m) * 0x1_0001;
     let r2 = m & (m >> 1);
     let r4 = r2 & (r2 >> 2);
     let r8 = r4 & (r4 >> 4);
@@ -279,20 +284,67 @@ fn best_in_cell(
     settings: &DetectorSettings,
     scratch: &mut CellScratch,
 ) -> Option<Corner> {
+    fast_in_cell(img, cell, settings.fast_threshold, scratch);
+    if scratch.candidates.is_empty() {
+        return None;
+    }
+    fill_products(img, cell, &mut scratch.products);
+    let tw = grown_width(cell);
+    let side = 2 * SCORE_HALF + 1;
+    let n = (side * side) as f32;
+    let mut best: Option<Corner> = None;
+    let mut row = None;
+    for &(j, y) in &scratch.candidates {
+        if row != Some(y) {
+            // Window rows `y - 3 ..= y + 3` are grown rows `y - y0 ..= y - y0 + 6`.
+            let r0 = y - cell.y0;
+            for (col, prod) in scratch.columns.iter_mut().zip(&scratch.products) {
+                col.clear();
+                col.resize(tw, 0);
+                for r in r0..r0 + side {
+                    for (c, &p) in col.iter_mut().zip(&prod[r * tw..(r + 1) * tw]) {
+                        *c += p;
+                    }
+                }
+            }
+            row = Some(y);
+        }
+        // Window columns `x - 3 ..= x + 3` are grown columns `j ..= j + 6`.
+        let sum = |col: &[i32]| col[j..j + side].iter().sum::<i32>();
+        // `kx^2 / 4` summed is exact in f32 (below 2^24), as in `shi_tomasi`.
+        let (a, b, c) = (
+            0.25 * sum(&scratch.columns[0]) as f32 / n,
+            0.25 * sum(&scratch.columns[1]) as f32 / n,
+            0.25 * sum(&scratch.columns[2]) as f32 / n,
+        );
+        let score = 0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt());
+        if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
+            best = Some(Corner {
+                x: cell.x0 + j,
+                y,
+                score,
+            });
+        }
+    }
+    best
+}
+
+/// The FAST corners of the cell into `scratch.candidates`: each row's circle tests as bit
+/// masks over its pixels, one pass per circle pixel.
+fn fast_in_cell(img: &GrayImage, cell: &Cell, threshold: u8, scratch: &mut CellScratch) {
     let w = img.width();
     let d = img.as_slice();
     let offsets = circle_offsets(w);
-    let t = i16::from(settings.fast_threshold);
+    let t = i16::from(threshold);
     let n = cell.x1 - cell.x0;
-    scratch.bright.resize(n, 0);
-    scratch.dark.resize(n, 0);
-    let mut best: Option<Corner> = None;
-    let mut sat_ready = false;
+    scratch.candidates.clear();
     for y in cell.y0..cell.y1 {
         let c0 = y * w + cell.x0;
         let centre = &d[c0..c0 + n];
-        scratch.bright.fill(0);
-        scratch.dark.fill(0);
+        scratch.bright.clear();
+        scratch.bright.resize(n, 0);
+        scratch.dark.clear();
+        scratch.dark.resize(n, 0);
         for (k, &o) in offsets.iter().enumerate() {
             let start = c0.wrapping_add_signed(o);
             let ring = &d[start..start + n];
@@ -303,84 +355,55 @@ fn best_in_cell(
                 .zip(scratch.dark.iter_mut())
             {
                 let (p, v) = (i16::from(p), i16::from(v));
-                *bm |= u32::from(v > p + t) << k;
-                *dm |= u32::from(v < p - t) << k;
+                *bm |= u16::from(v > p + t) << k;
+                *dm |= u16::from(v < p - t) << k;
             }
         }
         for (j, (&bm, &dm)) in scratch.bright.iter().zip(&scratch.dark).enumerate() {
-            if !(has_arc9(bm) || has_arc9(dm)) {
-                continue;
-            }
-            if !sat_ready {
-                fill_tables(img, cell, &mut scratch.sat);
-                sat_ready = true;
-            }
-            let score = table_score(cell, &scratch.sat, cell.x0 + j, y);
-            if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
-                best = Some(Corner {
-                    x: cell.x0 + j,
-                    y,
-                    score,
-                });
+            if has_arc9(bm) || has_arc9(dm) {
+                scratch.candidates.push((j, y));
             }
         }
     }
-    best
 }
 
-/// Side of the summed-area tables of a cell: the cell grown by the score window, plus the
-/// tables' zero row and column.
-fn table_width(cell: &Cell) -> usize {
-    cell.x1 - cell.x0 + 2 * SCORE_HALF + 1
+/// Width of the cell grown by the score window on both sides.
+fn grown_width(cell: &Cell) -> usize {
+    cell.x1 - cell.x0 + 2 * SCORE_HALF
 }
 
-/// Fills the summed-area tables of the gradient products over the cell grown by
-/// [`SCORE_HALF`] (the cell keeps 4 pixels from the border, so every difference is inside).
-fn fill_tables(img: &GrayImage, cell: &Cell, sat: &mut [Vec<i32>; 3]) {
+/// The gradient products over the cell grown by [`SCORE_HALF`] (the cell keeps 4 pixels
+/// from the border, so every difference is inside the image).
+fn fill_products(img: &GrayImage, cell: &Cell, products: &mut [Vec<i32>; 3]) {
     let (w, d) = (img.width(), img.as_slice());
-    let tw = table_width(cell);
-    let th = cell.y1 - cell.y0 + 2 * SCORE_HALF + 1;
-    for table in sat.iter_mut() {
-        table.clear();
-        table.resize(tw * th, 0);
-    }
+    let tw = grown_width(cell);
+    let th = cell.y1 - cell.y0 + 2 * SCORE_HALF;
     let (gx0, gy0) = (cell.x0 - SCORE_HALF, cell.y0 - SCORE_HALF);
-    for ry in 1..th {
-        let v = gy0 + ry - 1;
-        let (mut rxx, mut rxy, mut ryy) = (0i32, 0i32, 0i32);
-        for rx in 1..tw {
-            let u = gx0 + rx - 1;
-            let i = v * w + u;
-            let kx = i32::from(d[i + 1]) - i32::from(d[i - 1]);
-            let ky = i32::from(d[i + w]) - i32::from(d[i - w]);
-            rxx += kx * kx;
-            rxy += kx * ky;
-            ryy += ky * ky;
-            let (at, up) = (ry * tw + rx, (ry - 1) * tw + rx);
-            sat[0][at] = sat[0][up] + rxx;
-            sat[1][at] = sat[1][up] + rxy;
-            sat[2][at] = sat[2][up] + ryy;
+    let [pxx, pxy, pyy] = products;
+    // Every entry is written below: only a longer cell needs the buffers to grow.
+    for p in [&mut *pxx, &mut *pxy, &mut *pyy] {
+        p.resize(tw * th, 0);
+    }
+    for r in 0..th {
+        let i0 = (gy0 + r) * w + gx0;
+        let (left, right) = (&d[i0 - 1..i0 - 1 + tw], &d[i0 + 1..i0 + 1 + tw]);
+        let (up, down) = (&d[i0 - w..i0 - w + tw], &d[i0 + w..i0 + w + tw]);
+        let out = r * tw..(r + 1) * tw;
+        for (((((l, rr), u), dn), (xx, xy)), yy) in left
+            .iter()
+            .zip(right)
+            .zip(up)
+            .zip(down)
+            .zip(pxx[out.clone()].iter_mut().zip(pxy[out.clone()].iter_mut()))
+            .zip(pyy[out].iter_mut())
+        {
+            let kx = i32::from(*rr) - i32::from(*l);
+            let ky = i32::from(*dn) - i32::from(*u);
+            *xx = kx * kx;
+            *xy = kx * ky;
+            *yy = ky * ky;
         }
     }
-}
-
-/// [`shi_tomasi`] (half size [`SCORE_HALF`]) at `(x, y)` of the cell, from its tables.
-fn table_score(cell: &Cell, sat: &[Vec<i32>; 3], x: usize, y: usize) -> f32 {
-    let tw = table_width(cell);
-    let side = 2 * SCORE_HALF + 1;
-    // Window rows `y - 3 ..= y + 3` are table rows `y - y0 + 1 ..= y - y0 + 7`.
-    let (rx0, ry0) = (x - cell.x0, y - cell.y0);
-    let (rx1, ry1) = (rx0 + side, ry0 + side);
-    let sum =
-        |t: &[i32]| t[ry1 * tw + rx1] - t[ry0 * tw + rx1] - t[ry1 * tw + rx0] + t[ry0 * tw + rx0];
-    let n = (side * side) as f32;
-    // `kx^2 / 4` summed is exact in f32 (below 2^24), as in `shi_tomasi`.
-    let (a, b, c) = (
-        0.25 * sum(&sat[0]) as f32 / n,
-        0.25 * sum(&sat[1]) as f32 / n,
-        0.25 * sum(&sat[2]) as f32 / n,
-    );
-    0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt())
 }
 
 #[cfg(test)]

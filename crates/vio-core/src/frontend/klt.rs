@@ -110,54 +110,76 @@ impl Template {
         half: usize,
         min_eigenvalue: f32,
     ) -> Option<Self> {
-        let half = half.clamp(1, MAX_HALF);
+        let mut t = Self::empty(half);
+        let mut scratch = Vec::new();
+        t.fill(image, x, y, min_eigenvalue, &mut scratch)
+            .then_some(t)
+    }
+
+    /// A template of half size `half` (clamped to `1..=MAX_HALF`) holding no patch yet.
+    fn empty(half: usize) -> Self {
+        Self {
+            half: half.clamp(1, MAX_HALF),
+            values: Vec::new(),
+            gx: Vec::new(),
+            gy: Vec::new(),
+            mean: 0.0,
+            inv: (0.0, 0.0, 0.0),
+            affine: None,
+        }
+    }
+
+    /// Makes this the patch of `image` at `(x, y)` (as [`Self::new`]), reusing its buffers
+    /// and `scratch`; `false` (and the template unusable) where [`Self::new`] gives `None`.
+    fn fill(
+        &mut self,
+        image: &FloatImage,
+        x: f32,
+        y: f32,
+        min_eigenvalue: f32,
+        scratch: &mut Vec<f32>,
+    ) -> bool {
+        let half = self.half;
+        self.affine = None;
         if !(x.is_finite() && y.is_finite() && image.window_inside(x, y, half as f32 + 1.0)) {
-            return None;
+            return false;
         }
         let side = 2 * half + 1;
         let n = side * side;
         // Gradients by central differences on a patch one pixel larger.
         let big = half + 1;
         let bside = 2 * big + 1;
-        let mut ext = [0.0f32; (2 * MAX_HALF + 3) * (2 * MAX_HALF + 3)];
-        if !image.patch(x, y, big, &mut ext[..bside * bside]) {
-            return None;
+        scratch.resize(bside * bside, 0.0);
+        let ext = &mut scratch[..bside * bside];
+        if !image.patch(x, y, big, ext) {
+            return false;
         }
-        let (mut values, mut gx, mut gy) = (
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        );
+        self.values.clear();
+        self.gx.clear();
+        self.gy.clear();
         let (mut sxx, mut sxy, mut syy, mut mean) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
         for v in 1..=side {
             for u in 1..=side {
                 let c = ext[v * bside + u];
                 let gxv = 0.5 * (ext[v * bside + u + 1] - ext[v * bside + u - 1]);
                 let gyv = 0.5 * (ext[(v + 1) * bside + u] - ext[(v - 1) * bside + u]);
-                values.push(c);
-                gx.push(gxv);
-                gy.push(gyv);
+                self.values.push(c);
+                self.gx.push(gxv);
+                self.gy.push(gyv);
                 mean += c;
                 sxx += gxv * gxv;
                 sxy += gxv * gyv;
                 syy += gyv * gyv;
             }
         }
-        mean /= n as f32;
+        self.mean = mean / n as f32;
         let det = sxx * syy - sxy * sxy;
         let min_eig = 0.5 * (sxx + syy - ((sxx - syy).powi(2) + 4.0 * sxy * sxy).sqrt());
         if min_eig / (n as f32) < min_eigenvalue || det <= 0.0 {
-            return None;
+            return false;
         }
-        Some(Self {
-            half,
-            values,
-            gx,
-            gy,
-            mean,
-            inv: (syy / det, -sxy / det, sxx / det),
-            affine: None,
-        })
+        self.inv = (syy / det, -sxy / det, sxx / det);
+        true
     }
 
     /// As [`Self::new`], with the affine system of [`Self::track_affine`] computed once (a
@@ -205,9 +227,10 @@ impl Template {
         mut cx: f32,
         mut cy: f32,
         s: &KltSettings,
+        patch: &mut Vec<f32>,
     ) -> Result<(f32, f32, f32), AlignFailure> {
         let n = self.values.len();
-        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
+        patch.resize(n, 0.0);
         let (i00, i01, i11) = self.inv;
         let mut residual = f32::INFINITY;
         for _ in 0..s.max_iterations {
@@ -273,7 +296,7 @@ impl Template {
         let (mut cx, mut cy) = (f64::from(gx), f64::from(gy));
         let mut a = *a;
         let mut residual = f32::INFINITY;
-        let mut patch = [0.0f32; (2 * MAX_HALF + 1) * (2 * MAX_HALF + 1)];
+        let mut patch = vec![0.0f32; n];
         for _ in 0..s.max_iterations {
             if !(cx.is_finite() && cy.is_finite() && a.iter().all(|v| v.is_finite())) {
                 return None;
@@ -337,7 +360,7 @@ impl Template {
         if !(gx.is_finite() && gy.is_finite()) {
             return None;
         }
-        self.align(target, gx, gy, s)
+        self.align(target, gx, gy, s, &mut Vec::new())
             .ok()
             .map(|(x, y, residual)| KltResult { x, y, residual })
     }
@@ -368,18 +391,21 @@ pub fn track(
     // The current estimate as an offset from the reference point, in level-0 pixels.
     let (mut dx, mut dy) = (gx - x, gy - y);
     let mut residual = f32::INFINITY;
+    // One template and one set of buffers for all levels.
+    let mut template = Template::empty(s.half_window);
+    let (mut ext, mut patch) = (Vec::new(), Vec::new());
     for level in (0..n_levels).rev() {
         let r_img = &reference.levels()[level];
         let t_img = &target.levels()[level];
         let scale = (1u32 << level) as f32;
         let (rx, ry) = (to_level(x, level), to_level(y, level));
-        let Some(template) = Template::new(r_img, rx, ry, s.half_window, s.min_eigenvalue) else {
+        if !template.fill(r_img, rx, ry, s.min_eigenvalue, &mut ext) {
             if level == 0 {
                 return None;
             }
             continue;
-        };
-        match template.align(t_img, rx + dx / scale, ry + dy / scale, s) {
+        }
+        match template.align(t_img, rx + dx / scale, ry + dy / scale, s, &mut patch) {
             Ok((cx, cy, r)) => {
                 dx = (cx - rx) * scale;
                 dy = (cy - ry) * scale;
