@@ -2,7 +2,8 @@
 //! through the frontend alone, at 752 x 480 on the real EuRoC V1_01 excerpt (skipped when
 //! `../shared/data` is missing) and at 640 x 480 on images rendered in the depot. Each
 //! iteration processes one frame from a snapshot of the odometry just before it, cycling
-//! over 30 frames of a run that is already tracking.
+//! over 30 frames of a run that is already tracking. Two stages are timed alone on a depot
+//! frame: building the pyramids and detecting corners with every grid cell free.
 
 #![allow(
     clippy::unwrap_used,
@@ -24,6 +25,8 @@ use sim_sensors::{
     ImuSettings, ImuSimulator, StereoCamera, StereoSettings, Trajectory, World,
     forward_camera_t_b_c,
 };
+use vio_core::frontend::detect::{Grid, detect};
+use vio_core::frontend::pyramid::Pyramid;
 use vio_core::frontend::{Frontend, MotionPrior};
 use vio_core::{VioSettings, VisualInertialOdometry};
 
@@ -155,11 +158,29 @@ fn bench_set(c: &mut Criterion, name: &str, snaps: &Snapshots) {
     });
 }
 
+/// The stages of the frontend alone on one depot frame: the two pyramids, and corner
+/// detection over a grid with every cell free (the most a frame can ask of it).
+fn stages(c: &mut Criterion, snaps: &Snapshots) {
+    let (_, fe, _, l, _) = &snaps[0];
+    let s = *fe.settings();
+    c.bench_function("stage pyramid 640x480 depot", |b| {
+        b.iter(|| std::hint::black_box(Pyramid::new(l, s.pyramid_levels)));
+    });
+    c.bench_function("stage detect 640x480 depot (every cell free)", |b| {
+        b.iter(|| {
+            let mut grid = Grid::new(l.width(), l.height(), s.detector.cell_px);
+            std::hint::black_box(detect(l, &mut grid, &s.detector))
+        });
+    });
+}
+
 fn frames(c: &mut Criterion) {
     if let Some(s) = euroc() {
         bench_set(c, "752x480 EuRoC V1_01", &s);
     }
-    bench_set(c, "640x480 depot", &depot());
+    let depot = depot();
+    bench_set(c, "640x480 depot", &depot);
+    stages(c, &depot);
 }
 
 criterion_group! {

@@ -205,10 +205,12 @@ impl Grid {
 ///
 /// The same corners and scores as testing every pixel of a free cell with
 /// [`is_fast_corner`] and scoring it with [`shi_tomasi`] (half size 3), computed faster: the
-/// FAST test of a row of the cell as bit masks over its pixels (one pass per circle pixel,
-/// which the compiler vectorises), and the structure tensors of the cell from integer
-/// summed-area tables of the gradient products (exact: the sums of the per-pixel test are
-/// exact in `f32` as well, so the scores are the same numbers).
+/// FAST test over each run of free cells in a grid row at once, as bit masks over a row's
+/// pixels (one pass per circle pixel, and the arc test on the masks, which the compiler
+/// vectorises); the structure tensors from integer gradient products summed over sliding
+/// windows (exact: the per-pixel sums are exact in `f32` as well, so the scores are the
+/// same numbers); and a corner whose smaller diagonal entry cannot beat the cell's best is
+/// not scored.
 #[must_use]
 pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> Vec<Corner> {
     let (w, h) = (img.width(), img.height());
@@ -219,23 +221,45 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
     }
     let mut scratch = CellScratch::default();
     for r in 0..grid.rows {
-        for c in 0..grid.cols {
-            let i = r * grid.cols + c;
-            if grid.occupied[i] {
+        let (y0, y1) = ((r * grid.cell).max(b), ((r + 1) * grid.cell).min(h - b));
+        if y0 >= y1 {
+            continue;
+        }
+        let mut c = 0;
+        while c < grid.cols {
+            if grid.occupied[r * grid.cols + c] {
+                c += 1;
                 continue;
             }
-            let (x0, y0) = ((c * grid.cell).max(b), (r * grid.cell).max(b));
-            let (x1, y1) = (
-                ((c + 1) * grid.cell).min(w - b),
-                ((r + 1) * grid.cell).min(h - b),
-            );
-            if x0 >= x1 || y0 >= y1 {
+            // A run of free cells: the FAST test over its rows at once.
+            let start = c;
+            while c < grid.cols && !grid.occupied[r * grid.cols + c] {
+                c += 1;
+            }
+            let span = Span {
+                x0: (start * grid.cell).max(b),
+                x1: (c * grid.cell).min(w - b),
+                y0,
+                y1,
+            };
+            if span.x0 >= span.x1 {
                 continue;
             }
-            let cell = Cell { x0, y0, x1, y1 };
-            if let Some(corner) = best_in_cell(img, &cell, settings, &mut scratch) {
-                grid.occupied[i] = true;
-                out.push(corner);
+            fast_flags(img, &span, settings.fast_threshold, &mut scratch);
+            for cc in start..c {
+                let cell = Span {
+                    x0: (cc * grid.cell).max(span.x0),
+                    x1: ((cc + 1) * grid.cell).min(span.x1),
+                    y0,
+                    y1,
+                };
+                if cell.x0 >= cell.x1 {
+                    continue;
+                }
+                if let Some(corner) = best_in_cell(img, &span, &cell, settings, &mut scratch) {
+                    grid.occupied[r * grid.cols + cc] = true;
+                    out.push(corner);
+                }
             }
         }
     }
@@ -246,8 +270,9 @@ pub fn detect(img: &GrayImage, grid: &mut Grid, settings: &DetectorSettings) -> 
 /// Half size of the Shi-Tomasi window of [`detect`].
 const SCORE_HALF: usize = 3;
 
-/// A cell's pixel range, `x0..x1` by `y0..y1`, at least 4 pixels from every border.
-struct Cell {
+/// A range of pixels, `x0..x1` by `y0..y1`, at least 4 pixels from every border: a cell, or
+/// a run of free cells in a row of the grid.
+struct Span {
     x0: usize,
     y0: usize,
     x1: usize,
@@ -257,10 +282,9 @@ struct Cell {
 /// Buffers reused from cell to cell.
 #[derive(Default)]
 struct CellScratch {
-    bright: Vec<u16>,
-    dark: Vec<u16>,
-    /// The FAST corners of the cell, `(column - x0, row)`, row-major.
-    candidates: Vec<(usize, usize)>,
+    fast: FastRow,
+    /// The FAST corners of a run of cells: one byte per pixel (1: a corner), row-major.
+    flags: Vec<u8>,
     /// Gradient products `kx^2`, `kx ky`, `ky^2` (`k` the undivided central differences)
     /// over the cell grown by the score window, row-major.
     products: [Vec<i32>; 3],
@@ -268,113 +292,154 @@ struct CellScratch {
     columns: [Vec<i32>; 3],
 }
 
-/// `true` where a 16-bit circular mask has 9 contiguous set bits.
-fn has_arc9(m: u16) -> bool {
-    let m = u32::from(m) * 0x1_0001;
-    let r2 = m & (m >> 1);
-    let r4 = r2 & (r2 >> 2);
-    let r8 = r4 & (r4 >> 4);
-    r8 & (m >> 8) != 0
+/// One row of the FAST test: per pixel, which circle pixels are brighter or darker.
+#[derive(Default)]
+struct FastRow {
+    bright: Vec<u16>,
+    dark: Vec<u16>,
 }
 
-/// The best-scored FAST corner of a cell whose score reaches `min_score`.
+/// `true` where a 16-bit circular mask has 9 contiguous set bits (runs of 2, 4, 8 and 9 by
+/// and-ing rotated copies: branch-free, so a row of masks is tested in vector lanes).
+fn has_arc9(m: u16) -> bool {
+    let r2 = m & m.rotate_right(1);
+    let r4 = r2 & r2.rotate_right(2);
+    let r8 = r4 & r4.rotate_right(4);
+    r8 & m.rotate_right(8) != 0
+}
+
+/// The best-scored FAST corner of a cell whose score reaches `min_score`, from the FAST
+/// flags of the run of cells it is in.
 fn best_in_cell(
     img: &GrayImage,
-    cell: &Cell,
+    run: &Span,
+    cell: &Span,
     settings: &DetectorSettings,
     scratch: &mut CellScratch,
 ) -> Option<Corner> {
-    fast_in_cell(img, cell, settings.fast_threshold, scratch);
-    if scratch.candidates.is_empty() {
+    let run_width = run.x1 - run.x0;
+    let flags_of = |y: usize| {
+        let row = (y - run.y0) * run_width;
+        row + cell.x0 - run.x0..row + cell.x1 - run.x0
+    };
+    let any =
+        (cell.y0..cell.y1).any(|y| scratch.flags[flags_of(y)].iter().fold(0, |a, &f| a | f) != 0);
+    if !any {
         return None;
     }
     fill_products(img, cell, &mut scratch.products);
     let tw = grown_width(cell);
     let side = 2 * SCORE_HALF + 1;
     let n = (side * side) as f32;
+    let to_mean = 0.25 / n;
     let mut best: Option<Corner> = None;
-    let mut row = None;
-    for &(j, y) in &scratch.candidates {
-        if row != Some(y) {
-            // Window rows `y - 3 ..= y + 3` are grown rows `y - y0 ..= y - y0 + 6`.
-            let r0 = y - cell.y0;
-            for (col, prod) in scratch.columns.iter_mut().zip(&scratch.products) {
+    for y in cell.y0..cell.y1 {
+        // Window rows `y - 3 ..= y + 3` are grown rows `y - y0 ..= y - y0 + 6`: the sums
+        // over them start at the first row and slide down by one row after.
+        let r0 = y - cell.y0;
+        for (col, prod) in scratch.columns.iter_mut().zip(&scratch.products) {
+            if r0 == 0 {
                 col.clear();
                 col.resize(tw, 0);
-                for r in r0..r0 + side {
+                for r in 0..side {
                     for (c, &p) in col.iter_mut().zip(&prod[r * tw..(r + 1) * tw]) {
                         *c += p;
                     }
                 }
+            } else {
+                let (leaving, entering) = (
+                    &prod[(r0 - 1) * tw..r0 * tw],
+                    &prod[(r0 + side - 1) * tw..(r0 + side) * tw],
+                );
+                for ((c, &l), &e) in col.iter_mut().zip(leaving).zip(entering) {
+                    *c += e - l;
+                }
             }
-            row = Some(y);
         }
-        // Window columns `x - 3 ..= x + 3` are grown columns `j ..= j + 6`.
-        let sum = |col: &[i32]| col[j..j + side].iter().sum::<i32>();
-        // `kx^2 / 4` summed is exact in f32 (below 2^24), as in `shi_tomasi`.
-        let (a, b, c) = (
-            0.25 * sum(&scratch.columns[0]) as f32 / n,
-            0.25 * sum(&scratch.columns[1]) as f32 / n,
-            0.25 * sum(&scratch.columns[2]) as f32 / n,
-        );
-        let score = 0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt());
-        if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
-            best = Some(Corner {
-                x: cell.x0 + j,
-                y,
-                score,
-            });
+        let [xx, xy, yy] = &scratch.columns;
+        for (j, &corner) in scratch.flags[flags_of(y)].iter().enumerate() {
+            if corner == 0 {
+                continue;
+            }
+            // Window columns `x - 3 ..= x + 3` are grown columns `j ..= j + 6`.
+            let sum = |col: &[i32]| col[j..j + side].iter().sum::<i32>();
+            let (sxx, syy) = (sum(xx), sum(yy));
+            // The smaller eigenvalue is at most the smaller diagonal entry; the margin is
+            // far above the rounding of the score's formula (a few f32 epsilons of
+            // `a + c`), so a corner skipped here could neither reach `min_score` nor beat
+            // the best.
+            let bound = sxx.min(syy) as f32 * to_mean + 1e-5 * (sxx + syy) as f32 * to_mean;
+            if bound < settings.min_score || best.is_some_and(|bc| bound < bc.score) {
+                continue;
+            }
+            // `kx^2 / 4` summed is exact in f32 (below 2^24), as in `shi_tomasi`.
+            let (a, b, c) = (
+                0.25 * sxx as f32 / n,
+                0.25 * sum(xy) as f32 / n,
+                0.25 * syy as f32 / n,
+            );
+            let score = 0.5 * (a + c - ((a - c) * (a - c) + 4.0 * b * b).sqrt());
+            if score >= settings.min_score && best.is_none_or(|bc| score > bc.score) {
+                best = Some(Corner {
+                    x: cell.x0 + j,
+                    y,
+                    score,
+                });
+            }
         }
     }
     best
 }
 
-/// The FAST corners of the cell into `scratch.candidates`: each row's circle tests as bit
-/// masks over its pixels, one pass per circle pixel.
-fn fast_in_cell(img: &GrayImage, cell: &Cell, threshold: u8, scratch: &mut CellScratch) {
+/// The FAST test at every pixel of `span` into `scratch.flags`: each row's circle tests as
+/// bit masks over its pixels, one pass per circle pixel, and the arc test on the masks, all
+/// in vector lanes.
+fn fast_flags(img: &GrayImage, span: &Span, threshold: u8, scratch: &mut CellScratch) {
     let w = img.width();
     let d = img.as_slice();
     let offsets = circle_offsets(w);
     let t = i16::from(threshold);
-    let n = cell.x1 - cell.x0;
-    scratch.candidates.clear();
-    for y in cell.y0..cell.y1 {
-        let c0 = y * w + cell.x0;
+    let n = span.x1 - span.x0;
+    let FastRow { bright, dark } = &mut scratch.fast;
+    scratch.flags.clear();
+    for y in span.y0..span.y1 {
+        let c0 = y * w + span.x0;
         let centre = &d[c0..c0 + n];
-        scratch.bright.clear();
-        scratch.bright.resize(n, 0);
-        scratch.dark.clear();
-        scratch.dark.resize(n, 0);
+        bright.clear();
+        bright.resize(n, 0);
+        dark.clear();
+        dark.resize(n, 0);
         for (k, &o) in offsets.iter().enumerate() {
             let start = c0.wrapping_add_signed(o);
             let ring = &d[start..start + n];
             for (((&p, &v), bm), dm) in centre
                 .iter()
                 .zip(ring)
-                .zip(scratch.bright.iter_mut())
-                .zip(scratch.dark.iter_mut())
+                .zip(bright.iter_mut())
+                .zip(dark.iter_mut())
             {
                 let (p, v) = (i16::from(p), i16::from(v));
                 *bm |= u16::from(v > p + t) << k;
                 *dm |= u16::from(v < p - t) << k;
             }
         }
-        for (j, (&bm, &dm)) in scratch.bright.iter().zip(&scratch.dark).enumerate() {
-            if has_arc9(bm) || has_arc9(dm) {
-                scratch.candidates.push((j, y));
-            }
-        }
+        scratch.flags.extend(
+            bright
+                .iter()
+                .zip(dark.iter())
+                .map(|(&bm, &dm)| u8::from(has_arc9(bm) | has_arc9(dm))),
+        );
     }
 }
 
 /// Width of the cell grown by the score window on both sides.
-fn grown_width(cell: &Cell) -> usize {
+fn grown_width(cell: &Span) -> usize {
     cell.x1 - cell.x0 + 2 * SCORE_HALF
 }
 
 /// The gradient products over the cell grown by [`SCORE_HALF`] (the cell keeps 4 pixels
 /// from the border, so every difference is inside the image).
-fn fill_products(img: &GrayImage, cell: &Cell, products: &mut [Vec<i32>; 3]) {
+fn fill_products(img: &GrayImage, cell: &Span, products: &mut [Vec<i32>; 3]) {
     let (w, d) = (img.width(), img.as_slice());
     let tw = grown_width(cell);
     let th = cell.y1 - cell.y0 + 2 * SCORE_HALF;

@@ -154,23 +154,37 @@ impl Template {
         if !image.patch(x, y, big, ext) {
             return false;
         }
-        self.values.clear();
-        self.gx.clear();
-        self.gy.clear();
-        let (mut sxx, mut sxy, mut syy, mut mean) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        for v in 1..=side {
-            for u in 1..=side {
-                let c = ext[v * bside + u];
-                let gxv = 0.5 * (ext[v * bside + u + 1] - ext[v * bside + u - 1]);
-                let gyv = 0.5 * (ext[(v + 1) * bside + u] - ext[(v - 1) * bside + u]);
-                self.values.push(c);
-                self.gx.push(gxv);
-                self.gy.push(gyv);
-                mean += c;
-                sxx += gxv * gxv;
-                sxy += gxv * gyv;
-                syy += gyv * gyv;
+        for buffer in [&mut self.values, &mut self.gx, &mut self.gy] {
+            buffer.resize(n, 0.0);
+        }
+        // Row by row, then the sums in the same order as pixel by pixel.
+        for (v, ((values, gx), gy)) in self
+            .values
+            .chunks_exact_mut(side)
+            .zip(self.gx.chunks_exact_mut(side))
+            .zip(self.gy.chunks_exact_mut(side))
+            .enumerate()
+        {
+            let row = (v + 1) * bside;
+            let (up, mid, down) = (
+                &ext[row - bside + 1..row - bside + 1 + side],
+                &ext[row..row + side + 2],
+                &ext[row + bside + 1..row + bside + 1 + side],
+            );
+            values.copy_from_slice(&mid[1..=side]);
+            for (u, g) in gx.iter_mut().enumerate() {
+                *g = 0.5 * (mid[u + 2] - mid[u]);
             }
+            for ((g, &d), &a) in gy.iter_mut().zip(down).zip(up) {
+                *g = 0.5 * (d - a);
+            }
+        }
+        let (mut sxx, mut sxy, mut syy, mut mean) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+        for ((&c, &gxv), &gyv) in self.values.iter().zip(&self.gx).zip(&self.gy) {
+            mean += c;
+            sxx += gxv * gxv;
+            sxy += gxv * gyv;
+            syy += gyv * gyv;
         }
         self.mean = mean / n as f32;
         let det = sxx * syy - sxy * sxy;
