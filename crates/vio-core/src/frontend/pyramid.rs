@@ -115,12 +115,16 @@ impl FloatImage {
     /// as [`Self::bilinear`] at each of those points); returns the sum of the samples. The
     /// caller keeps the warped window inside (see [`Self::window_inside`] with the warp's
     /// reach plus one pixel); a sample outside is read at the nearest border pixel, as
-    /// [`Self::bilinear`] does, and a non-finite input gives a patch of pixel `(0, 0)`.
+    /// [`Self::bilinear`] does, and a non-finite input gives a patch of pixel `(0, 0)`. Fast for
+    /// `half` up to [`super::klt::MAX_HALF`] (larger patches are sampled tap by tap).
     pub fn warped_patch(&self, x: f32, y: f32, a: [f32; 4], half: usize, out: &mut [f32]) -> f32 {
         let (w, h) = (self.width(), self.height());
         let side = 2 * half + 1;
-        let inside =
-            w >= 2 && h >= 2 && [x, y, a[0], a[1], a[2], a[3]].iter().all(|v| v.is_finite()) && {
+        let inside = w >= 2
+            && h >= 2
+            && half <= super::klt::MAX_HALF
+            && [x, y, a[0], a[1], a[2], a[3]].iter().all(|v| v.is_finite())
+            && {
                 let reach = half as f32 * (a[0].abs() + a[1].abs()).max(a[2].abs() + a[3].abs());
                 // Half a pixel of margin against the rounding of the sample coordinates.
                 self.window_inside(x, y, reach + 0.5)
@@ -136,12 +140,18 @@ impl FloatImage {
             return sum;
         }
         let d = self.image.as_slice();
+        // `x + a0 u` and `y + a2 u` per column, once (the same sums, in the same order).
+        let mut columns = [(0.0f32, 0.0f32); 2 * super::klt::MAX_HALF + 1];
+        for (c, col) in columns.iter_mut().take(side).enumerate() {
+            let u = (c as i32 - half as i32) as f32;
+            *col = (x + a[0] * u, y + a[2] * u);
+        }
         let mut sum = 0.0f32;
         for (r, row_out) in out.chunks_exact_mut(side).take(side).enumerate() {
             let v = (r as i32 - half as i32) as f32;
-            for (c, o) in row_out.iter_mut().enumerate() {
-                let u = (c as i32 - half as i32) as f32;
-                let (sx, sy) = (x + a[0] * u + a[1] * v, y + a[2] * u + a[3] * v);
+            let (bx, by) = (a[1] * v, a[3] * v);
+            for (o, &(cx, cy)) in row_out.iter_mut().zip(&columns) {
+                let (sx, sy) = (cx + bx, cy + by);
                 // Inside the window every coordinate is above 0 and below the last pixel
                 // less a margin: truncation is the floor, `bilinear`'s clamp does nothing,
                 // and `i + w + 1` is in the image.
@@ -263,11 +273,11 @@ mod tests {
     #[test]
     fn warped_patch_is_bilinear_at_every_warped_offset() {
         // A non-linear image, so that any other interpolation would differ.
-        let (w, h) = (40, 30);
+        let (w, h) = (100, 90);
         let data = (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as f32, (i / w) as f32);
-                (x * 0.7).sin() * 50.0 + (y * y * 0.05) + 100.0
+                (x * 0.7).sin() * 50.0 + (y * y * 0.005) + 100.0
             })
             .collect();
         let img = FloatImage::from_vec(w, h, data).unwrap();
@@ -277,26 +287,34 @@ mod tests {
             [0.6, -0.4, 0.5, 1.7],
         ];
         // Centres well inside (fast path), at the border and outside (clamped path), and
-        // non-finite.
+        // non-finite; half sizes up to beyond `MAX_HALF` (tap by tap).
         let centres = [
-            (20.3f32, 14.7f32),
+            (50.3f32, 44.7f32),
             (6.1, 6.2),
-            (38.5, 2.0),
-            (-3.0, 50.0),
+            (98.5, 2.0),
+            (-3.0, 150.0),
             (f32::NAN, 3.0),
         ];
-        for a in warps {
-            for &(x, y) in &centres {
-                let mut patch = [0.0f32; 49];
-                let sum = img.warped_patch(x, y, a, 3, &mut patch);
-                let mut expected_sum = 0.0f32;
-                for (k, &v) in patch.iter().enumerate() {
-                    let (u, r) = ((k % 7) as f32 - 3.0, (k / 7) as f32 - 3.0);
-                    let e = img.bilinear(x + a[0] * u + a[1] * r, y + a[2] * u + a[3] * r);
-                    expected_sum += e;
-                    assert_eq!(v.to_bits(), e.to_bits(), "warp {a:?} at {x} {y}, tap {k}");
+        for half in [3usize, 5, super::super::klt::MAX_HALF + 1] {
+            let side = 2 * half + 1;
+            let mut patch = vec![0.0f32; side * side];
+            for a in warps {
+                for &(x, y) in &centres {
+                    let sum = img.warped_patch(x, y, a, half, &mut patch);
+                    let mut expected_sum = 0.0f32;
+                    for (k, &v) in patch.iter().enumerate() {
+                        let u = (k % side) as f32 - half as f32;
+                        let r = (k / side) as f32 - half as f32;
+                        let e = img.bilinear(x + a[0] * u + a[1] * r, y + a[2] * u + a[3] * r);
+                        expected_sum += e;
+                        assert_eq!(
+                            v.to_bits(),
+                            e.to_bits(),
+                            "half {half}, warp {a:?} at {x} {y}, tap {k}"
+                        );
+                    }
+                    assert_eq!(sum.to_bits(), expected_sum.to_bits());
                 }
-                assert_eq!(sum.to_bits(), expected_sum.to_bits());
             }
         }
     }
