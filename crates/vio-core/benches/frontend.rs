@@ -52,7 +52,9 @@ fn euroc() -> Option<Snapshots> {
         return None;
     }
     let ds = EurocDataset::read(&root).unwrap();
-    let settings = VioSettings::from_euroc(&ds).unwrap();
+    let mut settings = VioSettings::from_euroc(&ds).unwrap();
+    // One core: the figures are the calling thread's on-CPU time.
+    settings.frontend.parallel = false;
     let mut vio = VisualInertialOdometry::new(settings).unwrap();
     let mut fe = frontend_of(&settings);
     let (cam0, cam1) = (ds.cam0.as_ref().unwrap(), ds.cam1.as_ref().unwrap());
@@ -85,6 +87,7 @@ fn depot() -> Snapshots {
     let mut settings = VioSettings::default();
     settings.estimator.rig = *stereo.rig();
     settings.estimator.t_b_c = t_b_c;
+    settings.frontend.parallel = false;
     let mut vio = VisualInertialOdometry::new(settings).unwrap();
     let mut fe = frontend_of(&settings);
     let world = World::depot();
@@ -156,6 +159,27 @@ fn bench_set(c: &mut Criterion, name: &str, snaps: &Snapshots) {
             })
         });
     });
+    // The same frames with the features tracked on the rayon pool: wall time (the work is
+    // on every core, so the calling thread's CPU time would not count it).
+    c.bench_function(
+        &format!("frontend stereo frame {name} (parallel, wall)"),
+        |b| {
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    let i = next.get();
+                    next.set((i + 1) % snaps.len());
+                    let (_, fe, _, l, r) = &snaps[i];
+                    let mut fe = fe.clone();
+                    fe.set_parallel(true);
+                    let t0 = Instant::now();
+                    std::hint::black_box(fe.process(l, r, &MotionPrior::identity()).is_ok());
+                    total += t0.elapsed();
+                }
+                total
+            });
+        },
+    );
 }
 
 /// The stages of the frontend alone on one depot frame: the two pyramids, and corner

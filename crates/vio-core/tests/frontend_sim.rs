@@ -64,6 +64,8 @@ pub fn fly(world: &World, name: &str, duration_s: f64, seed: u64) -> SimRun {
     settings.estimator.rig = *stereo.rig();
     settings.estimator.t_b_c = t_b_c;
     settings.estimator.imu_noise = imu_settings.noise;
+    // One thread, so that the frame times below are what one core costs.
+    settings.frontend.parallel = false;
     let mut vio = VisualInertialOdometry::new(settings).unwrap();
     let (imu_hz, cam_every) = (200.0, 10); // 20 Hz stereo
     let n = (duration_s * imu_hz) as usize;
@@ -184,6 +186,10 @@ fn tracks_stay_on_their_world_points() {
     .unwrap();
     let rig = *stereo.rig();
     let mut frontend = Frontend::new(rig, VioSettings::default().frontend);
+    // The same frontend on one thread gives the same features, frame by frame.
+    let mut serial = frontend.clone();
+    serial.set_parallel(false);
+    assert!(frontend.settings().parallel);
     let world = World::depot();
     let mut first: BTreeMap<u64, Option<Point3<f64>>> = BTreeMap::new();
     let mut previous: Option<nalgebra::Isometry3<f64>> = None;
@@ -198,6 +204,11 @@ fn tracks_stay_on_their_world_points() {
         });
         previous = Some(t_w_c);
         let out = frontend.process(&frame.left, &frame.right, &prior).unwrap();
+        let one_thread = serial.process(&frame.left, &frame.right, &prior).unwrap();
+        assert_eq!(
+            out, one_thread,
+            "frame {k}: the rayon pool changed the features"
+        );
         for f in &out.features {
             let p_w = *first.entry(f.id).or_insert_with(|| {
                 true_depth(&frame.depth, &f.left_px)

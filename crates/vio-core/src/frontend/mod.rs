@@ -77,6 +77,9 @@ pub struct FrontendSettings {
     pub ransac_min_correspondences: usize,
     /// Seed of the RANSAC sampling (mixed with the frame number).
     pub seed: u64,
+    /// Track, match and anchor the features on the rayon pool (each feature alone, the
+    /// results in their order: the same numbers as one thread gives).
+    pub parallel: bool,
 }
 
 impl Default for FrontendSettings {
@@ -100,6 +103,7 @@ impl Default for FrontendSettings {
             ransac_iterations: 80,
             ransac_min_correspondences: 8,
             seed: 0,
+            parallel: true,
         }
     }
 }
@@ -221,6 +225,25 @@ struct Track {
     warp: Matrix2<f64>,
 }
 
+/// What became of a track in [`Frontend::track_over_time`].
+enum TemporalStep {
+    /// Lost: no forward track, the backward check failed, or the anchor pulled it away.
+    Lost,
+    /// Tracked to its new position (right image and point not matched yet).
+    Tracked { track: Track, reanchored: bool },
+}
+
+/// `f(0), f(1), ..., f(n - 1)` in that order, on the rayon pool when `parallel` (each call
+/// alone, so the results do not depend on the threads).
+fn map_in_order<R: Send>(n: usize, parallel: bool, f: impl Fn(usize) -> R + Sync + Send) -> Vec<R> {
+    if parallel {
+        use rayon::prelude::*;
+        (0..n).into_par_iter().with_min_len(16).map(f).collect()
+    } else {
+        (0..n).map(f).collect()
+    }
+}
+
 /// The stereo frontend (see the module docs).
 #[derive(Clone, Debug)]
 pub struct Frontend {
@@ -275,6 +298,12 @@ impl Frontend {
         &self.settings
     }
 
+    /// Tracks the features on the rayon pool or on the calling thread from the next frame on
+    /// (see [`FrontendSettings::parallel`]; the results are the same).
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.settings.parallel = parallel;
+    }
+
     /// Forgets the previous frame and every track (new tracks get new ids).
     pub fn reset(&mut self) {
         self.previous = None;
@@ -325,75 +354,32 @@ impl Frontend {
         let mut tracks = Vec::with_capacity(self.tracks.len());
         let mut previous_tracks = Vec::with_capacity(self.tracks.len());
         if let Some(prev) = &self.previous {
-            let base = left_pyr.base();
-            for t in &self.tracks {
-                let guess = self.predict(t, prior);
-                let (x0, y0) = f32p(&t.left);
-                let fwd = klt::track(prev, &left_pyr, x0, y0, guess.0, guess.1, levels, &s.klt);
-                let checked = fwd.filter(|f| {
-                    klt::track(&left_pyr, prev, f.x, f.y, x0, y0, levels, &s.klt).is_some_and(|b| {
-                        f64::from(b.x - x0).hypot(f64::from(b.y - y0)) <= s.max_forward_backward_px
-                    })
-                });
-                let Some(f) = checked else {
-                    stats.lost += 1;
-                    continue;
-                };
-                // Align with the anchor patch (affine); re-anchor when the view has changed.
-                let (mut x, mut y) = (f.x, f.y);
-                let mut anchor = t.anchor.clone();
-                let mut warp = t.warp;
-                let mut reanchor = anchor.is_none();
-                if let Some(a) = &t.anchor {
-                    let affine_klt = KltSettings {
-                        max_iterations: s.anchor_max_iterations.max(1),
-                        ..s.klt
-                    };
-                    match a.track_affine(base, f.x, f.y, &t.warp, &affine_klt) {
-                        Some(r)
-                            if f64::from(r.x - f.x).hypot(f64::from(r.y - f.y))
-                                > s.max_anchor_correction_px =>
-                        {
-                            stats.lost += 1;
-                            continue;
-                        }
-                        Some(r) => {
-                            (x, y, warp) = (r.x, r.y, r.a);
-                            let det = warp.determinant();
-                            reanchor = r.residual > s.reanchor_residual
-                                || !(0.4..=2.5).contains(&det)
-                                || warp.iter().any(|v| v.abs() > 2.0);
-                        }
-                        None => reanchor = true,
+            let stepped = map_in_order(self.tracks.len(), s.parallel, |i| {
+                self.track_over_time(&self.tracks[i], prev, &left_pyr, prior)
+            });
+            for (t, step) in self.tracks.iter().zip(stepped) {
+                match step {
+                    TemporalStep::Lost => stats.lost += 1,
+                    TemporalStep::Tracked { track, reanchored } => {
+                        stats.reanchored += usize::from(reanchored);
+                        previous_tracks.push(t.clone());
+                        tracks.push(track);
                     }
                 }
-                if reanchor {
-                    anchor = Template::anchor(base, x, y, s.klt.half_window, s.klt.min_eigenvalue)
-                        .map(Arc::new);
-                    warp = Matrix2::identity();
-                    stats.reanchored += 1;
-                }
-                previous_tracks.push(t.clone());
-                tracks.push(Track {
-                    id: t.id,
-                    left: Point2::new(f64::from(x), f64::from(y)),
-                    right: None,
-                    point_c: None,
-                    age: t.age + 1,
-                    anchor,
-                    warp,
-                });
             }
         }
         stats.tracked = tracks.len();
 
         // 2. Stereo matching of the tracked features (seeded by the predicted depth).
-        for (t, p) in tracks.iter_mut().zip(&previous_tracks) {
-            let hint = p.point_c.map(|pc| {
+        let matches = map_in_order(tracks.len(), s.parallel, |i| {
+            let hint = previous_tracks[i].point_c.map(|pc| {
                 let p1 = prior.t_c1_c0 * pc;
                 if prior.translation_known { p1.z } else { pc.z }
             });
-            if let Some((r, pc)) = self.match_stereo(&left_pyr, &right_pyr, &t.left, hint) {
+            self.match_stereo(&left_pyr, &right_pyr, &tracks[i].left, hint)
+        });
+        for (t, m) in tracks.iter_mut().zip(matches) {
+            if let Some((r, pc)) = m {
                 t.right = Some(r);
                 t.point_c = Some(pc);
             }
@@ -469,10 +455,12 @@ impl Frontend {
         let want = (s.max_features as f64 * s.redetect_fraction.clamp(0.0, 1.0)) as usize;
         if tracks.len() < want.max(1) {
             let corners = detect::detect(left, &mut grid, &s.detector);
-            for c in corners
+            let corners: Vec<_> = corners
                 .into_iter()
                 .take(s.max_features.saturating_sub(tracks.len()))
-            {
+                .collect();
+            let new_tracks = map_in_order(corners.len(), s.parallel, |i| {
+                let c = corners[i];
                 let px = Point2::new(c.x as f64, c.y as f64);
                 let (right_px, point_c) = match self.match_stereo(&left_pyr, &right_pyr, &px, None)
                 {
@@ -487,15 +475,19 @@ impl Frontend {
                     s.klt.min_eigenvalue,
                 )
                 .map(Arc::new);
-                tracks.push(Track {
-                    id: self.next_id,
+                Track {
+                    id: 0,
                     left: px,
                     right: right_px,
                     point_c,
                     age: 1,
                     anchor,
                     warp: Matrix2::identity(),
-                });
+                }
+            });
+            for mut track in new_tracks {
+                track.id = self.next_id;
+                tracks.push(track);
                 self.next_id += 1;
                 stats.detected += 1;
             }
@@ -515,6 +507,76 @@ impl Frontend {
         self.tracks = tracks;
         self.previous = Some(left_pyr);
         Ok(FrontendFrame { features, stats })
+    }
+
+    /// One track from the previous frame into the current one: the pyramidal KLT step
+    /// from its predicted position, checked by tracking back, then aligned (affine) with its
+    /// anchor patch; re-anchored where the view has changed.
+    fn track_over_time(
+        &self,
+        t: &Track,
+        prev: &Pyramid,
+        left_pyr: &Pyramid,
+        prior: &MotionPrior,
+    ) -> TemporalStep {
+        let s = &self.settings;
+        let levels = s.pyramid_levels.max(1);
+        let base = left_pyr.base();
+        let guess = self.predict(t, prior);
+        let (x0, y0) = f32p(&t.left);
+        let fwd = klt::track(prev, left_pyr, x0, y0, guess.0, guess.1, levels, &s.klt);
+        let checked = fwd.filter(|f| {
+            klt::track(left_pyr, prev, f.x, f.y, x0, y0, levels, &s.klt).is_some_and(|b| {
+                f64::from(b.x - x0).hypot(f64::from(b.y - y0)) <= s.max_forward_backward_px
+            })
+        });
+        let Some(f) = checked else {
+            return TemporalStep::Lost;
+        };
+        // Align with the anchor patch (affine); re-anchor when the view has changed.
+        let (mut x, mut y) = (f.x, f.y);
+        let mut anchor = t.anchor.clone();
+        let mut warp = t.warp;
+        let mut reanchor = anchor.is_none();
+        if let Some(a) = &t.anchor {
+            let affine_klt = KltSettings {
+                max_iterations: s.anchor_max_iterations.max(1),
+                ..s.klt
+            };
+            match a.track_affine(base, f.x, f.y, &t.warp, &affine_klt) {
+                Some(r)
+                    if f64::from(r.x - f.x).hypot(f64::from(r.y - f.y))
+                        > s.max_anchor_correction_px =>
+                {
+                    return TemporalStep::Lost;
+                }
+                Some(r) => {
+                    (x, y, warp) = (r.x, r.y, r.a);
+                    let det = warp.determinant();
+                    reanchor = r.residual > s.reanchor_residual
+                        || !(0.4..=2.5).contains(&det)
+                        || warp.iter().any(|v| v.abs() > 2.0);
+                }
+                None => reanchor = true,
+            }
+        }
+        if reanchor {
+            anchor =
+                Template::anchor(base, x, y, s.klt.half_window, s.klt.min_eigenvalue).map(Arc::new);
+            warp = Matrix2::identity();
+        }
+        TemporalStep::Tracked {
+            track: Track {
+                id: t.id,
+                left: Point2::new(f64::from(x), f64::from(y)),
+                right: None,
+                point_c: None,
+                age: t.age + 1,
+                anchor,
+                warp,
+            },
+            reanchored: reanchor,
+        }
     }
 
     /// Where a track is expected in the current left image.
