@@ -74,7 +74,8 @@ struct Options {
     /// episode under --campaign; 10 minutes for the keyboard].
     #[arg(long = "duration", value_parser = parse_positive, value_name = "S")]
     duration_s: Option<f64>,
-    /// Fly the operator's references unfiltered (the filter still counts in the shadow).
+    /// Fly the operator's references unfiltered (the filter still counts in the shadow);
+    /// under --campaign, in every episode (the raw operator's campaign).
     #[arg(long = "no-filter", action = ArgAction::SetFalse)]
     filter: bool,
     /// The paper's Table I protocol: three worlds, three trials, the filter off and on; one
@@ -477,6 +478,7 @@ fn campaign(o: &Options, n: u64) -> Result<(), Box<dyn std::error::Error>> {
         shard: o.shard.unwrap_or_default(),
         faults: o.faults,
         duration_s: o.duration_s.unwrap_or(20.0),
+        filter: o.filter,
     };
     let bar = progress_bar(
         settings.seeds().len() as u64,

@@ -498,6 +498,10 @@ pub struct CampaignSettings {
     pub faults: bool,
     /// Simulated seconds an episode, s.
     pub duration_s: f64,
+    /// `false`: the operator's references are flown raw (the base flight's filter is
+    /// removed; the filter still counts in the shadow), to show what the scenarios would do
+    /// without it.
+    pub filter: bool,
 }
 
 impl CampaignSettings {
@@ -552,11 +556,15 @@ impl Campaign {
         use std::sync::atomic::{AtomicUsize, Ordering};
         let wall = Instant::now();
         let done = AtomicUsize::new(0);
+        let mut base = base.clone();
+        if !settings.filter {
+            base.pipeline.filter = None;
+        }
         let results: Vec<Result<EpisodeRow, String>> = settings
             .seeds()
             .into_par_iter()
             .map(|seed| {
-                let e = fly_episode(&settings.spec(seed), base, perception, settings.duration_s)
+                let e = fly_episode(&settings.spec(seed), &base, perception, settings.duration_s)
                     .map(|e| e.row())
                     .map_err(|e| format!("seed {seed}: {e}"));
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1);
@@ -595,13 +603,14 @@ impl Campaign {
     pub fn csv(&self) -> String {
         let s = &self.settings;
         let mut csv = format!(
-            "# campaign first_seed={} count={} shard={}/{} faults={} duration_s={} wall_time_s={:.1}\n{CSV_HEADER}\n",
+            "# campaign first_seed={} count={} shard={}/{} faults={} duration_s={} filter={} wall_time_s={:.1}\n{CSV_HEADER}\n",
             s.first_seed,
             s.count,
             s.shard.index,
             s.shard.count,
             s.faults,
             s.duration_s,
+            s.filter,
             self.wall_time_s
         );
         for e in &self.rows {
@@ -639,11 +648,12 @@ impl Campaign {
             match &settings {
                 None => settings = Some(these),
                 Some(s)
-                    if (s.first_seed, s.count, s.faults, s.shard.count)
+                    if (s.first_seed, s.count, s.faults, s.filter, s.shard.count)
                         != (
                             these.first_seed,
                             these.count,
                             these.faults,
+                            these.filter,
                             these.shard.count,
                         )
                         || s.duration_s.to_bits() != these.duration_s.to_bits() =>
@@ -728,7 +738,12 @@ impl Campaign {
             s.seeds().len(),
             s.first_seed,
             s.first_seed.wrapping_add(s.count.saturating_sub(1)),
-            if s.faults { ", with faults" } else { "" },
+            match (s.faults, s.filter) {
+                (true, true) => ", with faults",
+                (false, true) => "",
+                (true, false) => ", with faults, **the raw operator: no filter**",
+                (false, false) => ", **the raw operator: no filter**",
+            },
             ok.len(),
             self.failed.len(),
             self.missing.len(),
@@ -845,6 +860,8 @@ fn parse_settings_line(line: &str) -> Result<(CampaignSettings, f64), String> {
         shard: Shard::default(),
         faults: false,
         duration_s: f64::NAN,
+        // (Files written before the key existed were all filtered campaigns.)
+        filter: true,
     };
     let mut wall = 0.0;
     let mut seen = 0;
@@ -860,12 +877,18 @@ fn parse_settings_line(line: &str) -> Result<(CampaignSettings, f64), String> {
             "faults" => s.faults = value.parse().map_err(|_| bad())?,
             "duration_s" => s.duration_s = value.parse().map_err(|_| bad())?,
             "wall_time_s" => wall = value.parse().map_err(|_| bad())?,
+            "filter" => {
+                s.filter = value.parse().map_err(|_| bad())?;
+                continue;
+            }
             _ => return Err(format!("unknown key {key:?}")),
         }
         seen += 1;
     }
     if seen != 6 {
-        return Err("want first_seed, count, shard, faults, duration_s, wall_time_s".into());
+        return Err(
+            "want first_seed, count, shard, faults, duration_s, wall_time_s (and filter)".into(),
+        );
     }
     Ok((s, wall))
 }
@@ -955,6 +978,7 @@ mod tests {
             shard,
             faults: false,
             duration_s: 1.0,
+            filter: true,
         };
         let mut all: Vec<u64> = (0..3)
             .flat_map(|i| settings(Shard { index: i, count: 3 }).seeds())
@@ -979,6 +1003,7 @@ mod tests {
             shard: Shard { index, count: 2 },
             faults: true,
             duration_s: 0.5,
+            filter: true,
         };
         // Shard 0 flies seeds 4 and 6, shard 1 seed 5.
         let shard0 = Campaign::run(
@@ -1034,6 +1059,15 @@ mod tests {
         let other = shard1.csv().replace("count=3", "count=4");
         let err = Campaign::merge(&[parts[0].clone(), ("c".into(), other)]).unwrap_err();
         assert!(err.to_string().contains("campaign file c: line 1"), "{err}");
+        // A raw operator's shard is another campaign; a file from before the `filter` key
+        // is a filtered one.
+        let raw = shard1.csv().replace("filter=true", "filter=false");
+        let err = Campaign::merge(&[parts[0].clone(), ("r".into(), raw.clone())]).unwrap_err();
+        assert!(err.to_string().contains("campaign file r: line 1"), "{err}");
+        let raw_md = Campaign::merge(&[("r".into(), raw)]).unwrap().markdown();
+        assert!(raw_md.contains("the raw operator: no filter"), "{raw_md}");
+        let old = shard1.csv().replace(" filter=true", "");
+        assert!(Campaign::merge(&[parts[0].clone(), ("o".into(), old)]).is_ok());
         let cut = format!("{}4,true\n", parts[1].1);
         let err = Campaign::merge(&[("d".into(), cut)]).unwrap_err();
         assert!(
@@ -1077,6 +1111,7 @@ mod tests {
                 shard: Shard::default(),
                 faults: false,
                 duration_s: 0.5,
+                filter: true,
             },
             rows: vec![row, collided],
             failed: vec!["seed 6: broken".into()],

@@ -255,6 +255,7 @@ fn a_campaign_sample_with_every_fault_has_no_collision() {
         shard: Shard { index: 0, count: 9 },
         faults: true,
         duration_s: 5.0,
+        filter: true,
     };
     assert_eq!(settings.seeds(), vec![10, 19, 28, 37, 46, 55, 64, 73]);
     let campaign = Campaign::run(
