@@ -1,5 +1,6 @@
 //! Render benches in the depot world: one depth frame, one stereo pair, on one core and on
-//! the rayon pool. Under `debug_assertions` images are scaled down so a debug run stays quick.
+//! the rayon pool (and the pair's images alone, without the depth, on the pool). Under
+//! `debug_assertions` images are scaled down so a debug run stays quick.
 
 #![allow(clippy::unwrap_used, reason = "bench setup with known-valid settings")]
 
@@ -58,6 +59,11 @@ fn bench_stereo(c: &mut Criterion) {
             b.iter(|| black_box(cam.render_frame(&world, &t_w_c, 0)))
         });
     }
+    // The images alone (as the simulated VIO reads them), on the rayon pool.
+    let mut cam = StereoCamera::new(camera(), StereoSettings::default()).unwrap();
+    c.bench_function("stereo_images_depot_rayon", |b| {
+        b.iter(|| black_box(cam.render_images(&world, &t_w_c)))
+    });
 }
 
 criterion_group!(benches, bench_depth, bench_stereo);

@@ -314,6 +314,18 @@ impl StereoCamera {
         f
     }
 
+    /// The images of the next frame, as [`Self::render`] gives them, without the depth (which
+    /// a VIO does not read: the pair costs less).
+    pub fn render_images(
+        &mut self,
+        world: &World,
+        t_w_l: &Isometry3<f64>,
+    ) -> (GrayImage, GrayImage) {
+        let f = self.render_exposure(world, t_w_l, t_w_l, self.frame, false);
+        self.frame += 1;
+        (f.left, f.right)
+    }
+
     /// Renders frame number `frame_index` at pose `t_w_l` of the left camera, without blur.
     #[must_use]
     pub fn render_frame(
@@ -336,12 +348,28 @@ impl StereoCamera {
         t_w_l_end: &Isometry3<f64>,
         frame_index: u64,
     ) -> StereoFrame {
+        self.render_exposure(world, t_w_l_start, t_w_l_end, frame_index, true)
+    }
+
+    /// [`Self::render_blurred`]; the depth is left empty (0 x 0) unless `with_depth`.
+    fn render_exposure(
+        &self,
+        world: &World,
+        t_w_l_start: &Isometry3<f64>,
+        t_w_l_end: &Isometry3<f64>,
+        frame_index: u64,
+        with_depth: bool,
+    ) -> StereoFrame {
         let n = self.settings.motion_blur_samples.max(1);
         let cam = &self.rig.left;
         let (w, h) = (cam.width, cam.height);
         let mut acc_l = vec![0.0f32; w * h];
         let mut acc_r = vec![0.0f32; w * h];
-        let mut depth = vec![0.0f32; w * h];
+        let mut depth = if with_depth {
+            vec![0.0f32; w * h]
+        } else {
+            Vec::new()
+        };
         let mid = n / 2;
         let t_l_r = Isometry3::from_parts(
             Translation3::new(self.settings.baseline_m, 0.0, 0.0),
@@ -358,7 +386,7 @@ impl StereoCamera {
                 world,
                 &t_w_l,
                 &mut acc_l,
-                (k == mid).then_some(&mut depth[..]),
+                (k == mid && with_depth).then_some(&mut depth[..]),
             );
             self.shade(world, &(t_w_l * t_l_r), &mut acc_r, None);
         }
@@ -390,7 +418,11 @@ impl StereoCamera {
         StereoFrame {
             left: to_u8(acc_l, 0),
             right: to_u8(acc_r, 1),
-            depth: Image::from_vec(w, h, depth).unwrap_or_else(|_| Image::new(w, h, 0.0)),
+            depth: if with_depth {
+                Image::from_vec(w, h, depth).unwrap_or_else(|_| Image::new(w, h, 0.0))
+            } else {
+                Image::new(0, 0, 0.0)
+            },
         }
     }
 

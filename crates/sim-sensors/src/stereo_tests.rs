@@ -565,3 +565,26 @@ fn stereo_settings_validate_reports_each_bad_setting() {
         assert!(StereoCamera::new(half_cam(), s).is_err());
     }
 }
+
+#[test]
+fn the_images_alone_are_the_frames_images() {
+    let settings = StereoSettings {
+        seed: 3,
+        ..StereoSettings::default()
+    };
+    let mut with_depth =
+        StereoCamera::new(PinholeCamera::d455_like().scaled(0.25), settings).unwrap();
+    let mut images_only = with_depth.clone();
+    let world = wall_world();
+    for k in 0..3 {
+        let t = look_at(
+            &Point3::new(0.0, 0.05 * f64::from(k), 0.0),
+            &Point3::new(1.0, 0.0, 0.0),
+        );
+        let frame = with_depth.render(&world, &t);
+        let (left, right) = images_only.render_images(&world, &t);
+        // The same noise stream too: the frame counters advance alike.
+        assert_eq!((left, right), (frame.left, frame.right), "frame {k}");
+        assert!(frame.depth.width() > 0);
+    }
+}

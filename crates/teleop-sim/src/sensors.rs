@@ -261,9 +261,9 @@ impl Sensors {
             && stereo_due
             && let Some(camera) = self.stereo.as_mut()
         {
-            let frame = camera.render(world, &(t_w_b * self.t_b_l));
+            let (left, right) = camera.render_images(world, &(t_w_b * self.t_b_l));
             let stamp = jittered(&mut self.faults, now);
-            estimator.push_stereo(stamp, &frame.left, &frame.right)?;
+            estimator.push_stereo(stamp, &left, &right)?;
         }
         if let (Some((rig, t_b_c)), Some(tracker)) = (&inputs.features, self.tracker.as_mut())
             && stereo_due
