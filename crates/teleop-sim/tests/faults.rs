@@ -12,7 +12,7 @@ use teleop_safety::{FailSafe, MappedPerception, PerceptionSettings, PipelineSett
 use teleop_sim::campaign::{Campaign, CampaignSettings, Shard};
 use teleop_sim::faults::{FAR_REFERENCE_M, Fault, FaultOutcome, outcome};
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
-use teleop_sim::{Flight, FlightReport, FlightSettings, StateSource};
+use teleop_sim::{Flight, FlightReport, FlightSettings, StateSource, VioSourceSettings};
 
 /// A filter tick at 60 Hz, s.
 const TICK_S: f64 = 1.0 / 60.0;
@@ -32,6 +32,16 @@ fn fly_counting(
     state: StateSource,
     duration_s: f64,
 ) -> ((FlightReport, FaultOutcome), usize) {
+    fly_with(fault, state, duration_s, &VioSourceSettings::default())
+}
+
+/// [`fly_counting`] with the VIO's settings.
+fn fly_with(
+    fault: Fault,
+    state: StateSource,
+    duration_s: f64,
+    vio: &VioSourceSettings,
+) -> ((FlightReport, FaultOutcome), usize) {
     let world = worlds::depot();
     let start = worlds::START_POINT;
     let (mut operator, _) = through_obstacles(&world, &start, 1, &ScriptSettings::default());
@@ -44,7 +54,7 @@ fn fly_counting(
     };
     let mut flight = Flight::new(&world, settings).unwrap();
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator = state.estimator(take_off).unwrap();
+    let mut estimator = state.estimator_with(take_off, vio).unwrap();
     let report = flight
         .run_with(
             &mut operator,
@@ -209,22 +219,32 @@ fn a_stereo_dropout_of_two_seconds_is_flown_through_on_the_imu() {
 }
 
 #[test]
-fn an_accelerometer_bias_jump_diverges_the_vio_unnoticed_and_the_map_stops_the_vehicle() {
+fn an_accelerometer_bias_jump_is_seen_by_the_vio_which_estimates_the_new_bias() {
     let fault = Fault::AccelBiasJump {
         start_s: 2.5,
         bias_m_s2: [1.0, 0.5, -0.5],
     };
+    // Without the consistency gate the jump goes unnoticed: the estimate leaves the truth by
+    // decimetres (the map it builds in its drifting frame, and the filter on it, then end
+    // the flight as infeasible; 0 collisions, asserted by `fly_with`).
+    let mut blind = VioSourceSettings::default();
+    blind.features.imu_consistency_gate = f64::INFINITY;
+    let ((report, _), _) = fly_with(fault, StateSource::Vio, 8.0, &blind);
+    let unnoticed = worst_error(&report, 2.5, 8.0);
+    assert!(unnoticed > 0.3, "{unnoticed}");
+    // With it, the IMU disagrees with the images within a few frames, the VIO releases the
+    // accelerometer bias, and the images decide the new one: the estimate stays within
+    // centimetres of the truth and the flight goes on certified.
     let (report, o) = fly(fault, StateSource::Vio, 8.0);
-    // The injection works: the estimate leaves the truth by decimetres ...
     let error = worst_error(&report, 2.5, 8.0);
-    assert!(error > 0.3, "{error}");
-    // ... and the VIO does not say so (no untrusted tick after the jump): the map it builds
-    // in its drifting frame, and the filter on it, end the flight as infeasible. Measured
-    // here: the first hold 1.8 s after the jump, 0 collisions (asserted by `fly`).
-    assert!(
-        !reasons(&report, 2.5, 8.0).contains(&FailSafe::EstimatorUntrusted),
-        "{o:?}"
-    );
+    println!("bias jump: worst estimate error {error:.3} m (unnoticed: {unnoticed:.3} m), {o:?}");
+    assert!(error < 0.1, "{error}");
+    let certified_at_the_end = report
+        .ticks
+        .iter()
+        .filter(|t| t.t_s >= 7.0)
+        .all(|t| t.fail_safe.is_none());
+    assert!(certified_at_the_end, "{o:?}");
 }
 
 #[test]

@@ -34,9 +34,30 @@ pub struct ImuFactor {
     pub preintegration: Preintegration,
     /// Gravity magnitude, m/s^2.
     pub gravity_m_s2: f64,
+    /// The accelerometer bias may change freely over this interval (a jump was seen: the
+    /// IMU disagreed with the images beyond the gate of
+    /// [`crate::EstimatorSettings::imu_consistency_gate`]): its random-walk information is
+    /// scaled by [`RELEASED_BIAS_WEIGHT`].
+    pub accel_bias_released: bool,
 }
 
+/// The weight of a released accelerometer bias's random walk (see
+/// [`ImuFactor::accel_bias_released`]): small enough that the images, not the walk, decide
+/// the bias after a jump; not zero, so the system stays well posed.
+pub const RELEASED_BIAS_WEIGHT: f64 = 1e-8;
+
 impl ImuFactor {
+    /// The chi-square of the motion part `(e_R, e_v, e_p)` of the residual between `i` and
+    /// `j` under its preintegration covariance (9 degrees of freedom): how far the IMU
+    /// disagrees with the states the images support.
+    #[must_use]
+    pub fn motion_chi2(&self, i: &NavState, j: &NavState) -> f64 {
+        let r = self.evaluate(i, j).residual;
+        let info = self.information();
+        let m = r.fixed_rows::<9>(0);
+        (m.transpose() * info.fixed_view::<9, 9>(0, 0) * m)[(0, 0)]
+    }
+
     /// Residual `(Log(ΔR^T R_i^T R_j), R_i^T(v_j - v_i - g dt) - Δv, R_i^T(p_j - p_i - v_i dt - g dt²/2) - Δp,
     /// b_gj - b_gi, b_aj - b_ai)` with the bias-corrected deltas, and its Jacobians.
     #[must_use]
@@ -118,6 +139,9 @@ impl ImuFactor {
         for k in 0..3 {
             cov[(9 + k, 9 + k)] = (noise.gyro_random_walk.powi(2) * dt).max(floor);
             cov[(12 + k, 12 + k)] = (noise.accel_random_walk.powi(2) * dt).max(floor);
+            if self.accel_bias_released {
+                cov[(12 + k, 12 + k)] /= RELEASED_BIAS_WEIGHT;
+            }
         }
         for k in 0..9 {
             cov[(k, k)] += floor;
@@ -341,6 +365,7 @@ mod tests {
         ImuFactor {
             preintegration: pre,
             gravity_m_s2: 9.81,
+            accel_bias_released: false,
         }
     }
 

@@ -62,6 +62,12 @@ pub struct EstimatorSettings {
     pub max_gyro_bias_rad_s: f64,
     /// See `max_gyro_bias_rad_s`, m/s^2.
     pub max_accel_bias_m_s2: f64,
+    /// After an update, a newest IMU interval whose motion residual has a chi-square (9
+    /// degrees of freedom, see [`crate::factors::ImuFactor::motion_chi2`]) above this disagrees with
+    /// the images beyond noise: the accelerometer bias is released over it (it may jump, the
+    /// images decide it) and the window optimised again, and that frame is not trusted.
+    /// `f64::INFINITY` never releases it.
+    pub imu_consistency_gate: f64,
     /// IMU history needed to initialise from standstill, s.
     pub standstill_duration_s: f64,
     /// Largest accelerometer standard deviation accepted as standstill, m/s^2.
@@ -116,6 +122,7 @@ impl Default for EstimatorSettings {
             max_velocity_std_m_s: 0.5,
             max_gyro_bias_rad_s: 0.2,
             max_accel_bias_m_s2: 1.5,
+            imu_consistency_gate: 10.0,
             standstill_duration_s: 0.5,
             standstill_max_accel_std_m_s2: 0.3,
             standstill_max_gyro_std_rad_s: 0.05,
@@ -147,6 +154,13 @@ impl EstimatorSettings {
     pub fn validate(&self) -> Result<(), VioError> {
         if let Some(budget) = self.max_update_time_s {
             positive("max_update_time_s", budget)?;
+        }
+        if self.imu_consistency_gate.is_nan() || self.imu_consistency_gate <= 0.0 {
+            return Err(VioError::InvalidSetting {
+                name: "imu_consistency_gate",
+                value: self.imu_consistency_gate,
+                reason: "must be > 0 (infinite: never released)",
+            });
         }
         for (name, v) in [
             ("gravity_m_s2", self.gravity_m_s2),

@@ -51,6 +51,7 @@ impl Estimator {
         Ok(ImuFactor {
             preintegration: pre,
             gravity_m_s2: self.settings.gravity_m_s2,
+            accel_bias_released: false,
         })
     }
 
@@ -61,7 +62,9 @@ impl Estimator {
             let s = self.frames[k].state;
             let (bg, ba) = self.imu_factors[k].preintegration.linearisation_biases();
             if (s.gyro_bias - bg).norm() > 0.005 || (s.accel_bias - ba).norm() > 0.05 {
+                let released = self.imu_factors[k].accel_bias_released;
                 self.imu_factors[k] = self.preintegrate(&s, self.frames[k + 1].state.timestamp)?;
+                self.imu_factors[k].accel_bias_released = released;
             }
         }
         self.imu_info = self
@@ -70,6 +73,52 @@ impl Estimator {
             .map(ImuFactor::information)
             .collect();
         Ok(())
+    }
+
+    /// The motion chi-square of the newest IMU interval at the current states (0 without
+    /// one).
+    pub(super) fn newest_motion_chi2(&self) -> f64 {
+        let Some(k) = self.imu_factors.len().checked_sub(1) else {
+            return 0.0;
+        };
+        match (self.frames.get(k), self.frames.get(k + 1)) {
+            (Some(i), Some(j)) => self.imu_factors[k].motion_chi2(&i.state, &j.state),
+            _ => 0.0,
+        }
+    }
+
+    /// When the newest IMU interval's motion chi-square exceeds the gate and its
+    /// accelerometer bias is not released yet, releases it (refreshing the cached
+    /// information) and returns the chi-square.
+    pub(super) fn release_inconsistent_bias(&mut self) -> Option<f64> {
+        let k = self.imu_factors.len().checked_sub(1)?;
+        let (i, j) = (self.frames.get(k)?.state, self.frames.get(k + 1)?.state);
+        let f = &self.imu_factors[k];
+        let chi2 = f.motion_chi2(&i, &j);
+        log::debug!("newest IMU interval: motion chi2 {chi2:.1}");
+        let before = k
+            .checked_sub(1)
+            .is_none_or(|q| self.imu_factors[q].accel_bias_released);
+        // (A NaN chi-square releases nothing.)
+        let beyond = chi2 > self.settings.imu_consistency_gate;
+        if (f.accel_bias_released && before) || !beyond {
+            return None;
+        }
+        log::info!(
+            "the IMU disagrees with the images (motion chi2 {chi2:.0} over {:.3} s): the accelerometer bias is released",
+            f.preintegration.dt_s()
+        );
+        // The newest interval is preintegrated at its first frame's bias: that bias must be
+        // free to move, so the walk into that frame is released too (and the walk out of it,
+        // for a jump inside the newest interval).
+        for q in k.saturating_sub(1)..=k {
+            self.imu_factors[q].accel_bias_released = true;
+            let info = self.imu_factors[q].information();
+            if let Some(cached) = self.imu_info.get_mut(q) {
+                *cached = info;
+            }
+        }
+        Some(chi2)
     }
 
     /// The cached information of IMU factor `k` (computed when the cache is stale).

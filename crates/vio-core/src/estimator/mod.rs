@@ -77,6 +77,13 @@ pub enum UnreliableReason {
     SolveFailed,
     /// The IMU stream had a gap; the estimator restarts.
     ImuGap,
+    /// The newest IMU interval disagreed with the images beyond
+    /// [`EstimatorSettings::imu_consistency_gate`] (an accelerometer bias jump): its bias was
+    /// released and the window optimised again.
+    ImuInconsistent {
+        /// The chi-square of the interval's motion residual before the release.
+        chi2: f64,
+    },
 }
 
 /// Health of the estimate.
@@ -310,18 +317,38 @@ impl Estimator {
         self.refresh_preintegrations()?;
 
         // Optimise.
-        let (iterations, c0, c1, solved) = self.optimize(started);
+        let (iterations, c0, mut c1, mut solved) = self.optimize(started);
         outcome.iterations = iterations;
         outcome.initial_cost = c0;
-        outcome.final_cost = c1;
         self.remove_outliers();
+        // The IMU against the images: a jump of the accelerometer bias shows as a newest
+        // interval far outside its noise; release the bias there and solve again.
+        let mut inconsistent = self.release_inconsistent_bias();
+        if inconsistent.is_some() {
+            let (more, _, cost, ok) = self.optimize(started);
+            outcome.iterations += more;
+            (c1, solved) = (cost, ok);
+            self.remove_outliers();
+            // Trusted again if the released bias explains the IMU.
+            let after = self.newest_motion_chi2();
+            log::debug!("after the release: motion chi2 {after:.1}");
+            if after <= self.settings.imu_consistency_gate {
+                inconsistent = None;
+            }
+        }
+        outcome.final_cost = c1;
         outcome.observations_used = self.frames.last().map_or(0, |f| f.observations.len());
 
         // Keyframe decision and marginalisation.
         (outcome.keyframe, outcome.marginalised) = self.close_frame(new.first);
         self.drop_unobserved_landmarks();
         self.newest_covariance = self.compute_newest_covariance();
-        self.status = self.assess(solved, outcome.observations_used);
+        self.status = match inconsistent {
+            Some(chi2) if solved => {
+                EstimatorStatus::Unreliable(UnreliableReason::ImuInconsistent { chi2 })
+            }
+            _ => self.assess(solved, outcome.observations_used),
+        };
         outcome.status = self.status;
         outcome.update_time_s = started.elapsed().as_secs_f64();
         self.prune_imu();
@@ -371,7 +398,23 @@ mod tests {
                 max_iterations: 0,
                 ..EstimatorSettings::default()
             },
+            EstimatorSettings {
+                imu_consistency_gate: f64::NAN,
+                ..EstimatorSettings::default()
+            },
+            EstimatorSettings {
+                imu_consistency_gate: 0.0,
+                ..EstimatorSettings::default()
+            },
         ];
+        // An infinite gate is allowed: the bias is never released.
+        assert!(
+            Estimator::new(EstimatorSettings {
+                imu_consistency_gate: f64::INFINITY,
+                ..EstimatorSettings::default()
+            })
+            .is_ok()
+        );
         for s in bad {
             assert!(
                 matches!(Estimator::new(s), Err(VioError::InvalidSetting { .. })),
