@@ -92,9 +92,8 @@ impl Estimator {
     /// information) and returns the chi-square.
     pub(super) fn release_inconsistent_bias(&mut self) -> Option<f64> {
         let k = self.imu_factors.len().checked_sub(1)?;
-        let (i, j) = (self.frames.get(k)?.state, self.frames.get(k + 1)?.state);
+        let chi2 = self.newest_motion_chi2();
         let f = &self.imu_factors[k];
-        let chi2 = f.motion_chi2(&i, &j);
         log::debug!("newest IMU interval: motion chi2 {chi2:.1}");
         let before = k
             .checked_sub(1)
