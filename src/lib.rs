@@ -75,7 +75,7 @@ pub use estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 pub use extent::VehicleExtent;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
 pub use pipeline::{Decision, FailSafe, MarginSource, PipelineSettings, SafetyPipeline};
-pub use vio::VioEstimator;
+pub use vio::{VioEstimator, VioThreading};
 
 pub use cbf_filter;
 pub use mav_model::PositionReference;

@@ -1,26 +1,91 @@
-//! The VIO of `vio-core` as the pipeline's state estimator.
+//! The VIO of `vio-core` as the pipeline's state estimator, solved inline or on a worker
+//! thread.
+
+use std::sync::mpsc;
+use std::thread::JoinHandle;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
 use vio_core::{
-    Estimator, EstimatorSettings, NavState, StereoObservation, VioSettings, VisualInertialOdometry,
-    lie::yaw_of,
+    Estimator, EstimatorSettings, EstimatorStatus, NavState, Preintegration, StereoObservation,
+    VioSettings, VisualInertialOdometry, lie::yaw_of,
 };
 
 use crate::PipelineError;
 use crate::estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 
+/// Where a [`VioEstimator`] solves its frames. `Default`: [`VioThreading::Inline`].
+///
+/// On the worker the call sequence the VIO sees is the inline one (every IMU sample up to a
+/// frame, the frame, the samples after it), so its solutions are the same bit for bit; only
+/// the estimates *between* a frame and its solution differ: they are the previous solution
+/// propagated with the IMU, as a VIO's IMU-rate output is on a robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
+pub enum VioThreading {
+    /// Each frame is solved inside `push_stereo` / `push_features`; the caller waits, and the
+    /// next estimate is the new solution.
+    #[default]
+    Inline,
+    /// Each frame is solved on the estimator's worker thread while the caller goes on. Its
+    /// solution is applied with the first IMU sample later than the frame's time +
+    /// `latency_s` (or with the next frame, when that comes first), waiting for the worker if
+    /// it has not finished. The same data give the same estimates on any machine at any load:
+    /// the choice of a simulator and of a replay.
+    Worker {
+        /// The VIO's modelled answer time, s (≥ 0): a frame's solution is used from this long
+        /// after the frame.
+        latency_s: f64,
+    },
+    /// On the worker thread, each solution applied with the first IMU sample after the worker
+    /// has it: no waiting, the latency is what the computer takes (a robot's choice; not
+    /// deterministic).
+    WorkerWhenReady,
+}
+
 /// `vio-core`'s visual-inertial odometry as the pipeline's state: the sliding-window estimator
 /// fed by IMU samples and either stereo feature observations ([`VioEstimator::new`], through
 /// [`push_features`](StateEstimator::push_features)) or stereo images through the image
 /// frontend ([`VioEstimator::from_images`], through
-/// [`push_stereo`](StateEstimator::push_stereo)).
+/// [`push_stereo`](StateEstimator::push_stereo)), solved inline or on a worker thread
+/// ([`VioEstimator::with_threading`]).
 ///
 /// The estimator initialises itself while the vehicle stands at its known take-off pose;
 /// its world frame is then anchored there (position and yaw; gravity fixes the rest), as a
 /// map frame is anchored at the take-off pad. Until it tracks, the pipeline holds the vehicle.
+///
+/// ```
+/// use nalgebra::{Isometry3, Vector3};
+/// use teleop_safety::{StateEstimator, VioEstimator, VioThreading};
+/// use vio_core::EstimatorSettings;
+///
+/// let take_off = Isometry3::translation(0.0, 0.0, 1.0);
+/// let vio = VioEstimator::new(EstimatorSettings::default(), take_off)
+///     .unwrap()
+///     .with_threading(VioThreading::Worker { latency_s: 0.05 })
+///     .unwrap();
+/// // No state before the VIO has initialised at a standstill.
+/// assert!(vio.estimate(0.0).is_none());
+/// ```
 pub struct VioEstimator {
-    source: Source,
+    /// The VIO; `None` while a frame is on the worker.
+    source: Option<Source>,
+    threading: VioThreading,
+    worker: Option<Worker>,
+    /// The frame on the worker.
+    in_flight: Option<InFlight>,
+    /// The VIO's settings (its noise, gravity and gap limit propagate in-flight estimates).
+    settings: EstimatorSettings,
+    feature_rig: Option<(StereoRig, Isometry3<f64>)>,
+    /// The VIO's status and newest solved state, as of the last frame handed back.
+    status: EstimatorStatus,
+    newest: Option<NavState>,
+    /// With a worker: the IMU samples (in time order) since the newest solved state.
+    recent_imu: Vec<ImuSample>,
     take_off_w: Isometry3<f64>,
     /// Estimator world → pipeline world, fixed at the first trusted state.
     gauge: Option<Isometry3<f64>>,
@@ -35,6 +100,125 @@ enum Source {
     Images(Box<VisualInertialOdometry>),
 }
 
+impl Source {
+    fn estimator(&self) -> &Estimator {
+        match self {
+            Self::Features(e) => e,
+            Self::Images(v) => v.estimator(),
+        }
+    }
+
+    fn push_imu(&mut self, sample: ImuSample) -> Result<(), String> {
+        match self {
+            Self::Features(e) => e.push_imu(sample),
+            Self::Images(v) => v.push_imu(sample),
+        }
+        .map_err(|e| e.to_string())
+    }
+
+    /// Solves a frame; the error it leaves (`None` when it went well).
+    fn solve(&mut self, t: Timestamp, frame: FrameData<'_>) -> Option<String> {
+        match (self, frame) {
+            (Self::Features(e), FrameData::Features(observations)) => {
+                e.push_stereo(t, observations).err().map(|e| e.to_string())
+            }
+            (Self::Images(v), FrameData::Images(left, right)) => {
+                let outcome = v.push_stereo_images(t, left, right);
+                (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings))
+            }
+            // The push methods only hand a source the frames it takes.
+            _ => None,
+        }
+    }
+}
+
+/// A frame as `Source::solve` takes it.
+enum FrameData<'a> {
+    Features(&'a [StereoObservation]),
+    Images(&'a GrayImage, &'a GrayImage),
+}
+
+/// A frame owned by a job.
+enum OwnedFrame {
+    Features(Vec<StereoObservation>),
+    Images(GrayImage, GrayImage),
+}
+
+impl OwnedFrame {
+    fn data(&self) -> FrameData<'_> {
+        match self {
+            Self::Features(o) => FrameData::Features(o),
+            Self::Images(l, r) => FrameData::Images(l, r),
+        }
+    }
+}
+
+struct Job {
+    source: Source,
+    t: Timestamp,
+    frame: OwnedFrame,
+}
+
+struct Solved {
+    source: Source,
+    error: Option<String>,
+}
+
+/// The worker thread: takes the VIO with a frame, hands it back solved.
+struct Worker {
+    jobs: Option<mpsc::Sender<Job>>,
+    solved: mpsc::Receiver<Solved>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Worker {
+    fn spawn() -> Result<Self, PipelineError> {
+        let (jobs, job_rx) = mpsc::channel::<Job>();
+        let (solved_tx, solved) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("vio-worker".into())
+            .spawn(move || {
+                for mut job in job_rx {
+                    let error = job.source.solve(job.t, job.frame.data());
+                    let solved = Solved {
+                        source: job.source,
+                        error,
+                    };
+                    if solved_tx.send(solved).is_err() {
+                        break;
+                    }
+                }
+            })
+            .map_err(|e| PipelineError::Estimator(format!("cannot start the VIO worker: {e}")))?;
+        Ok(Self {
+            jobs: Some(jobs),
+            solved,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        // Closing the queue ends the thread after its job, if it has one.
+        self.jobs = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+struct InFlight {
+    /// The IMU sample after which the solution is applied (`None`: when the worker has it).
+    apply_after: Option<Timestamp>,
+    /// IMU samples that came while it was away, for the VIO when it is back.
+    imu: Vec<ImuSample>,
+}
+
+/// At most this many IMU samples are kept for in-flight estimates (minutes at 200 Hz: a
+/// frame's solution is never that far from its state).
+const MAX_RECENT_IMU: usize = 1 << 15;
+
 impl VioEstimator {
     /// An estimator with `settings`, anchored at the take-off pose `take_off_w` (body to
     /// world).
@@ -47,14 +231,10 @@ impl VioEstimator {
     ) -> Result<Self, PipelineError> {
         let estimator =
             Estimator::new(settings).map_err(|e| PipelineError::Estimator(e.to_string()))?;
-        Ok(Self {
-            source: Source::Features(Box::new(estimator)),
+        Ok(Self::with_source(
+            Source::Features(Box::new(estimator)),
             take_off_w,
-            gauge: None,
-            last_imu: None,
-            last_specific_force: None,
-            error: None,
-        })
+        ))
     }
 
     /// The odometry of stereo images (the image frontend and the estimator), anchored at
@@ -68,23 +248,92 @@ impl VioEstimator {
     ) -> Result<Self, PipelineError> {
         let vio = VisualInertialOdometry::new(settings)
             .map_err(|e| PipelineError::Estimator(e.to_string()))?;
-        Ok(Self {
-            source: Source::Images(Box::new(vio)),
+        Ok(Self::with_source(Source::Images(Box::new(vio)), take_off_w))
+    }
+
+    fn with_source(source: Source, take_off_w: Isometry3<f64>) -> Self {
+        let estimator = source.estimator();
+        let settings = *estimator.settings();
+        let feature_rig =
+            matches!(source, Source::Features(_)).then_some((settings.rig, settings.t_b_c));
+        Self {
+            status: estimator.status(),
+            newest: estimator.newest_state(),
+            source: Some(source),
+            threading: VioThreading::Inline,
+            worker: None,
+            in_flight: None,
+            settings,
+            feature_rig,
+            recent_imu: Vec::new(),
             take_off_w,
             gauge: None,
             last_imu: None,
             last_specific_force: None,
             error: None,
-        })
+        }
     }
 
-    /// The wrapped estimator.
-    #[must_use]
-    pub fn estimator(&self) -> &Estimator {
-        match &self.source {
-            Source::Features(e) => e,
-            Source::Images(v) => v.estimator(),
+    /// Solves the frames as `threading` says (inline until told otherwise). Call it before the
+    /// first data.
+    ///
+    /// # Errors
+    /// [`PipelineError::Estimator`] for a negative or non-finite latency, or when the worker
+    /// thread cannot be started.
+    pub fn with_threading(mut self, threading: VioThreading) -> Result<Self, PipelineError> {
+        if let VioThreading::Worker { latency_s } = threading
+            && !(latency_s.is_finite() && latency_s >= 0.0)
+        {
+            return Err(PipelineError::Estimator(format!(
+                "the VIO worker's latency must be finite and >= 0 s, not {latency_s}"
+            )));
         }
+        self.sync()?;
+        self.worker = match threading {
+            VioThreading::Inline => None,
+            _ => Some(Worker::spawn()?),
+        };
+        self.threading = threading;
+        Ok(self)
+    }
+
+    /// Where the frames are solved.
+    #[must_use]
+    pub fn threading(&self) -> VioThreading {
+        self.threading
+    }
+
+    /// The wrapped estimator; `None` while a frame is on the worker ([`Self::sync`] brings it
+    /// back).
+    #[must_use]
+    pub fn estimator(&self) -> Option<&Estimator> {
+        self.source.as_ref().map(Source::estimator)
+    }
+
+    /// Waits for the frame on the worker, if there is one, and applies its solution.
+    ///
+    /// # Errors
+    /// [`PipelineError::Estimator`] when the worker thread has stopped.
+    pub fn sync(&mut self) -> Result<(), PipelineError> {
+        if self.in_flight.is_none() {
+            return Ok(());
+        }
+        let solved = self
+            .worker
+            .as_ref()
+            .ok_or_else(worker_stopped)?
+            .solved
+            .recv()
+            .map_err(|_| worker_stopped())?;
+        self.take_back(solved);
+        Ok(())
+    }
+
+    /// The estimator's world in the pipeline's (fixed at the first trusted state; `None`
+    /// before).
+    #[must_use]
+    pub fn gauge(&self) -> Option<Isometry3<f64>> {
+        self.gauge
     }
 
     /// The stereo rig and its pose in the body frame (left camera to body) when the estimator
@@ -92,19 +341,35 @@ impl VioEstimator {
     /// ([`VioEstimator::from_images`]). Tells the robot's drivers (or a simulator) what to feed.
     #[must_use]
     pub fn feature_rig(&self) -> Option<(StereoRig, Isometry3<f64>)> {
-        match &self.source {
-            Source::Features(e) => {
-                let s = e.settings();
-                Some((s.rig, s.t_b_c))
-            }
-            Source::Images(_) => None,
-        }
+        self.feature_rig
     }
 
+    /// The solution of the frame on the worker: the VIO back, then the IMU samples that came
+    /// meanwhile, in order.
+    fn take_back(&mut self, solved: Solved) {
+        let Some(in_flight) = self.in_flight.take() else {
+            return;
+        };
+        let mut source = solved.source;
+        self.error = solved.error;
+        for sample in in_flight.imu {
+            self.error = source.push_imu(sample).err().or(self.error.take());
+        }
+        self.source = Some(source);
+        self.after_frame();
+    }
+
+    /// After a frame is solved: the cached status, the anchor at the first trusted state.
     fn after_frame(&mut self) {
+        let Some(source) = self.source.as_ref() else {
+            return;
+        };
+        let estimator = source.estimator();
+        self.status = estimator.status();
+        self.newest = estimator.newest_state();
         if self.gauge.is_none()
-            && self.estimator().status().is_trusted()
-            && let Some(state) = self.estimator().newest_state()
+            && self.status.is_trusted()
+            && let Some(state) = self.newest
         {
             self.anchor(&state);
         }
@@ -117,19 +382,125 @@ impl VioEstimator {
         let t = self.take_off_w.translation.vector - r * state.t_w_b.translation.vector;
         self.gauge = Some(Isometry3::from_parts(Translation3::from(t), r));
     }
+
+    /// A frame at `t`: solved now, or handed to the worker.
+    fn push_frame(
+        &mut self,
+        t: Timestamp,
+        frame: FrameData<'_>,
+        own: impl FnOnce() -> OwnedFrame,
+    ) -> Result<(), PipelineError> {
+        self.sync()?;
+        let Some(mut source) = self.source.take() else {
+            return Err(worker_stopped());
+        };
+        let Some(worker) = self.worker.as_ref() else {
+            self.error = source.solve(t, frame);
+            self.source = Some(source);
+            self.after_frame();
+            return Ok(());
+        };
+        // In-flight estimates propagate the newest solution with the samples since.
+        self.status = source.estimator().status();
+        self.newest = source.estimator().newest_state();
+        if let Some(newest) = self.newest {
+            let keep = self
+                .recent_imu
+                .partition_point(|s| s.timestamp <= newest.timestamp)
+                .saturating_sub(1);
+            self.recent_imu.drain(..keep);
+        }
+        let apply_after = match self.threading {
+            VioThreading::Worker { latency_s } => Some(t + Timestamp::from_secs_f64(latency_s)),
+            _ => None,
+        };
+        let job = Job {
+            source,
+            t,
+            frame: own(),
+        };
+        let sent = worker.jobs.as_ref().map(|jobs| jobs.send(job));
+        match sent {
+            Some(Ok(())) => {
+                self.in_flight = Some(InFlight {
+                    apply_after,
+                    imu: Vec::new(),
+                });
+                Ok(())
+            }
+            Some(Err(mpsc::SendError(job))) => {
+                self.source = Some(job.source);
+                Err(worker_stopped())
+            }
+            None => Err(worker_stopped()),
+        }
+    }
+
+    /// The newest solution propagated with the IMU to `t` (while a frame is on the worker).
+    fn propagated(&self, t: Timestamp) -> Option<NavState> {
+        let s = self.newest?;
+        if t == s.timestamp {
+            return Some(s);
+        }
+        let pre = Preintegration::between(
+            &self.recent_imu,
+            s.timestamp,
+            t,
+            s.gyro_bias,
+            s.accel_bias,
+            self.settings.imu_noise,
+            self.settings.max_imu_gap_ns,
+        )
+        .ok()?;
+        let mut out = pre.predict(&s, self.settings.gravity_m_s2);
+        out.timestamp = t;
+        Some(out)
+    }
+}
+
+fn worker_stopped() -> PipelineError {
+    PipelineError::Estimator("the VIO worker thread has stopped".into())
 }
 
 impl StateEstimator for VioEstimator {
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
+        if let Some(in_flight) = &self.in_flight {
+            match in_flight.apply_after {
+                Some(after) if sample.timestamp > after => self.sync()?,
+                Some(_) => {}
+                None => {
+                    if let Some(solved) =
+                        self.worker.as_ref().and_then(|w| w.solved.try_recv().ok())
+                    {
+                        self.take_back(solved);
+                    }
+                }
+            }
+        }
         self.last_imu = Some(sample.timestamp);
-        // A rejected sample (gap, out of order) is the estimator's health, not a crash.
-        let result = match &mut self.source {
-            Source::Features(e) => e.push_imu(*sample),
-            Source::Images(v) => v.push_imu(*sample),
+        if self.worker.is_some()
+            && self
+                .recent_imu
+                .last()
+                .is_none_or(|last| sample.timestamp > last.timestamp)
+        {
+            if self.recent_imu.len() >= MAX_RECENT_IMU {
+                self.recent_imu.drain(..MAX_RECENT_IMU / 2);
+            }
+            self.recent_imu.push(*sample);
+        }
+        if let Some(in_flight) = self.in_flight.as_mut() {
+            in_flight.imu.push(*sample);
+            self.last_specific_force = Some(sample.accel_m_s2);
+            return Ok(());
+        }
+        let Some(source) = self.source.as_mut() else {
+            return Err(worker_stopped());
         };
-        match result {
-            Ok(_) => self.last_specific_force = Some(sample.accel_m_s2),
-            Err(e) => self.error = Some(e.to_string()),
+        // A rejected sample (gap, out of order) is the estimator's health, not a crash.
+        match source.push_imu(*sample) {
+            Ok(()) => self.last_specific_force = Some(sample.accel_m_s2),
+            Err(e) => self.error = Some(e),
         }
         Ok(())
     }
@@ -139,17 +510,12 @@ impl StateEstimator for VioEstimator {
         t: Timestamp,
         observations: &[StereoObservation],
     ) -> Result<(), PipelineError> {
-        let Source::Features(estimator) = &mut self.source else {
+        if self.feature_rig.is_none() {
             return Ok(());
-        };
-        match estimator.push_stereo(t, observations) {
-            Ok(_) => {
-                self.error = None;
-                self.after_frame();
-            }
-            Err(e) => self.error = Some(e.to_string()),
         }
-        Ok(())
+        self.push_frame(t, FrameData::Features(observations), || {
+            OwnedFrame::Features(observations.to_vec())
+        })
     }
 
     fn push_stereo(
@@ -158,13 +524,12 @@ impl StateEstimator for VioEstimator {
         left: &GrayImage,
         right: &GrayImage,
     ) -> Result<(), PipelineError> {
-        let Source::Images(vio) = &mut self.source else {
+        if self.feature_rig.is_some() {
             return Ok(());
-        };
-        let outcome = vio.push_stereo_images(t, left, right);
-        self.error = (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings));
-        self.after_frame();
-        Ok(())
+        }
+        self.push_frame(t, FrameData::Images(left, right), || {
+            OwnedFrame::Images(left.clone(), right.clone())
+        })
     }
 
     fn estimate(&self, t_s: f64) -> Option<StateEstimate> {
@@ -177,7 +542,10 @@ impl StateEstimator for VioEstimator {
         {
             t = last;
         }
-        let state = self.estimator().state_at(t)?;
+        let state = match &self.source {
+            Some(source) => source.estimator().state_at(t)?,
+            None => self.propagated(t)?,
+        };
         let t_w_b = gauge * state.t_w_b;
         // The newest specific force, bias-corrected, in the world frame, plus gravity.
         let acceleration_w = self
@@ -198,7 +566,12 @@ impl StateEstimator for VioEstimator {
         if let Some(e) = &self.error {
             return EstimatorHealth::Untrusted(e.clone());
         }
-        let status = self.estimator().status();
+        // Inline (or between frames) the estimator's own status, which an IMU gap changes; while
+        // a frame is on the worker, the one it had then.
+        let status = self
+            .source
+            .as_ref()
+            .map_or(self.status, |s| s.estimator().status());
         match (self.gauge, status.is_trusted()) {
             (Some(_), true) => EstimatorHealth::Trusted,
             _ => EstimatorHealth::Untrusted(format!("{status:?}")),

@@ -7,7 +7,9 @@
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 use sim_sensors::{World, worlds};
-use teleop_safety::{MappedPerception, PerceptionSettings, StateEstimator, VioEstimator};
+use teleop_safety::{
+    MappedPerception, PerceptionSettings, StateEstimator, VioEstimator, VioThreading,
+};
 use teleop_sim::scenario::{ScriptSettings, through_obstacles};
 use teleop_sim::{
     DepthCameraSettings, EstimatorInputs, Flight, FlightReport, FlightSettings, GroundTruthState,
@@ -120,13 +122,19 @@ fn with_the_vio_state_the_depot_flight_stays_collision_free() {
 
 #[test]
 fn with_the_vio_on_rendered_stereo_images_the_loop_closes_too() {
-    // The image frontend of vio-core on the simulated stereo camera's images.
+    // The image frontend of vio-core on the simulated stereo camera's images, on its worker
+    // thread with the harness's modelled latency (as `--state vio-images` flies it).
     let world = worlds::depot();
     let start = worlds::START_POINT.coords;
     let (mut operator, _) =
         through_obstacles(&world, &worlds::START_POINT, 1, &ScriptSettings::default());
     let take_off = Isometry3::from_parts(Translation3::from(start), Default::default());
-    let mut vio = VioEstimator::from_images(vio_core::VioSettings::default(), take_off).unwrap();
+    let mut vio = VioEstimator::from_images(vio_core::VioSettings::default(), take_off)
+        .unwrap()
+        .with_threading(VioThreading::Worker {
+            latency_s: teleop_sim::IMAGE_VIO_LATENCY_S,
+        })
+        .unwrap();
     let report = fly(&world, &mut operator, &mut vio, true, 8.0);
     let s = &report.summary;
     println!("vio-images: {s:?}");

@@ -57,11 +57,13 @@ struct Options {
     /// seed gives the same flight [default: 1, or the configuration's].
     #[arg(long)]
     seed: Option<u64>,
-    /// Where the state comes from: vio (the VIO of vio-core on simulated stereo feature
-    /// tracks), vio-images (the same VIO on rendered stereo images through its image
-    /// frontend; slower) or ground-truth (the true state).
-    #[arg(long, default_value = "vio", value_parser = parse_state, value_name = "vio|vio-images|ground-truth")]
-    state: StateSource,
+    /// Where the state comes from: vio-images (the VIO of vio-core on rendered stereo images
+    /// through its image frontend, on its own thread, its answer one stereo frame late: the
+    /// paper's chain), vio (the same estimator on simulated stereo feature tracks, inline;
+    /// cheaper) or ground-truth (the true state) [default: vio-images; vio under --table1 and
+    /// --long-flight, whose documented figures are flown with it].
+    #[arg(long, value_parser = parse_state, value_name = "vio-images|vio|ground-truth")]
+    state: Option<StateSource>,
     /// How references are certified: trajectory (each by the flight it causes, at every
     /// controller tick; the default), lookahead (the 6-state look-ahead CBF QP at every tick)
     /// or paper (the paper's 3-state CBF QP at 6 Hz; the default under --table1).
@@ -260,6 +262,17 @@ fn flight_settings(o: &Options) -> FlightSettings {
 }
 
 impl Options {
+    /// The state source: the option's, else the image VIO (the feature VIO under --table1 and
+    /// --long-flight).
+    fn state(&self) -> StateSource {
+        self.state
+            .unwrap_or(if self.table1 || self.long_flight.is_some() {
+                StateSource::Vio
+            } else {
+                StateSource::VioImages
+            })
+    }
+
     /// The seed: the option's, else the configuration's.
     fn seed(&self) -> u64 {
         self.seed.unwrap_or(self.base.flight.seed)
@@ -323,7 +336,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         flight_bar.set_position((f * 100.0).round() as u64);
     });
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator = o.state.estimator_with(take_off, &o.base.vio)?;
+    let mut estimator = o.state().estimator_with(take_off, &o.base.vio)?;
     let report = match &link {
         Some(link) => teleop_sim::fly_live(
             &mut flight,
@@ -537,7 +550,7 @@ fn long_flight(o: &Options, world: &World, minutes: f64) -> Result<(), Box<dyn s
     let ticks_per_part = (PART_S * settings.control_rate_hz).round();
     let mut flight = Flight::new(world, settings)?;
     let take_off = Isometry3::from_parts(Translation3::from(start.coords), Default::default());
-    let mut estimator = o.state.estimator_with(take_off, &o.base.vio)?;
+    let mut estimator = o.state().estimator_with(take_off, &o.base.vio)?;
     let parts = (minutes * 60.0 / PART_S).ceil().max(1.0) as u64;
     let bar = progress_bar(
         parts,
@@ -758,7 +771,12 @@ mod tests {
     fn the_defaults_are_the_main_job() {
         let o = parse(&[]).unwrap();
         assert_eq!(o.world, "depot");
-        assert_eq!(o.state, StateSource::Vio);
+        assert_eq!(o.state(), StateSource::VioImages);
+        assert_eq!(parse(&["--table1"]).unwrap().state(), StateSource::Vio);
+        assert_eq!(
+            parse(&["--long-flight", "1"]).unwrap().state(),
+            StateSource::Vio
+        );
         assert!(o.filter && !o.table1 && o.campaign.is_none());
         assert_eq!(o.operator, "scripted");
         let s = flight_settings(&o);
@@ -771,7 +789,7 @@ mod tests {
         assert!(raw.pipeline.filter.is_none());
         assert!((raw.filter_rate_hz - 12.0).abs() < 1e-12);
         let o = parse(&["--state", "ground-truth", "--camera-scale", "0.5"]).unwrap();
-        assert_eq!(o.state, StateSource::GroundTruth);
+        assert_eq!(o.state(), StateSource::GroundTruth);
         assert_eq!(flight_settings(&o).depth_camera.camera.width, 320);
     }
 

@@ -11,6 +11,7 @@ use nalgebra::{Isometry3, Vector3};
 use sensor_types::StereoRig;
 use teleop_safety::{
     EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
+    VioThreading,
 };
 use vio_core::{EstimatorSettings, VioSettings};
 
@@ -112,14 +113,38 @@ impl SimulatedEstimator for GroundTruthState {
 
 /// The on-board VIO's settings for each [`StateSource`] that runs it. `Default`: each
 /// estimator's own defaults (1 px of pixel noise for the simulated feature tracks, 0.5 px for
-/// the KLT tracks of the image frontend).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+/// the KLT tracks of the image frontend); the feature VIO solved inline, the image VIO on its
+/// worker thread with [`IMAGE_VIO_LATENCY_S`] of modelled latency.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct VioSourceSettings {
     /// [`StateSource::Vio`]: the estimator on simulated feature tracks.
     pub features: EstimatorSettings,
     /// [`StateSource::VioImages`]: the image frontend and its estimator.
     pub images: VioSettings,
+    /// Where [`StateSource::Vio`] solves its frames.
+    pub features_threading: VioThreading,
+    /// Where [`StateSource::VioImages`] solves its frames.
+    pub images_threading: VioThreading,
+}
+
+/// The image VIO's modelled answer time in simulated flights, s: one period of the 20 Hz
+/// stereo camera, the budget of its frontend and estimator (about 20 ms of one core here,
+/// `docs/performance.md`). A frame's solution is used from the next frame on; until then the
+/// previous one, propagated with the IMU, as on a robot whose VIO runs on its own thread.
+pub const IMAGE_VIO_LATENCY_S: f64 = 0.05;
+
+impl Default for VioSourceSettings {
+    fn default() -> Self {
+        Self {
+            features: EstimatorSettings::default(),
+            images: VioSettings::default(),
+            features_threading: VioThreading::Inline,
+            images_threading: VioThreading::Worker {
+                latency_s: IMAGE_VIO_LATENCY_S,
+            },
+        }
+    }
 }
 
 /// Where a simulated flight's state comes from (`--state` of `examples/teleop_depot`).
@@ -176,8 +201,14 @@ impl StateSource {
         vio: &VioSourceSettings,
     ) -> Result<Box<dyn SimulatedEstimator>, SimError> {
         Ok(match self {
-            Self::Vio => Box::new(VioEstimator::new(vio.features, take_off_w)?),
-            Self::VioImages => Box::new(VioEstimator::from_images(vio.images, take_off_w)?),
+            Self::Vio => Box::new(
+                VioEstimator::new(vio.features, take_off_w)?
+                    .with_threading(vio.features_threading)?,
+            ),
+            Self::VioImages => Box::new(
+                VioEstimator::from_images(vio.images, take_off_w)?
+                    .with_threading(vio.images_threading)?,
+            ),
             Self::GroundTruth => Box::new(GroundTruthState::new()),
         })
     }

@@ -16,8 +16,8 @@ mod sensors;
 pub mod table1;
 
 pub use drivers::{
-    EstimatorInputs, GroundTruthState, SimulatedEstimator, SimulatedPerception, StateSource,
-    VioSourceSettings,
+    EstimatorInputs, GroundTruthState, IMAGE_VIO_LATENCY_S, SimulatedEstimator,
+    SimulatedPerception, StateSource, VioSourceSettings,
 };
 pub use error::SimError;
 pub use flight::{Flight, FlightSettings};
