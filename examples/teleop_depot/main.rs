@@ -363,6 +363,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
     perception.complete_field()?;
     let settings = serde_json::json!({
         "command_line": std::env::args().collect::<Vec<_>>(),
+        "state": o.state().name(),
         "config": o.config(),
     });
     record::write_mapped_flight(&o.out, &report, &perception, start.z, Some(&settings))?;
