@@ -1,11 +1,14 @@
 //! The VIO of `vio-core` as the pipeline's state estimator, solved inline or on a worker
 //! thread.
 
+use std::collections::BTreeMap;
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
+use vio_core::factors::{StereoFactor, triangulate_stereo};
+use vio_core::locate::stereo_pose;
 use vio_core::{
     Estimator, EstimatorSettings, EstimatorStatus, NavState, Preintegration, StereoObservation,
     VioSettings, VisualInertialOdometry, lie::yaw_of,
@@ -87,8 +90,21 @@ pub struct VioEstimator {
     /// With a worker: the IMU samples (in time order) since the newest solved state.
     recent_imu: Vec<ImuSample>,
     take_off_w: Isometry3<f64>,
-    /// Estimator world → pipeline world, fixed at the first trusted state.
+    /// Estimator world → pipeline world: at the take-off pose for the first trusted state, by
+    /// the landmarks seen before for the states after a restart; `None` until then.
     gauge: Option<Isometry3<f64>>,
+    /// The estimator's epoch (world frame) the gauge is for.
+    gauge_epoch: u64,
+    /// Whether a gauge was ever found (a restart then needs the landmarks, not the take-off).
+    anchored: bool,
+    /// The landmarks of the newest trusted solution, in the pipeline's world, by id; after a
+    /// restart, grown frame by frame with the tracks the frames place among them.
+    anchors: BTreeMap<u64, Point3<f64>>,
+    /// The body pose (pipeline world) of the newest trusted solution, or while lost after a
+    /// restart of the newest frame placed among the anchors.
+    placed_pose: Option<Isometry3<f64>>,
+    /// Why the estimate is not tied to the pipeline's world after a restart, if it is not.
+    unanchored: Option<String>,
     last_imu: Option<Timestamp>,
     /// The newest IMU sample's specific force, body frame, m/s².
     last_specific_force: Option<Vector3<f64>>,
@@ -116,18 +132,30 @@ impl Source {
         .map_err(|e| e.to_string())
     }
 
-    /// Solves a frame; the error it leaves (`None` when it went well).
-    fn solve(&mut self, t: Timestamp, frame: FrameData<'_>) -> Option<String> {
+    /// Solves a frame: the error it leaves (`None` when it went well) and the frame's stereo
+    /// observations.
+    fn solve(
+        &mut self,
+        t: Timestamp,
+        frame: FrameData<'_>,
+    ) -> (Option<String>, Vec<StereoObservation>) {
         match (self, frame) {
-            (Self::Features(e), FrameData::Features(observations)) => {
-                e.push_stereo(t, observations).err().map(|e| e.to_string())
-            }
+            (Self::Features(e), FrameData::Features(observations)) => (
+                e.push_stereo(t, observations).err().map(|e| e.to_string()),
+                observations.to_vec(),
+            ),
             (Self::Images(v), FrameData::Images(left, right)) => {
                 let outcome = v.push_stereo_images(t, left, right);
-                (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings))
+                (
+                    (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings)),
+                    outcome
+                        .frontend
+                        .map(|f| f.observations())
+                        .unwrap_or_default(),
+                )
             }
             // The push methods only hand a source the frames it takes.
-            _ => None,
+            _ => (None, Vec::new()),
         }
     }
 }
@@ -162,6 +190,7 @@ struct Job {
 struct Solved {
     source: Source,
     error: Option<String>,
+    observations: Vec<StereoObservation>,
 }
 
 /// The worker thread: takes the VIO with a frame, hands it back solved.
@@ -179,10 +208,11 @@ impl Worker {
             .name("vio-worker".into())
             .spawn(move || {
                 for mut job in job_rx {
-                    let error = job.source.solve(job.t, job.frame.data());
+                    let (error, observations) = job.source.solve(job.t, job.frame.data());
                     let solved = Solved {
                         source: job.source,
                         error,
+                        observations,
                     };
                     if solved_tx.send(solved).is_err() {
                         break;
@@ -209,11 +239,24 @@ impl Drop for Worker {
 }
 
 struct InFlight {
+    /// The frame's time.
+    t: Timestamp,
     /// The IMU sample after which the solution is applied (`None`: when the worker has it).
     apply_after: Option<Timestamp>,
     /// IMU samples that came while it was away, for the VIO when it is back.
     imu: Vec<ImuSample>,
 }
+
+/// A lost frame is placed among the known landmarks by at least this many of them.
+const MIN_PLACED_LANDMARKS: usize = 12;
+
+/// The tilt between a restarted VIO's gravity and the map's that a re-anchoring accepts, rad
+/// (both frames are gravity-aligned; a larger tilt means a wrong placement).
+const MAX_RELOCATION_TILT_RAD: f64 = 0.05;
+
+/// At most this many landmarks are kept to tie a restarted VIO's frame to the map (the oldest
+/// ids go first).
+const MAX_ANCHORS: usize = 4096;
 
 /// At most this many IMU samples are kept for in-flight estimates (minutes at 200 Hz: a
 /// frame's solution is never that far from its state).
@@ -268,6 +311,11 @@ impl VioEstimator {
             recent_imu: Vec::new(),
             take_off_w,
             gauge: None,
+            gauge_epoch: 0,
+            anchored: false,
+            anchors: BTreeMap::new(),
+            placed_pose: None,
+            unanchored: None,
             last_imu: None,
             last_specific_force: None,
             error: None,
@@ -356,31 +404,118 @@ impl VioEstimator {
             self.error = source.push_imu(sample).err().or(self.error.take());
         }
         self.source = Some(source);
-        self.after_frame();
+        self.after_frame(in_flight.t, &solved.observations);
     }
 
-    /// After a frame is solved: the cached status, the anchor at the first trusted state.
-    fn after_frame(&mut self) {
-        let Some(source) = self.source.as_ref() else {
+    /// After the frame at `t` is solved: the cached status; the gauge at the first trusted
+    /// state, or found again after a restart; the landmarks and pose of a trusted solution
+    /// kept to find it by.
+    fn after_frame(&mut self, t: Timestamp, observations: &[StereoObservation]) {
+        let Some(source) = self.source.take() else {
             return;
         };
         let estimator = source.estimator();
         self.status = estimator.status();
         self.newest = estimator.newest_state();
+        let epoch = estimator.epoch();
+        if self.gauge.is_some() && epoch != self.gauge_epoch {
+            log::warn!(
+                "the VIO restarted in a new frame: holding until its frames, placed among the \
+                 landmarks seen before, tie it to the map's"
+            );
+            self.gauge = None;
+            self.unanchored = Some("the VIO restarted; no trusted state since".into());
+        }
+        let placed = if self.anchored && self.gauge.is_none() {
+            self.bridge(observations)
+        } else {
+            None
+        };
         if self.gauge.is_none()
             && self.status.is_trusted()
             && let Some(state) = self.newest
         {
-            self.anchor(&state);
+            let gauge = if !self.anchored {
+                Some(take_off_gauge(&self.take_off_w, &state))
+            } else if let Some(t_w_b) = placed
+                && state.timestamp == t
+            {
+                relocated_gauge(&t_w_b, &state)
+            } else {
+                None
+            };
+            if let Some(gauge) = gauge {
+                self.gauge = Some(gauge);
+                self.gauge_epoch = epoch;
+                self.anchored = true;
+                self.unanchored = None;
+            } else if self.anchored {
+                self.unanchored = Some(format!(
+                    "the VIO restarted; its new frame is not tied to the map's yet ({} \
+                     landmarks known, the frame {}placed among them)",
+                    self.anchors.len(),
+                    if placed.is_some() { "" } else { "not " }
+                ));
+            }
         }
+        if let Some(gauge) = self.gauge
+            && self.status.is_trusted()
+        {
+            self.anchors.clear();
+            self.anchors
+                .extend(estimator.landmarks().map(|(id, p)| (id, gauge * p)));
+            self.placed_pose = self.newest.map(|s| gauge * s.t_w_b);
+        }
+        self.source = Some(source);
     }
 
-    fn anchor(&mut self, state: &NavState) {
-        // Yaw and position from the take-off pose; the estimator's gravity is already up.
-        let yaw = yaw_of(&self.take_off_w.rotation) - yaw_of(&state.t_w_b.rotation);
-        let r = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
-        let t = self.take_off_w.translation.vector - r * state.t_w_b.translation.vector;
-        self.gauge = Some(Isometry3::from_parts(Translation3::from(t), r));
+    /// While the estimate is lost after a restart: the frame's body pose in the pipeline's
+    /// world from the pixels of its known landmarks (3D-2D, from the pose of the frame
+    /// placed before), and its other tracks placed with it, so that the landmarks stay tied
+    /// to the map however the tracks turn over until the new frame can be tied to them.
+    /// `None` (and nothing placed) when the frame does not fit.
+    fn bridge(&mut self, observations: &[StereoObservation]) -> Option<Isometry3<f64>> {
+        let guess = self.placed_pose?;
+        let s = &self.settings;
+        let matched: Vec<(StereoFactor, Point3<f64>)> = observations
+            .iter()
+            .filter_map(|o| {
+                let p_w = self.anchors.get(&o.landmark_id)?;
+                let factor = StereoFactor {
+                    left_px: o.left_px,
+                    right_px: o.right_px,
+                };
+                Some((factor, *p_w))
+            })
+            .collect();
+        let fit = stereo_pose(
+            &s.rig,
+            &s.t_b_c,
+            &matched,
+            &guess,
+            s.pixel_sigma_px,
+            MIN_PLACED_LANDMARKS,
+        )?;
+        let t_w_c = fit.t_w_b * s.t_b_c;
+        for o in observations {
+            if self.anchors.contains_key(&o.landmark_id) {
+                continue;
+            }
+            if let Some(p_c) = triangulate_stereo(
+                &s.rig,
+                &o.left_px,
+                &o.right_px,
+                s.min_depth_m,
+                s.max_depth_m,
+            ) {
+                self.anchors.insert(o.landmark_id, t_w_c * p_c);
+            }
+        }
+        while self.anchors.len() > MAX_ANCHORS {
+            self.anchors.pop_first();
+        }
+        self.placed_pose = Some(fit.t_w_b);
+        Some(fit.t_w_b)
     }
 
     /// A frame at `t`: solved now, or handed to the worker.
@@ -395,9 +530,10 @@ impl VioEstimator {
             return Err(worker_stopped());
         };
         let Some(worker) = self.worker.as_ref() else {
-            self.error = source.solve(t, frame);
+            let (error, observations) = source.solve(t, frame);
+            self.error = error;
             self.source = Some(source);
-            self.after_frame();
+            self.after_frame(t, &observations);
             return Ok(());
         };
         // In-flight estimates propagate the newest solution with the samples since.
@@ -423,6 +559,7 @@ impl VioEstimator {
         match sent {
             Some(Ok(())) => {
                 self.in_flight = Some(InFlight {
+                    t,
                     apply_after,
                     imu: Vec::new(),
                 });
@@ -456,6 +593,32 @@ impl VioEstimator {
         out.timestamp = t;
         Some(out)
     }
+}
+
+/// The gauge that puts the estimator's `state` at the take-off pose (position and yaw; the
+/// estimator's gravity is already up).
+fn take_off_gauge(take_off_w: &Isometry3<f64>, state: &NavState) -> Isometry3<f64> {
+    let yaw = yaw_of(&take_off_w.rotation) - yaw_of(&state.t_w_b.rotation);
+    let r = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+    let t = take_off_w.translation.vector - r * state.t_w_b.translation.vector;
+    Isometry3::from_parts(Translation3::from(t), r)
+}
+
+/// The gauge (yaw and translation) that puts the restarted estimator's `state` at the body
+/// pose `t_w_b` its frame was placed at; `None` when the two disagree on gravity by more
+/// than [`MAX_RELOCATION_TILT_RAD`].
+fn relocated_gauge(t_w_b: &Isometry3<f64>, state: &NavState) -> Option<Isometry3<f64>> {
+    let full = t_w_b * state.t_w_b.inverse();
+    let yaw = yaw_of(&full.rotation);
+    let r = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+    let tilt = full.rotation.angle_to(&r);
+    if tilt > MAX_RELOCATION_TILT_RAD {
+        log::warn!("a restarted VIO's frame placed {tilt:.3} rad off gravity: not re-anchored");
+        return None;
+    }
+    let t = t_w_b.translation.vector - r * state.t_w_b.translation.vector;
+    log::info!("the restarted VIO's frame tied to the map's (tilt {tilt:.4} rad)");
+    Some(Isometry3::from_parts(Translation3::from(t), r))
 }
 
 fn worker_stopped() -> PipelineError {
@@ -565,6 +728,11 @@ impl StateEstimator for VioEstimator {
     fn health(&self) -> EstimatorHealth {
         if let Some(e) = &self.error {
             return EstimatorHealth::Untrusted(e.clone());
+        }
+        if self.gauge.is_none()
+            && let Some(why) = &self.unanchored
+        {
+            return EstimatorHealth::Untrusted(why.clone());
         }
         // Inline (or between frames) the estimator's own status, which an IMU gap changes; while
         // a frame is on the worker, the one it had then.

@@ -198,9 +198,25 @@ fn an_imu_gap_holds_at_once_and_resumes_once_the_vio_has_started_again() {
             .iter()
             .all(|r| *r == FailSafe::EstimatorUntrusted)
     );
-    // It initialises again once the IMU is back (about a second here).
+    // It initialises again once the IMU is back (about a second here), in a new frame, which
+    // the frames placed among the landmarks seen before tie to the map's: the estimate is
+    // where the vehicle is (the take-off's anchor would put it where the VIO restarted
+    // relative to the take-off, over a metre off here, as it did before).
     let resumed = o.resumed_s.unwrap();
     assert!(resumed <= 1.5, "{o:?}");
+    let t_back = 3.0 + resumed;
+    let moved = report
+        .ticks
+        .iter()
+        .find(|t| t.t_s >= t_back)
+        .map(|t| (t.position_w - worlds::START_POINT.coords).norm())
+        .unwrap();
+    assert!(
+        moved > 0.5,
+        "the vehicle must be away from the take-off: {moved} m"
+    );
+    let error = worst_error(&report, t_back, 6.0);
+    assert!(error < 0.1, "{error} m after resuming at {t_back} s");
 }
 
 #[test]

@@ -7,6 +7,7 @@ pub mod factors;
 pub mod frontend;
 mod init;
 pub mod lie;
+pub mod locate;
 pub mod preintegration;
 mod settings;
 #[cfg(feature = "sim")]

@@ -149,6 +149,8 @@ pub struct Estimator {
     pending: Vec<PendingFrame>,
     /// Whether the initialisation has warned that the IMU does not reach the frames (once).
     warned_imu_behind: bool,
+    /// World frames opened so far (see [`Estimator::epoch`]).
+    epoch: u64,
 }
 
 impl Estimator {
@@ -167,6 +169,7 @@ impl Estimator {
             newest_covariance: None,
             pending: Vec::new(),
             warned_imu_behind: false,
+            epoch: 0,
         })
     }
 
@@ -198,6 +201,21 @@ impl Estimator {
     #[must_use]
     pub fn landmark_count(&self) -> usize {
         self.landmarks.len()
+    }
+
+    /// The window's landmarks (world points) by the id their observations carry, in id
+    /// order.
+    pub fn landmarks(&self) -> impl Iterator<Item = (u64, Point3<f64>)> + '_ {
+        self.landmarks.iter().map(|(&id, &p)| (id, p))
+    }
+
+    /// The world frame the states are in: a count that grows each time the estimator opens a
+    /// new one (each initialisation, each restart after an IMU gap). States and landmarks of
+    /// different epochs are in different frames (each gravity-aligned, its origin and yaw
+    /// where that initialisation put them); 0 before the first.
+    #[must_use]
+    pub fn epoch(&self) -> u64 {
+        self.epoch
     }
 
     /// Marginal covariance of the newest state's error `(δθ, δp, δv, δb_g, δb_a)` after the
@@ -244,8 +262,10 @@ impl Estimator {
         Ok(())
     }
 
-    /// Forgets everything (window, priors, IMU, pending frames): back to initialising.
+    /// Forgets everything (window, priors, IMU, pending frames): back to initialising, in a
+    /// new world frame.
     fn reset(&mut self) {
+        self.epoch += 1;
         self.imu.clear();
         self.frames.clear();
         self.imu_factors.clear();
@@ -444,7 +464,9 @@ mod tests {
             e.push_stereo(Timestamp::from_nanos(900_000_000), &[]),
             Err(VioError::FrameOutOfOrder { .. })
         ));
-        // A 0.2 s hole: reported, and the estimator restarts instead of integrating across it.
+        // A 0.2 s hole: reported, and the estimator restarts instead of integrating across it,
+        // in a new world frame.
+        let epoch = e.epoch();
         assert!(matches!(
             e.push_imu(at_rest(1_200_000_000)),
             Err(VioError::Gap { .. })
@@ -457,5 +479,7 @@ mod tests {
             e.newest_state().is_none()
                 && e.state_at(Timestamp::from_nanos(1_200_000_000)).is_none()
         );
+        assert!(e.epoch() > epoch, "{} -> {}", epoch, e.epoch());
+        assert_eq!(e.landmarks().count(), 0);
     }
 }
