@@ -10,8 +10,8 @@ use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
 use vio_core::factors::{StereoFactor, triangulate_stereo};
 use vio_core::locate::stereo_pose;
 use vio_core::{
-    Estimator, EstimatorSettings, EstimatorStatus, NavState, Preintegration, StereoObservation,
-    VioSettings, VisualInertialOdometry, lie::yaw_of,
+    Estimator, EstimatorSettings, EstimatorStatus, NavState, StereoObservation, VioSettings,
+    VisualInertialOdometry, lie::yaw_of,
 };
 
 use crate::PipelineError;
@@ -575,23 +575,7 @@ impl VioEstimator {
 
     /// The newest solution propagated with the IMU to `t` (while a frame is on the worker).
     fn propagated(&self, t: Timestamp) -> Option<NavState> {
-        let s = self.newest?;
-        if t == s.timestamp {
-            return Some(s);
-        }
-        let pre = Preintegration::between(
-            &self.recent_imu,
-            s.timestamp,
-            t,
-            s.gyro_bias,
-            s.accel_bias,
-            self.settings.imu_noise,
-            self.settings.max_imu_gap_ns,
-        )
-        .ok()?;
-        let mut out = pre.predict(&s, self.settings.gravity_m_s2);
-        out.timestamp = t;
-        Some(out)
+        vio_core::propagate(&self.newest?, &self.recent_imu, t, &self.settings)
     }
 }
 

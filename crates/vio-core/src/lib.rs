@@ -18,7 +18,7 @@ mod test_rigs;
 
 pub use error::VioError;
 pub use estimator::{
-    Estimator, EstimatorStatus, StereoObservation, UnreliableReason, UpdateOutcome,
+    Estimator, EstimatorStatus, StereoObservation, UnreliableReason, UpdateOutcome, propagate,
 };
 pub use factors::RobustLoss;
 pub use frontend::{FrameOutcome, FrameWarning, VioSettings, VisualInertialOdometry};

@@ -127,6 +127,35 @@ pub struct UpdateOutcome {
     pub update_time_s: f64,
 }
 
+/// `state` propagated with the IMU `samples` (time order) to `t`, with `settings`' noise,
+/// gravity and gap limit: the estimator's IMU-rate output ([`Estimator::state_at`]), for
+/// whoever keeps a solution and the samples since. `None` for `t` before the state or
+/// outside the samples.
+#[must_use]
+pub fn propagate(
+    state: &NavState,
+    samples: &[ImuSample],
+    t: Timestamp,
+    settings: &EstimatorSettings,
+) -> Option<NavState> {
+    if t == state.timestamp {
+        return Some(*state);
+    }
+    let pre = Preintegration::between(
+        samples,
+        state.timestamp,
+        t,
+        state.gyro_bias,
+        state.accel_bias,
+        settings.imu_noise,
+        settings.max_imu_gap_ns,
+    )
+    .ok()?;
+    let mut out = pre.predict(state, settings.gravity_m_s2);
+    out.timestamp = t;
+    Some(out)
+}
+
 /// The sliding-window stereo-inertial estimator.
 ///
 /// Landmarks are world points: with stereo every landmark is triangulated metrically in its
@@ -282,23 +311,7 @@ impl Estimator {
     /// optimised state or after the newest IMU sample.
     #[must_use]
     pub fn state_at(&self, t: Timestamp) -> Option<NavState> {
-        let s = self.newest_state()?;
-        if t == s.timestamp {
-            return Some(s);
-        }
-        let pre = Preintegration::between(
-            &self.imu,
-            s.timestamp,
-            t,
-            s.gyro_bias,
-            s.accel_bias,
-            self.settings.imu_noise,
-            self.settings.max_imu_gap_ns,
-        )
-        .ok()?;
-        let mut out = pre.predict(&s, self.settings.gravity_m_s2);
-        out.timestamp = t;
-        Some(out)
+        propagate(&self.newest_state()?, &self.imu, t, &self.settings)
     }
 
     /// Starts from a known state (e.g. after a standstill detected elsewhere, or ground truth
