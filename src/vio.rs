@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
 use vio_core::factors::{StereoFactor, triangulate_stereo};
 use vio_core::locate::stereo_pose;
@@ -99,7 +99,7 @@ pub struct VioEstimator {
     anchored: bool,
     /// The landmarks of the newest trusted solution, in the pipeline's world, by id; after a
     /// restart, grown frame by frame with the tracks the frames place among them.
-    anchors: BTreeMap<u64, Point3<f64>>,
+    anchors: BTreeMap<u64, Anchor>,
     /// The body pose (pipeline world) of the newest trusted solution, or while lost after a
     /// restart of the newest frame placed among the anchors.
     placed_pose: Option<Isometry3<f64>>,
@@ -234,6 +234,52 @@ impl Drop for Worker {
         self.jobs = None;
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
+        }
+    }
+}
+
+/// A landmark a restarted VIO's frame is tied to the map by.
+#[derive(Clone, Copy, Debug)]
+struct Anchor {
+    /// In the pipeline's world, m.
+    p_w: Point3<f64>,
+    /// A landmark of a trusted window (kept as it is), or one placed with the frames while
+    /// lost, triangulated again from all their rays: the point nearest to the rays, each
+    /// weighed by the inverse square of its range (a pixel's error across the ray grows with
+    /// the range), `Σ wᵢ (I - dᵢ dᵢᵀ) p = Σ wᵢ (I - dᵢ dᵢᵀ) cᵢ`; the parallax of the frames'
+    /// motion soon beats the stereo baseline's.
+    rays: Option<(Matrix3<f64>, Vector3<f64>)>,
+}
+
+impl Anchor {
+    fn fixed(p_w: Point3<f64>) -> Self {
+        Self { p_w, rays: None }
+    }
+
+    fn placed(p_w: Point3<f64>) -> Self {
+        Self {
+            p_w,
+            rays: Some((Matrix3::zeros(), Vector3::zeros())),
+        }
+    }
+
+    /// Adds the rays `(origin, unit direction)` of a placed frame's observation.
+    fn observe(&mut self, rays: &[(Vector3<f64>, Vector3<f64>)]) {
+        let Some((a, b)) = self.rays.as_mut() else {
+            return;
+        };
+        for (c, d) in rays {
+            let range2 = (self.p_w.coords - c).norm_squared().max(0.01);
+            let m = (Matrix3::identity() - d * d.transpose()) / range2;
+            *a += m;
+            *b += m * c;
+        }
+        // Two rays that (nearly) coincide leave the depth along them undetermined.
+        if let Some(p) = a.try_inverse().map(|inv| inv * *b)
+            && p.iter().all(|x| x.is_finite())
+            && a.symmetric_eigenvalues().min() > 1e-9
+        {
+            self.p_w = Point3::from(p);
         }
     }
 }
@@ -462,8 +508,11 @@ impl VioEstimator {
             && self.status.is_trusted()
         {
             self.anchors.clear();
-            self.anchors
-                .extend(estimator.landmarks().map(|(id, p)| (id, gauge * p)));
+            self.anchors.extend(
+                estimator
+                    .landmarks()
+                    .map(|(id, p)| (id, Anchor::fixed(gauge * p))),
+            );
             self.placed_pose = self.newest.map(|s| gauge * s.t_w_b);
         }
         self.source = Some(source);
@@ -480,12 +529,12 @@ impl VioEstimator {
         let matched: Vec<(StereoFactor, Point3<f64>)> = observations
             .iter()
             .filter_map(|o| {
-                let p_w = self.anchors.get(&o.landmark_id)?;
+                let anchor = self.anchors.get(&o.landmark_id)?;
                 let factor = StereoFactor {
                     left_px: o.left_px,
                     right_px: o.right_px,
                 };
-                Some((factor, *p_w))
+                Some((factor, anchor.p_w))
             })
             .collect();
         let fit = stereo_pose(
@@ -497,18 +546,35 @@ impl VioEstimator {
             MIN_PLACED_LANDMARKS,
         )?;
         let t_w_c = fit.t_w_b * s.t_b_c;
+        let t_w_r = t_w_c * s.rig.t_l_r;
         for o in observations {
-            if self.anchors.contains_key(&o.landmark_id) {
+            let rays = s
+                .rig
+                .left
+                .unproject(&o.left_px)
+                .zip(s.rig.right.unproject(&o.right_px));
+            let Some((left, right)) = rays else {
                 continue;
-            }
-            if let Some(p_c) = triangulate_stereo(
-                &s.rig,
-                &o.left_px,
-                &o.right_px,
-                s.min_depth_m,
-                s.max_depth_m,
-            ) {
-                self.anchors.insert(o.landmark_id, t_w_c * p_c);
+            };
+            let rays = [
+                (t_w_c.translation.vector, t_w_c.rotation * left.normalize()),
+                (t_w_r.translation.vector, t_w_r.rotation * right.normalize()),
+            ];
+            match self.anchors.get_mut(&o.landmark_id) {
+                Some(anchor) => anchor.observe(&rays),
+                None => {
+                    if let Some(p_c) = triangulate_stereo(
+                        &s.rig,
+                        &o.left_px,
+                        &o.right_px,
+                        s.min_depth_m,
+                        s.max_depth_m,
+                    ) {
+                        let mut anchor = Anchor::placed(t_w_c * p_c);
+                        anchor.observe(&rays);
+                        self.anchors.insert(o.landmark_id, anchor);
+                    }
+                }
             }
         }
         while self.anchors.len() > MAX_ANCHORS {
@@ -728,5 +794,51 @@ impl StateEstimator for VioEstimator {
             (Some(_), true) => EstimatorHealth::Trusted,
             _ => EstimatorHealth::Untrusted(format!("{status:?}")),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rays from `centres` to `p`, each turned by `noise_rad` about a direction of its own.
+    fn rays_to(
+        p: &Point3<f64>,
+        centres: &[Vector3<f64>],
+        noise_rad: f64,
+    ) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        centres
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let d = (p.coords - c).normalize();
+                let axis = Vector3::new(1.0, (i as f64).sin(), (i as f64).cos()).normalize();
+                let turn = UnitQuaternion::from_scaled_axis(axis * noise_rad);
+                (*c, turn * d)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_placed_anchor_is_triangulated_again_from_the_rays_of_its_frames() {
+        let truth = Point3::new(0.3, 6.0, 1.2);
+        // Stereo alone put it half a metre off along the ray (a far point's depth error).
+        let mut anchor = Anchor::placed(Point3::new(0.3, 6.5, 1.3));
+        let centres: Vec<Vector3<f64>> = (0..20)
+            .map(|k| Vector3::new(-0.5 + 0.05 * f64::from(k), 0.0, 1.0))
+            .collect();
+        for pair in rays_to(&truth, &centres, 1e-3).chunks(2) {
+            anchor.observe(pair);
+        }
+        let error = (anchor.p_w - truth).norm();
+        assert!(error < 0.1, "{error} m");
+        // A window's landmark stays where the window put it.
+        let mut fixed = Anchor::fixed(Point3::new(0.3, 6.5, 1.3));
+        fixed.observe(&rays_to(&truth, &centres, 0.0));
+        assert_eq!(fixed.p_w, Point3::new(0.3, 6.5, 1.3));
+        // One ray fixes no depth: the position is kept.
+        let mut one = Anchor::placed(Point3::new(0.3, 6.5, 1.3));
+        one.observe(&rays_to(&truth, &centres[..1], 0.0));
+        assert_eq!(one.p_w, Point3::new(0.3, 6.5, 1.3));
     }
 }
