@@ -124,6 +124,14 @@ impl Source {
         }
     }
 
+    /// Forgets the window: the estimator starts again in a new frame.
+    fn restart(&mut self) {
+        match self {
+            Self::Features(e) => e.restart(),
+            Self::Images(v) => v.restart(),
+        }
+    }
+
     fn push_imu(&mut self, sample: ImuSample) -> Result<(), String> {
         match self {
             Self::Features(e) => e.push_imu(sample),
@@ -457,9 +465,10 @@ impl VioEstimator {
     /// state, or found again after a restart; the landmarks and pose of a trusted solution
     /// kept to find it by.
     fn after_frame(&mut self, t: Timestamp, observations: &[StereoObservation]) {
-        let Some(source) = self.source.take() else {
+        let Some(mut source) = self.source.take() else {
             return;
         };
+        let mut restart = false;
         let estimator = source.estimator();
         self.status = estimator.status();
         self.newest = estimator.newest_state();
@@ -486,7 +495,11 @@ impl VioEstimator {
             } else if let Some(t_w_b) = placed
                 && state.timestamp == t
             {
-                relocated_gauge(&t_w_b, &state)
+                let gauge = relocated_gauge(&t_w_b, &state);
+                // A new frame whose gravity disagrees with the map's (an initialisation while
+                // the vehicle still moved) is started again rather than kept.
+                restart = gauge.is_none();
+                gauge
             } else {
                 None
             };
@@ -514,6 +527,12 @@ impl VioEstimator {
                     .map(|(id, p)| (id, Anchor::fixed(gauge * p))),
             );
             self.placed_pose = self.newest.map(|s| gauge * s.t_w_b);
+        }
+        if restart {
+            log::warn!("the restarted VIO's gravity disagrees with the map's: starting it again");
+            source.restart();
+            self.status = source.estimator().status();
+            self.newest = None;
         }
         self.source = Some(source);
     }

@@ -291,6 +291,15 @@ impl Estimator {
         Ok(())
     }
 
+    /// Forgets the window and starts again: initialising from the next standstill, in a new
+    /// world frame (a new [`epoch`](Self::epoch)); the IMU buffer is kept. For a caller that
+    /// finds the solution inconsistent with what it knows (e.g. its gravity against a map's).
+    pub fn restart(&mut self) {
+        let imu = std::mem::take(&mut self.imu);
+        self.reset();
+        self.imu = imu;
+    }
+
     /// Forgets everything (window, priors, IMU, pending frames): back to initialising, in a
     /// new world frame.
     fn reset(&mut self) {
@@ -494,5 +503,13 @@ mod tests {
         );
         assert!(e.epoch() > epoch, "{} -> {}", epoch, e.epoch());
         assert_eq!(e.landmarks().count(), 0);
+        // Asked to, it starts again too, keeping its IMU (a state is propagated from it once
+        // it has initialised again).
+        let epoch = e.epoch();
+        e.restart();
+        assert_eq!(e.epoch(), epoch + 1);
+        assert_eq!(e.status(), EstimatorStatus::Initializing);
+        assert!(e.newest_state().is_none());
+        assert!(e.push_imu(at_rest(1_205_000_000)).is_ok());
     }
 }

@@ -189,6 +189,12 @@ impl VisualInertialOdometry {
         self.estimator.initialize(state);
     }
 
+    /// Forgets the estimator's window and starts again (see [`Estimator::restart`]); the
+    /// tracks go on.
+    pub fn restart(&mut self) {
+        self.estimator.restart();
+    }
+
     /// Adds an IMU sample. A rejected sample or a gap is logged, returned, and reported as a
     /// warning with the next frame.
     pub fn push_imu(&mut self, sample: ImuSample) -> Result<(), VioError> {
