@@ -8,6 +8,7 @@
 //! [`Frontend`] turns stereo images into [`StereoObservation`]s for the
 //! [`crate::Estimator`]; [`VisualInertialOdometry`] owns both and takes images and IMU.
 
+pub mod describe;
 pub mod detect;
 pub mod geometry;
 pub mod klt;
