@@ -8,6 +8,7 @@ pub mod frontend;
 mod init;
 pub mod lie;
 pub mod locate;
+pub mod place;
 pub mod preintegration;
 mod settings;
 #[cfg(feature = "sim")]

@@ -167,6 +167,16 @@ const PATTERN_RADIUS: f64 = 13.0;
 
 type Pair = ((f64, f64), (f64, f64));
 
+/// The next value of a SplitMix64 stream (Steele et al., OOPSLA 2014): a fixed, portable
+/// sequence for the patterns and keys that must be the same in every build.
+pub(crate) fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// The 256 point pairs: each point drawn from an isotropic normal of standard deviation
 /// `PATTERN_RADIUS / 2.5` and redrawn until it lies within `PATTERN_RADIUS` (BRIEF's
 /// "G II" sampling), from a fixed SplitMix64 stream, so every build compares the same pairs.
@@ -174,14 +184,8 @@ fn pattern() -> &'static [Pair; DESCRIPTOR_BITS] {
     static PATTERN: OnceLock<[Pair; DESCRIPTOR_BITS]> = OnceLock::new();
     PATTERN.get_or_init(|| {
         let mut state = 0x0B5E_55ED_u64;
-        let mut uniform = move || {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
+        let mut uniform =
+            move || ((splitmix64(&mut state) >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
         let sigma = PATTERN_RADIUS / 2.5;
         let mut point = move || loop {
             // Box-Muller.
