@@ -100,6 +100,10 @@ pub struct VioEstimator {
     /// The landmarks of the newest trusted solution, in the pipeline's world, by id; after a
     /// restart, grown frame by frame with the tracks the frames place among them.
     anchors: BTreeMap<u64, Anchor>,
+    /// The newest trusted solution's landmarks in the estimator's frame (id order), kept
+    /// at every trusted frame into a reused buffer; turned into `anchors` (with `gauge`) only
+    /// when a restart loses the frame.
+    trusted_landmarks: Vec<(u64, Point3<f64>)>,
     /// The body pose (pipeline world) of the newest trusted solution, or while lost after a
     /// restart of the newest frame placed among the anchors.
     placed_pose: Option<Isometry3<f64>>,
@@ -140,35 +144,38 @@ impl Source {
         .map_err(|e| e.to_string())
     }
 
-    /// Solves a frame: the error it leaves (`None` when it went well) and the frame's stereo
-    /// observations.
+    /// Solves a frame: the error it leaves (`None` when it went well) and, for images, the
+    /// frontend's stereo observations (a frame of features is its own).
     fn solve(
         &mut self,
         t: Timestamp,
         frame: FrameData<'_>,
-    ) -> (Option<String>, Vec<StereoObservation>) {
+    ) -> (Option<String>, Option<Vec<StereoObservation>>) {
         match (self, frame) {
             (Self::Features(e), FrameData::Features(observations)) => (
                 e.push_stereo(t, observations).err().map(|e| e.to_string()),
-                observations.to_vec(),
+                None,
             ),
             (Self::Images(v), FrameData::Images(left, right)) => {
                 let outcome = v.push_stereo_images(t, left, right);
                 (
                     (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings)),
-                    outcome
-                        .frontend
-                        .map(|f| f.observations())
-                        .unwrap_or_default(),
+                    Some(
+                        outcome
+                            .frontend
+                            .map(|f| f.observations())
+                            .unwrap_or_default(),
+                    ),
                 )
             }
             // The push methods only hand a source the frames it takes.
-            _ => (None, Vec::new()),
+            _ => (None, None),
         }
     }
 }
 
 /// A frame as `Source::solve` takes it.
+#[derive(Clone, Copy)]
 enum FrameData<'a> {
     Features(&'a [StereoObservation]),
     Images(&'a GrayImage, &'a GrayImage),
@@ -217,6 +224,10 @@ impl Worker {
             .spawn(move || {
                 for mut job in job_rx {
                     let (error, observations) = job.source.solve(job.t, job.frame.data());
+                    let observations = observations.unwrap_or_else(|| match job.frame {
+                        OwnedFrame::Features(o) => o,
+                        OwnedFrame::Images(..) => Vec::new(),
+                    });
                     let solved = Solved {
                         source: job.source,
                         error,
@@ -368,6 +379,7 @@ impl VioEstimator {
             gauge_epoch: 0,
             anchored: false,
             anchors: BTreeMap::new(),
+            trusted_landmarks: Vec::new(),
             placed_pose: None,
             unanchored: None,
             last_imu: None,
@@ -473,7 +485,14 @@ impl VioEstimator {
         self.status = estimator.status();
         self.newest = estimator.newest_state();
         let epoch = estimator.epoch();
-        if self.gauge.is_some() && epoch != self.gauge_epoch {
+        if let Some(gauge) = self.gauge
+            && epoch != self.gauge_epoch
+        {
+            self.anchors = self
+                .trusted_landmarks
+                .iter()
+                .map(|&(id, p)| (id, Anchor::fixed(gauge * p)))
+                .collect();
             log::warn!(
                 "the VIO restarted in a new frame: holding until its frames, placed among the \
                  landmarks seen before, tie it to the map's"
@@ -521,11 +540,8 @@ impl VioEstimator {
             && self.status.is_trusted()
         {
             self.anchors.clear();
-            self.anchors.extend(
-                estimator
-                    .landmarks()
-                    .map(|(id, p)| (id, Anchor::fixed(gauge * p))),
-            );
+            self.trusted_landmarks.clear();
+            self.trusted_landmarks.extend(estimator.landmarks());
             self.placed_pose = self.newest.map(|s| gauge * s.t_w_b);
         }
         if restart {
@@ -618,7 +634,12 @@ impl VioEstimator {
             let (error, observations) = source.solve(t, frame);
             self.error = error;
             self.source = Some(source);
-            self.after_frame(t, &observations);
+            let observations = match (&observations, frame) {
+                (Some(o), _) => o.as_slice(),
+                (None, FrameData::Features(o)) => o,
+                (None, FrameData::Images(..)) => &[],
+            };
+            self.after_frame(t, observations);
             return Ok(());
         };
         // In-flight estimates propagate the newest solution with the samples since.
