@@ -9,10 +9,12 @@ mod init;
 pub mod lie;
 pub mod locate;
 pub mod place;
+pub mod posegraph;
 pub mod preintegration;
 mod settings;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod slam;
 mod state;
 #[cfg(test)]
 mod test_rigs;

@@ -1,8 +1,11 @@
-//! A stereo frame's pose from known world points (3D-2D): how a VIO that has lost its
-//! frame is placed again among the landmarks it knew (`teleop-safety`'s `VioEstimator` after
-//! a restart).
+//! A stereo frame's pose from known points (3D-2D): how a VIO that has lost its frame is
+//! placed again among the landmarks it knew (`teleop-safety`'s `VioEstimator` after a
+//! restart, [`stereo_pose`] from a nearby guess), and how a loop closure is verified
+//! ([`stereo_pose_ransac`], from no guess).
 
-use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 use sensor_types::StereoRig;
 
 use crate::factors::StereoFactor;
@@ -83,6 +86,160 @@ pub fn stereo_pose(
     })
 }
 
+/// One match for [`stereo_pose_ransac`]: a known point and the frame's stereo observation of
+/// it, with the frame's own stereo-triangulated point (body frame) for the hypotheses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StereoMatch {
+    /// The frame's observation (left and right pixels).
+    pub factor: StereoFactor,
+    /// The observed point triangulated from the frame's stereo pair, frame's body frame.
+    pub point_b: Point3<f64>,
+    /// The known point, reference frame (the world for a relocalisation, another keyframe's
+    /// body frame for a loop closure).
+    pub point_ref: Point3<f64>,
+}
+
+/// Settings of [`stereo_pose_ransac`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RansacSettings {
+    /// Three-point hypotheses drawn (deterministically: the same matches give the same pose).
+    pub hypotheses: usize,
+    /// Pixel noise σ, px: an inlier reprojects within `3 σ` in both images.
+    pub pixel_sigma_px: f64,
+    /// Fewest inliers for a pose.
+    pub min_inliers: usize,
+    /// Fewest inliers as a fraction of the matches.
+    pub min_inlier_ratio: f64,
+}
+
+impl Default for RansacSettings {
+    fn default() -> Self {
+        Self {
+            hypotheses: 200,
+            pixel_sigma_px: 1.0,
+            min_inliers: 25,
+            min_inlier_ratio: 0.3,
+        }
+    }
+}
+
+/// The rigid motion `T` with `to ≈ T · from` in least squares (Kabsch: the SVD of the
+/// cross-covariance about the centroids, a reflection turned into a rotation).
+fn kabsch(
+    pairs: impl Iterator<Item = (Point3<f64>, Point3<f64>)> + Clone,
+) -> Option<Isometry3<f64>> {
+    let n = pairs.clone().count();
+    if n < 3 {
+        return None;
+    }
+    let nf = n as f64;
+    let from_c = pairs.clone().map(|p| p.0.coords).sum::<Vector3<f64>>() / nf;
+    let to_c = pairs.clone().map(|p| p.1.coords).sum::<Vector3<f64>>() / nf;
+    let mut h = Matrix3::zeros();
+    for (f, t) in pairs {
+        h += (f.coords - from_c) * (t.coords - to_c).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    if !r.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Some(Isometry3::from_parts(
+        Translation3::from(to_c - r * from_c),
+        r,
+    ))
+}
+
+/// The body pose of a stereo frame in the reference frame of known points, from no guess:
+/// RANSAC over three-point rigid fits of the frame's own stereo points to the known ones
+/// (Kabsch), each hypothesis scored by the stereo reprojection of the known points (a pixel
+/// test, fair to far points whose stereo depth is poor), the best refined by [`stereo_pose`]
+/// on its inliers. `None` unless at least `min_inliers` matches, and `min_inlier_ratio` of
+/// them, reproject within `3 σ` in both images at the refined pose.
+#[must_use]
+pub fn stereo_pose_ransac(
+    rig: &StereoRig,
+    t_b_c: &Isometry3<f64>,
+    matches: &[StereoMatch],
+    settings: &RansacSettings,
+) -> Option<PoseFit> {
+    let n = matches.len();
+    let needed = settings
+        .min_inliers
+        .max(3)
+        .max((settings.min_inlier_ratio * n as f64).ceil() as usize);
+    if n < needed {
+        return None;
+    }
+    let bound = 3.0 * settings.pixel_sigma_px.max(1e-3);
+    let inlier = |t: &Isometry3<f64>, m: &StereoMatch| {
+        m.factor
+            .evaluate(rig, t_b_c, t, &m.point_ref, 0.05)
+            .is_some_and(|r| {
+                r.residual.fixed_rows::<2>(0).norm() <= bound
+                    && r.residual.fixed_rows::<2>(2).norm() <= bound
+            })
+    };
+    let count = |t: &Isometry3<f64>| matches.iter().filter(|m| inlier(t, m)).count();
+    // Hypotheses from the nearer half of the points (at least 12): stereo depth error grows
+    // with the square of the depth, and three far points give a pose metres off.
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| {
+        matches[a]
+            .point_b
+            .coords
+            .norm_squared()
+            .total_cmp(&matches[b].point_b.coords.norm_squared())
+    });
+    order.truncate((n / 2).max(12).min(n));
+    let m = order.len() as u64;
+    let mut state = 0x5EED_0F71_u64 ^ n as u64;
+    let mut best: Option<(usize, Isometry3<f64>)> = None;
+    for _ in 0..settings.hypotheses {
+        let mut pick = || order[(crate::frontend::describe::splitmix64(&mut state) % m) as usize];
+        let (i, j, k) = (pick(), pick(), pick());
+        if i == j || j == k || i == k {
+            continue;
+        }
+        let (a, b, c) = (matches[i].point_b, matches[j].point_b, matches[k].point_b);
+        // Three points spanning a triangle of less than ~5 cm sides fix no rotation.
+        if (b - a).cross(&(c - a)).norm() < 2.5e-3 {
+            continue;
+        }
+        let Some(t) = kabsch(
+            [i, j, k]
+                .iter()
+                .map(|&q| (matches[q].point_b, matches[q].point_ref)),
+        ) else {
+            continue;
+        };
+        let c = count(&t);
+        if best.is_none_or(|(b, _)| c > b) {
+            best = Some((c, t));
+        }
+    }
+    let (_, hypothesis) = best?;
+    let inliers: Vec<(StereoFactor, Point3<f64>)> = matches
+        .iter()
+        .filter(|m| inlier(&hypothesis, m))
+        .map(|m| (m.factor, m.point_ref))
+        .collect();
+    let fit = stereo_pose(
+        rig,
+        t_b_c,
+        &inliers,
+        &hypothesis,
+        settings.pixel_sigma_px,
+        settings.min_inliers,
+    )?;
+    let inliers = count(&fit.t_w_b);
+    (inliers >= needed).then_some(PoseFit { inliers, ..fit })
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -161,6 +318,95 @@ mod tests {
                 .map(|(f, p)| (*f, Point3::new(p.y, p.x, p.z + 2.0)))
                 .collect();
             assert!(stereo_pose(&rig, &t_b_c, &wrong, &guess, 0.5, 12).is_none());
+        }
+    }
+
+    #[test]
+    fn the_stereo_pose_is_found_from_no_guess_through_many_wrong_matches() {
+        use sensor_types::PinholeCamera;
+        let rig = StereoRig::rectified(PinholeCamera::d455_like(), 0.095);
+        let t_b_c = Isometry3::from_parts(
+            Translation3::new(0.1, 0.0, 0.0),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::new(
+                0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
+            ))),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let settings = RansacSettings::default();
+        for case in 0..10 {
+            // Anywhere within 5 m, any heading, tilted up to 0.3 rad.
+            let truth = Isometry3::new(
+                Vector3::from_fn(|_, _| rng.random_range(-5.0..5.0)),
+                Vector3::new(
+                    rng.random_range(-0.3..0.3),
+                    rng.random_range(-0.3..0.3),
+                    rng.random_range(-3.1..3.1),
+                ),
+            );
+            let t_ref_c = truth * t_b_c;
+            // 100 matches, 4 in 10 to a wrong point; the frame's own stereo points carry a
+            // depth error growing with the square of the depth.
+            let mut matches = Vec::new();
+            while matches.len() < 100 {
+                let p_c = Point3::new(
+                    rng.random_range(-4.0..4.0),
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(1.0..12.0),
+                );
+                let p_r = rig.t_l_r.inverse() * p_c;
+                let (Some(l), Some(r)) = (rig.left.project(&p_c), rig.right.project(&p_r)) else {
+                    continue;
+                };
+                let mut noise = || {
+                    nalgebra::Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5))
+                };
+                let factor = StereoFactor {
+                    left_px: l + noise(),
+                    right_px: r + noise(),
+                };
+                let depth_error = rng.random_range(-0.01..0.01) * p_c.z * p_c.z;
+                let point_b = t_b_c * (p_c * (1.0 + depth_error / p_c.z));
+                let wrong = matches.len() % 10 < 4;
+                let point_ref = if wrong {
+                    t_ref_c
+                        * Point3::new(
+                            rng.random_range(-4.0..4.0),
+                            rng.random_range(-3.0..3.0),
+                            rng.random_range(1.0..12.0),
+                        )
+                } else {
+                    t_ref_c * p_c
+                };
+                matches.push(StereoMatch {
+                    factor,
+                    point_b,
+                    point_ref,
+                });
+            }
+            let fit = stereo_pose_ransac(&rig, &t_b_c, &matches, &settings)
+                .unwrap_or_else(|| panic!("case {case}"));
+            let dt = (fit.t_w_b.translation.vector - truth.translation.vector).norm();
+            let dr = fit.t_w_b.rotation.angle_to(&truth.rotation);
+            assert!(
+                dt < 0.03 && dr < 0.003,
+                "case {case}: {dt} m, {dr} rad, {fit:?}"
+            );
+            assert!((55..=62).contains(&fit.inliers), "case {case}: {fit:?}");
+            // The same again: the same answer (deterministic draws).
+            assert_eq!(
+                stereo_pose_ransac(&rig, &t_b_c, &matches, &settings),
+                Some(fit)
+            );
+            // Only wrong matches: no pose.
+            let wrong: Vec<_> = matches
+                .iter()
+                .enumerate()
+                .map(|(i, m)| StereoMatch {
+                    point_ref: matches[(i * 37 + 11) % matches.len()].point_ref,
+                    ..*m
+                })
+                .collect();
+            assert!(stereo_pose_ransac(&rig, &t_b_c, &wrong, &settings).is_none());
         }
     }
 }

@@ -12,6 +12,8 @@
 //! # Ok::<(), vio_core::VioError>(())
 //! ```
 
+pub mod loops;
+
 use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
