@@ -7,6 +7,7 @@ use sensor_types::{GrayImage, ImuSample, Timestamp};
 use vio_core::StereoObservation;
 
 use crate::PipelineError;
+use crate::slam::GlobalMap;
 
 /// The state the filter and the map use, as the estimator gives it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -118,4 +119,10 @@ pub trait StateEstimator {
     fn estimate(&self, t_s: f64) -> Option<StateEstimate>;
     /// Whether [`estimate`](Self::estimate) can be trusted.
     fn health(&self) -> EstimatorHealth;
+    /// The loop-corrected map published beside the estimate by an estimator that closes
+    /// loops (a SLAM); `None` (the default) for an odometry. The pipeline never reads it: its
+    /// corrections would move the vehicle within a map built in the estimate's frame.
+    fn global_map(&self) -> Option<&GlobalMap> {
+        None
+    }
 }

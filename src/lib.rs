@@ -66,6 +66,7 @@ mod estimation;
 mod extent;
 mod perception;
 mod pipeline;
+mod slam;
 mod vio;
 
 pub use barriers::TesdfBarrier;
@@ -75,6 +76,7 @@ pub use estimation::{EstimatorHealth, StateEstimate, StateEstimator};
 pub use extent::VehicleExtent;
 pub use perception::{MappedPerception, Perception, PerceptionSettings};
 pub use pipeline::{Decision, FailSafe, MarginSource, PipelineSettings, SafetyPipeline};
+pub use slam::GlobalMap;
 pub use vio::{VioEstimator, VioThreading};
 
 pub use cbf_filter;

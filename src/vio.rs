@@ -8,7 +8,9 @@ use std::thread::JoinHandle;
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use sensor_types::{GrayImage, ImuSample, StereoRig, Timestamp};
 use vio_core::factors::{StereoFactor, triangulate_stereo};
+use vio_core::frontend::Feature;
 use vio_core::locate::stereo_pose;
+use vio_core::slam::{LoopCloser, SlamSettings};
 use vio_core::{
     Estimator, EstimatorSettings, EstimatorStatus, NavState, StereoObservation, VioSettings,
     VisualInertialOdometry, lie::yaw_of,
@@ -16,6 +18,7 @@ use vio_core::{
 
 use crate::PipelineError;
 use crate::estimation::{EstimatorHealth, StateEstimate, StateEstimator};
+use crate::slam::{GlobalMap, LoopClosing};
 
 /// Where a [`VioEstimator`] solves its frames. `Default`: [`VioThreading::Inline`].
 ///
@@ -113,6 +116,8 @@ pub struct VioEstimator {
     /// The newest IMU sample's specific force, body frame, m/s².
     last_specific_force: Option<Vector3<f64>>,
     error: Option<String>,
+    /// The loop closer fed the trusted keyframes ([`VioEstimator::with_loop_closure`]).
+    loop_closing: Option<LoopClosing>,
 }
 
 enum Source {
@@ -145,31 +150,29 @@ impl Source {
     }
 
     /// Solves a frame: the error it leaves (`None` when it went well) and, for images, the
-    /// frontend's stereo observations (a frame of features is its own).
+    /// frontend's stereo observations (a frame of features is its own) and features.
     fn solve(
         &mut self,
         t: Timestamp,
         frame: FrameData<'_>,
-    ) -> (Option<String>, Option<Vec<StereoObservation>>) {
+    ) -> (Option<String>, Option<Vec<StereoObservation>>, Vec<Feature>) {
         match (self, frame) {
             (Self::Features(e), FrameData::Features(observations)) => (
                 e.push_stereo(t, observations).err().map(|e| e.to_string()),
                 None,
+                Vec::new(),
             ),
             (Self::Images(v), FrameData::Images(left, right)) => {
                 let outcome = v.push_stereo_images(t, left, right);
+                let frontend = outcome.frontend.unwrap_or_default();
                 (
                     (!outcome.warnings.is_empty()).then(|| format!("{:?}", outcome.warnings)),
-                    Some(
-                        outcome
-                            .frontend
-                            .map(|f| f.observations())
-                            .unwrap_or_default(),
-                    ),
+                    Some(frontend.observations()),
+                    frontend.features,
                 )
             }
             // The push methods only hand a source the frames it takes.
-            _ => (None, None),
+            _ => (None, None, Vec::new()),
         }
     }
 }
@@ -206,6 +209,9 @@ struct Solved {
     source: Source,
     error: Option<String>,
     observations: Vec<StereoObservation>,
+    /// The image frontend's features and the left image (for the loop closer).
+    features: Vec<Feature>,
+    left: Option<GrayImage>,
 }
 
 /// The worker thread: takes the VIO with a frame, hands it back solved.
@@ -223,15 +229,19 @@ impl Worker {
             .name("vio-worker".into())
             .spawn(move || {
                 for mut job in job_rx {
-                    let (error, observations) = job.source.solve(job.t, job.frame.data());
-                    let observations = observations.unwrap_or_else(|| match job.frame {
-                        OwnedFrame::Features(o) => o,
-                        OwnedFrame::Images(..) => Vec::new(),
-                    });
+                    let (error, observations, features) = job.source.solve(job.t, job.frame.data());
+                    let (observations, left) = match job.frame {
+                        OwnedFrame::Features(o) => (observations.unwrap_or(o), None),
+                        OwnedFrame::Images(left, _) => {
+                            (observations.unwrap_or_default(), Some(left))
+                        }
+                    };
                     let solved = Solved {
                         source: job.source,
                         error,
                         observations,
+                        features,
+                        left,
                     };
                     if solved_tx.send(solved).is_err() {
                         break;
@@ -385,6 +395,7 @@ impl VioEstimator {
             last_imu: None,
             last_specific_force: None,
             error: None,
+            loop_closing: None,
         }
     }
 
@@ -409,6 +420,40 @@ impl VioEstimator {
         };
         self.threading = threading;
         Ok(self)
+    }
+
+    /// Closes loops beside the odometry (the image VIO only): each trusted frame that has moved
+    /// or turned far enough is a keyframe for `vio-core`'s [`LoopCloser`], which runs inline
+    /// with [`VioThreading::Inline`] and on its own thread otherwise (with
+    /// [`VioThreading::Worker`] each keyframe's result is taken when the next keyframe is
+    /// handed over, so that a flight is repeatable; with [`VioThreading::WorkerWhenReady`] as
+    /// soon as it is ready). The result is published as
+    /// [`global_map`](StateEstimator::global_map); [`estimate`](StateEstimator::estimate)
+    /// stays the odometry's, in the frame the map and the filter work in. Call it after
+    /// [`Self::with_threading`].
+    ///
+    /// # Errors
+    /// [`PipelineError::Estimator`] for the feature VIO (it has no images to describe), or
+    /// when the loop closer's thread cannot be started.
+    pub fn with_loop_closure(mut self, settings: SlamSettings) -> Result<Self, PipelineError> {
+        if self.feature_rig.is_some() {
+            return Err(PipelineError::Estimator(
+                "loop closure needs the image VIO (VioEstimator::from_images)".into(),
+            ));
+        }
+        let closer = LoopCloser::new(self.settings.rig, self.settings.t_b_c, settings);
+        let threaded = self.threading != VioThreading::Inline;
+        let wait = matches!(self.threading, VioThreading::Worker { .. });
+        self.loop_closing = Some(LoopClosing::new(closer, threaded, wait)?);
+        Ok(self)
+    }
+
+    /// Waits for the loop closer to finish the keyframes handed to it (before its map is
+    /// read at the end of a flight); nothing without loop closure.
+    pub fn sync_loop_closure(&mut self) {
+        if let Some(closing) = self.loop_closing.as_mut() {
+            closing.sync();
+        }
     }
 
     /// Where the frames are solved.
@@ -470,13 +515,24 @@ impl VioEstimator {
             self.error = source.push_imu(sample).err().or(self.error.take());
         }
         self.source = Some(source);
-        self.after_frame(in_flight.t, &solved.observations);
+        self.after_frame(
+            in_flight.t,
+            &solved.observations,
+            &solved.features,
+            solved.left.as_ref(),
+        );
     }
 
     /// After the frame at `t` is solved: the cached status; the gauge at the first trusted
     /// state, or found again after a restart; the landmarks and pose of a trusted solution
-    /// kept to find it by.
-    fn after_frame(&mut self, t: Timestamp, observations: &[StereoObservation]) {
+    /// kept to find it by; a trusted frame offered to the loop closer as a keyframe.
+    fn after_frame(
+        &mut self,
+        t: Timestamp,
+        observations: &[StereoObservation],
+        features: &[Feature],
+        left: Option<&GrayImage>,
+    ) {
         let Some(mut source) = self.source.take() else {
             return;
         };
@@ -543,6 +599,13 @@ impl VioEstimator {
             self.trusted_landmarks.clear();
             self.trusted_landmarks.extend(estimator.landmarks());
             self.placed_pose = self.newest.map(|s| gauge * s.t_w_b);
+            // The odometry frame the loop closer works in is the pipeline's world.
+            if let (Some(closing), Some(state), Some(left)) =
+                (self.loop_closing.as_mut(), self.newest, left)
+                && state.timestamp == t
+            {
+                closing.offer(t, gauge * state.t_w_b, features, left);
+            }
         }
         if restart {
             log::warn!("the restarted VIO's gravity disagrees with the map's: starting it again");
@@ -631,15 +694,16 @@ impl VioEstimator {
             return Err(worker_stopped());
         };
         let Some(worker) = self.worker.as_ref() else {
-            let (error, observations) = source.solve(t, frame);
+            let (error, observations, features) = source.solve(t, frame);
             self.error = error;
             self.source = Some(source);
-            let observations = match (&observations, frame) {
-                (Some(o), _) => o.as_slice(),
-                (None, FrameData::Features(o)) => o,
-                (None, FrameData::Images(..)) => &[],
+            let (observations, left) = match (&observations, frame) {
+                (Some(o), FrameData::Images(left, _)) => (o.as_slice(), Some(left)),
+                (Some(o), FrameData::Features(_)) => (o.as_slice(), None),
+                (None, FrameData::Features(o)) => (o, None),
+                (None, FrameData::Images(left, _)) => (&[][..], Some(left)),
             };
-            self.after_frame(t, observations);
+            self.after_frame(t, observations, &features, left);
             return Ok(());
         };
         // In-flight estimates propagate the newest solution with the samples since.
@@ -717,6 +781,9 @@ fn worker_stopped() -> PipelineError {
 
 impl StateEstimator for VioEstimator {
     fn push_imu(&mut self, sample: &ImuSample) -> Result<(), PipelineError> {
+        if let Some(closing) = self.loop_closing.as_mut() {
+            closing.poll();
+        }
         if let Some(in_flight) = &self.in_flight {
             match in_flight.apply_after {
                 Some(after) if sample.timestamp > after => self.sync()?,
@@ -813,6 +880,10 @@ impl StateEstimator for VioEstimator {
                 .last_imu
                 .map_or(f64::NEG_INFINITY, Timestamp::as_secs_f64),
         })
+    }
+
+    fn global_map(&self) -> Option<&GlobalMap> {
+        self.loop_closing.as_ref().map(LoopClosing::map)
     }
 
     fn health(&self) -> EstimatorHealth {

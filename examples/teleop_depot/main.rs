@@ -15,7 +15,9 @@
 //! settings flown), the figures as PNG and SVG: `fig6_h_du` (h − d and ‖δu‖ over time),
 //! `fig7_top_down` (the trajectory, teleop references in red, filtered ones in blue, over the
 //! map at flight height), `fig3_tesdf_slice` (occupancy and TESDF slice, with a colour bar in
-//! metres), and `map.ply` (the map's surface mesh). `--table1` writes one sub-folder per
+//! metres), and `map.ply` (the map's surface mesh); with `--state slam` also
+//! `global_keyframes.tum` and `loop_closures.csv` (the loop-corrected keyframes and the
+//! accepted closures). `--table1` writes one sub-folder per
 //! trial, `table1.md` and `table1.png` / `table1.svg` (ours next to the paper's).
 
 // A command-line program: it prints its results.
@@ -59,10 +61,13 @@ struct Options {
     seed: Option<u64>,
     /// Where the state comes from: vio-images (the VIO of vio-core on rendered stereo images
     /// through its image frontend, on its own thread, its answer one stereo frame late: the
-    /// paper's chain), vio (the same estimator on simulated stereo feature tracks, inline;
-    /// cheaper) or ground-truth (the true state) [default: vio-images; vio under --table1 and
-    /// --long-flight, whose documented figures are flown with it].
-    #[arg(long, value_parser = parse_state, value_name = "vio-images|vio|ground-truth")]
+    /// paper's chain), slam (vio-images with loop closure beside it: the filter flies on the
+    /// odometry, the loop-corrected keyframes and closures are written as
+    /// global_keyframes.tum and loop_closures.csv), vio (the same estimator on simulated
+    /// stereo feature tracks, inline; cheaper) or ground-truth (the true state) [default:
+    /// vio-images; vio under --table1 and --long-flight, whose documented figures are flown
+    /// with it].
+    #[arg(long, value_parser = parse_state, value_name = "vio-images|slam|vio|ground-truth")]
     state: Option<StateSource>,
     /// How references are certified: trajectory (each by the flight it causes, at every
     /// controller tick; the default), lookahead (the 6-state look-ahead CBF QP at every tick)
@@ -176,7 +181,7 @@ enum Model {
 }
 
 fn parse_state(v: &str) -> Result<StateSource, String> {
-    StateSource::from_name(v).ok_or_else(|| "expected vio, vio-images or ground-truth".into())
+    StateSource::from_name(v).ok_or_else(|| "expected vio, vio-images, slam or ground-truth".into())
 }
 
 fn parse_positive(v: &str) -> Result<f64, String> {
@@ -367,6 +372,14 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         "config": o.config(),
     });
     record::write_mapped_flight(&o.out, &report, &perception, start.z, Some(&settings))?;
+    if let Some(map) = estimator.global_map() {
+        record::write_global_map(&o.out, map)?;
+        println!(
+            "{} loop closures over {} keyframes: global_keyframes.tum, loop_closures.csv",
+            map.closures.len(),
+            map.keyframes.len()
+        );
+    }
     Ok(Trial {
         report,
         frames: perception.frames(),
@@ -588,6 +601,14 @@ fn long_flight(o: &Options, world: &World, minutes: f64) -> Result<(), Box<dyn s
     bar.finish_and_clear();
     std::fs::write(o.out.join("long_flight.csv"), &csv)?;
     print!("{csv}");
+    if let Some(map) = estimator.global_map() {
+        record::write_global_map(&o.out, map)?;
+        println!(
+            "{} loop closures over {} keyframes: global_keyframes.tum, loop_closures.csv",
+            map.closures.len(),
+            map.keyframes.len()
+        );
+    }
     println!(
         "{:.0} s flown, {distance:.0} m, {collisions} collision steps, {wall:.0} s wall time; \
          long_flight.csv in {}",

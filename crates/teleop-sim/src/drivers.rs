@@ -13,6 +13,7 @@ use teleop_safety::{
     EstimatorHealth, MappedPerception, Perception, StateEstimate, StateEstimator, VioEstimator,
     VioThreading,
 };
+use vio_core::slam::SlamSettings;
 use vio_core::{EstimatorSettings, VioSettings};
 
 use crate::SimError;
@@ -124,8 +125,10 @@ pub struct VioSourceSettings {
     pub images: VioSettings,
     /// Where [`StateSource::Vio`] solves its frames.
     pub features_threading: VioThreading,
-    /// Where [`StateSource::VioImages`] solves its frames.
+    /// Where [`StateSource::VioImages`] and [`StateSource::Slam`] solve their frames.
     pub images_threading: VioThreading,
+    /// [`StateSource::Slam`]: the loop closer beside the image VIO.
+    pub slam: SlamSettings,
 }
 
 /// The image VIO's modelled answer time in simulated flights, s: one period of the 20 Hz
@@ -143,6 +146,7 @@ impl Default for VioSourceSettings {
             images_threading: VioThreading::Worker {
                 latency_s: IMAGE_VIO_LATENCY_S,
             },
+            slam: SlamSettings::default(),
         }
     }
 }
@@ -154,17 +158,23 @@ pub enum StateSource {
     Vio,
     /// The same VIO behind its image frontend, on rendered stereo images (slower).
     VioImages,
+    /// [`StateSource::VioImages`] with loop closure beside it
+    /// ([`VioEstimator::with_loop_closure`]): the filter flies on the odometry, the
+    /// loop-corrected map is published beside it.
+    Slam,
     /// The true state ([`GroundTruthState`]).
     GroundTruth,
 }
 
 impl StateSource {
-    /// Its name on the command line and in the records: `vio`, `vio-images`, `ground-truth`.
+    /// Its name on the command line and in the records: `vio`, `vio-images`, `slam`,
+    /// `ground-truth`.
     #[must_use]
     pub fn name(self) -> &'static str {
         match self {
             Self::Vio => "vio",
             Self::VioImages => "vio-images",
+            Self::Slam => "slam",
             Self::GroundTruth => "ground-truth",
         }
     }
@@ -172,7 +182,7 @@ impl StateSource {
     /// The source of a name (see [`name`](Self::name)).
     #[must_use]
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Vio, Self::VioImages, Self::GroundTruth]
+        [Self::Vio, Self::VioImages, Self::Slam, Self::GroundTruth]
             .into_iter()
             .find(|s| s.name() == name)
     }
@@ -190,7 +200,8 @@ impl StateSource {
     }
 
     /// [`estimator`](Self::estimator) with the VIO's settings: `vio.features` for
-    /// [`StateSource::Vio`], `vio.images` for [`StateSource::VioImages`]; the true state has
+    /// [`StateSource::Vio`], `vio.images` for [`StateSource::VioImages`] (and `vio.slam` with
+    /// it for [`StateSource::Slam`]); the true state has
     /// none.
     ///
     /// # Errors
@@ -208,6 +219,11 @@ impl StateSource {
             Self::VioImages => Box::new(
                 VioEstimator::from_images(vio.images, take_off_w)?
                     .with_threading(vio.images_threading)?,
+            ),
+            Self::Slam => Box::new(
+                VioEstimator::from_images(vio.images, take_off_w)?
+                    .with_threading(vio.images_threading)?
+                    .with_loop_closure(vio.slam)?,
             ),
             Self::GroundTruth => Box::new(GroundTruthState::new()),
         })

@@ -101,6 +101,11 @@ pub struct StereoMatch {
 
 /// Settings of [`stereo_pose_ransac`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct RansacSettings {
     /// Three-point hypotheses drawn (deterministically: the same matches give the same pose).
     pub hypotheses: usize,

@@ -42,6 +42,11 @@ use crate::frontend::describe::{DESCRIPTOR_BITS, Descriptor, splitmix64};
 /// bits, candidates with at least 20 votes (`benches/place.rs`: 14-bit keys query 2.3x
 /// faster than 12-bit ones on rendered depot views, 16-bit ones 15 % faster still).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PlaceSettings {
     /// Hash tables.
     pub tables: usize,

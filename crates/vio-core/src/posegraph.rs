@@ -68,6 +68,11 @@ pub struct PoseEdge {
 
 /// Settings of [`PoseGraph::optimize`].
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct PoseGraphSettings {
     /// Levenberg-Marquardt iterations at most.
     pub max_iterations: usize,

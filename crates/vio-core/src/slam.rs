@@ -28,6 +28,11 @@ use crate::posegraph::{EdgeKind, OptimizeReport, PoseGraph, PoseGraphSettings};
 
 /// Settings of a [`LoopCloser`]; distances in m, angles in rad, times in s.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct SlamSettings {
     /// A new keyframe once the odometry has moved this far from the last one.
     pub keyframe_distance_m: f64,
@@ -94,6 +99,21 @@ impl Default for SlamSettings {
             loop_sigma_rad: 0.005,
             graph: PoseGraphSettings::default(),
         }
+    }
+}
+
+impl SlamSettings {
+    /// True when `t_odom_b` has moved [`keyframe_distance_m`](Self::keyframe_distance_m) or
+    /// turned [`keyframe_angle_rad`](Self::keyframe_angle_rad) from the last keyframe's pose
+    /// (always when there is none): how a caller that runs the closer elsewhere picks the
+    /// keyframes it hands over.
+    #[must_use]
+    pub fn keyframe_due(&self, last: Option<&Isometry3<f64>>, t_odom_b: &Isometry3<f64>) -> bool {
+        last.is_none_or(|k| {
+            let d = k.inverse() * t_odom_b;
+            d.translation.vector.norm() >= self.keyframe_distance_m
+                || d.rotation.angle() >= self.keyframe_angle_rad
+        })
     }
 }
 
@@ -196,14 +216,11 @@ impl LoopCloser {
     }
 
     /// True when the odometry pose `t_odom_b` is far enough from the last keyframe's for a
-    /// new keyframe (always for the first).
+    /// new keyframe (always for the first): [`SlamSettings::keyframe_due`].
     #[must_use]
     pub fn wants_keyframe(&self, t_odom_b: &Isometry3<f64>) -> bool {
-        self.keyframes.last().is_none_or(|k| {
-            let d = k.t_odom_b.inverse() * t_odom_b;
-            d.translation.vector.norm() >= self.settings.keyframe_distance_m
-                || d.rotation.angle() >= self.settings.keyframe_angle_rad
-        })
+        self.settings
+            .keyframe_due(self.keyframes.last().map(|k| &k.t_odom_b), t_odom_b)
     }
 
     /// Adds a keyframe: the odometry's body pose at `timestamp`, the left image and the

@@ -52,6 +52,11 @@ impl Descriptor {
 
 /// Settings of [`Describer`]. `Default`: ORB's (a 31-pixel patch, 5 x 5 smoothing).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct DescriptorSettings {
     /// Radius of the disc the orientation is measured on and of the pattern, pixels.
     pub radius_px: usize,
