@@ -161,7 +161,8 @@ fn kabsch(
 
 /// The body pose of a stereo frame in the reference frame of known points, from no guess:
 /// RANSAC over three-point rigid fits of the frame's own stereo points to the known ones
-/// (Kabsch), each hypothesis scored by the stereo reprojection of the known points (a pixel
+/// (Kabsch; as many as a 0.999 chance of one all-inlier sample needs at the best ratio
+/// found, at most `hypotheses`), each hypothesis scored by the stereo reprojection of the known points (a pixel
 /// test, fair to far points whose stereo depth is poor), the best refined by [`stereo_pose`]
 /// on its inliers. `None` unless at least `min_inliers` matches, and `min_inlier_ratio` of
 /// them, reproject within `3 σ` in both images at the refined pose.
@@ -181,13 +182,19 @@ pub fn stereo_pose_ransac(
         return None;
     }
     let bound = 3.0 * settings.pixel_sigma_px.max(1e-3);
+    // The stereo reprojection test without the factor's Jacobians (the hypotheses' scoring
+    // is the verification's inner loop).
+    let (t_c_b, t_r_l) = (t_b_c.inverse(), rig.t_l_r.inverse());
     let inlier = |t: &Isometry3<f64>, m: &StereoMatch| {
-        m.factor
-            .evaluate(rig, t_b_c, t, &m.point_ref, 0.05)
-            .is_some_and(|r| {
-                r.residual.fixed_rows::<2>(0).norm() <= bound
-                    && r.residual.fixed_rows::<2>(2).norm() <= bound
-            })
+        let p_l = t_c_b * t.inverse_transform_point(&m.point_ref);
+        if p_l.z < 0.05 {
+            return false;
+        }
+        let near = |px: Option<nalgebra::Point2<f64>>, seen: &nalgebra::Point2<f64>| {
+            px.is_some_and(|px| (px - seen).norm() <= bound)
+        };
+        near(rig.left.project(&p_l), &m.factor.left_px)
+            && near(rig.right.project(&(t_r_l * p_l)), &m.factor.right_px)
     };
     let count = |t: &Isometry3<f64>| matches.iter().filter(|m| inlier(t, m)).count();
     // Hypotheses from the nearer half of the points (at least 12): stereo depth error grows
@@ -204,7 +211,14 @@ pub fn stereo_pose_ransac(
     let m = order.len() as u64;
     let mut state = 0x5EED_0F71_u64 ^ n as u64;
     let mut best: Option<(usize, Isometry3<f64>)> = None;
-    for _ in 0..settings.hypotheses {
+    // Hypotheses until one of three all-inlier samples has been drawn with probability
+    // 0.999 at the best inlier ratio so far (the standard adaptive bound), at most
+    // `hypotheses`.
+    let mut enough = settings.hypotheses;
+    for drawn in 0..settings.hypotheses {
+        if drawn >= enough {
+            break;
+        }
         let mut pick = || order[(crate::frontend::describe::splitmix64(&mut state) % m) as usize];
         let (i, j, k) = (pick(), pick(), pick());
         if i == j || j == k || i == k {
@@ -225,6 +239,9 @@ pub fn stereo_pose_ransac(
         let c = count(&t);
         if best.is_none_or(|(b, _)| c > b) {
             best = Some((c, t));
+            let w = c as f64 / n as f64;
+            let all_in = w.powi(3).clamp(1e-12, 1.0 - 1e-12);
+            enough = enough.min(((1e-3f64).ln() / (1.0 - all_in).ln()).ceil() as usize);
         }
     }
     let (_, hypothesis) = best?;

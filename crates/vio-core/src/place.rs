@@ -56,6 +56,9 @@ pub struct PlaceSettings {
     pub max_distance: u32,
     /// A keyframe is a candidate with at least this many of the query's descriptors matched.
     pub min_score: usize,
+    /// Buckets holding more descriptors than this are skipped by a query (keys of bits that
+    /// many descriptors share: they vote for everything and cost the most).
+    pub max_bucket: usize,
 }
 
 impl Default for PlaceSettings {
@@ -65,6 +68,7 @@ impl Default for PlaceSettings {
             bits_per_key: 14,
             max_distance: 50,
             min_score: 20,
+            max_bucket: 512,
         }
     }
 }
@@ -167,46 +171,57 @@ impl PlaceIndex {
     /// the best first (ties: the older first).
     #[must_use]
     pub fn query(&self, descriptors: &[Descriptor], before: usize) -> Vec<Candidate> {
-        // Every (keyframe, query descriptor, distance, keyframe descriptor) within reach; a
-        // pair found in several tables is the same pair.
-        let mut hits: Vec<(u32, u32, u32, u32)> = Vec::new();
+        // Per keyframe, each query descriptor's nearest match within reach (the smallest
+        // distance, then the lowest index), in query order: the query descriptors are taken
+        // in turn, so a keyframe's newest entry is the current descriptor's, if it has one (a
+        // pair found in several tables is the same pair). No sort: one pass over the hits.
+        let before = before.min(self.keyframes.len());
+        let mut matched: Vec<Vec<(u32, u32, u32)>> = vec![Vec::new(); before];
         for (q, d) in descriptors.iter().enumerate() {
+            let q = q as u32;
             for (positions, table) in self.keys.iter().zip(&self.tables) {
                 let Some(bucket) = table.get(&Self::key(positions, d)) else {
                     continue;
                 };
+                // A bucket far fuller than a place's few views fill says little (a key of
+                // common bits), and costs the most: skipped, as a vocabulary's stop words.
+                if bucket.len() > self.settings.max_bucket {
+                    continue;
+                }
                 for &(kf, i) in bucket {
-                    if kf as usize >= before {
-                        continue;
-                    }
-                    let Some(other) = self
-                        .keyframes
-                        .get(kf as usize)
-                        .and_then(|k| k.get(i as usize))
-                    else {
+                    let (Some(list), Some(other)) = (
+                        matched.get_mut(kf as usize),
+                        self.keyframes
+                            .get(kf as usize)
+                            .and_then(|k| k.get(i as usize)),
+                    ) else {
                         continue;
                     };
                     let distance = d.distance(other);
-                    if distance <= self.settings.max_distance {
-                        hits.push((kf, q as u32, distance, i));
+                    if distance > self.settings.max_distance {
+                        continue;
+                    }
+                    match list.last_mut() {
+                        Some(last) if last.0 == q => {
+                            if (distance, i) < (last.1, last.2) {
+                                *last = (q, distance, i);
+                            }
+                        }
+                        _ => list.push((q, distance, i)),
                     }
                 }
             }
         }
-        // By keyframe, query descriptor, distance: the first of each (keyframe, query) run is
-        // that descriptor's nearest match in the keyframe.
-        hits.sort_unstable();
-        hits.dedup_by_key(|h| (h.0, h.1));
-        let mut candidates = Vec::new();
-        for run in hits.chunk_by(|a, b| a.0 == b.0) {
-            if run.len() >= self.settings.min_score {
-                candidates.push(Candidate {
-                    keyframe: run[0].0 as usize,
-                    score: run.len(),
-                    matches: run.iter().map(|h| (h.1 as usize, h.3 as usize)).collect(),
-                });
-            }
-        }
+        let mut candidates: Vec<Candidate> = matched
+            .into_iter()
+            .enumerate()
+            .filter(|(_, list)| list.len() >= self.settings.min_score)
+            .map(|(keyframe, list)| Candidate {
+                keyframe,
+                score: list.len(),
+                matches: list.iter().map(|m| (m.0 as usize, m.2 as usize)).collect(),
+            })
+            .collect();
         candidates.sort_by(|a, b| b.score.cmp(&a.score).then(a.keyframe.cmp(&b.keyframe)));
         candidates
     }

@@ -89,11 +89,15 @@ impl<'a> Describer<'a> {
     pub fn new(image: &'a FloatImage, settings: DescriptorSettings) -> Self {
         let (w, h) = (image.width(), image.height());
         let mut integral = vec![0.0; (w + 1) * (h + 1)];
-        for y in 0..h {
+        // Row by row on the raw buffers (the same sums in the same order as pixel by pixel).
+        for (y, pixels) in image.as_slice().chunks_exact(w.max(1)).take(h).enumerate() {
+            let (above, below) = integral.split_at_mut((y + 1) * (w + 1));
+            let above = &above[y * (w + 1)..];
+            let below = &mut below[..w + 1];
             let mut row = 0.0;
             for x in 0..w {
-                row += f64::from(image.at(x, y));
-                integral[(y + 1) * (w + 1) + x + 1] = integral[y * (w + 1) + x + 1] + row;
+                row += f64::from(pixels[x]);
+                below[x + 1] = above[x + 1] + row;
             }
         }
         Self {
@@ -103,30 +107,40 @@ impl<'a> Describer<'a> {
         }
     }
 
-    /// The mean intensity of the box of half side `half` around pixel `(x, y)` (inside).
-    fn box_mean(&self, x: usize, y: usize, half: usize) -> f64 {
+    /// The intensity sum of the box of half side `half` around pixel `(x, y)` (inside): the
+    /// descriptor compares boxes of one size, so their sums order as their means.
+    fn box_sum(&self, x: usize, y: usize, half: usize) -> f64 {
         let w1 = self.image.width() + 1;
         let (x0, y0, x1, y1) = (x - half, y - half, x + half + 1, y + half + 1);
-        let sum =
-            self.integral[y1 * w1 + x1] - self.integral[y0 * w1 + x1] - self.integral[y1 * w1 + x0]
-                + self.integral[y0 * w1 + x0];
-        sum / ((2 * half + 1) * (2 * half + 1)) as f64
+        self.integral[y1 * w1 + x1] - self.integral[y0 * w1 + x1] - self.integral[y1 * w1 + x0]
+            + self.integral[y0 * w1 + x0]
+    }
+
+    /// The mean intensity of the box of half side `half` around pixel `(x, y)` (inside).
+    #[cfg(test)]
+    fn box_mean(&self, x: usize, y: usize, half: usize) -> f64 {
+        self.box_sum(x, y, half) / ((2 * half + 1) * (2 * half + 1)) as f64
     }
 
     /// The corner's orientation (rad): the direction of the intensity centroid of the disc
     /// of `radius_px` around the pixel `(x, y)`.
     fn orientation(&self, x: usize, y: usize) -> f64 {
         let r = self.settings.radius_px as i64;
+        let (w, pixels) = (self.image.width(), self.image.as_slice());
         let (mut m10, mut m01) = (0.0, 0.0);
         for dy in -r..=r {
-            for dx in -r..=r {
-                if dx * dx + dy * dy > r * r {
-                    continue;
-                }
-                let v = f64::from(
-                    self.image
-                        .at((x as i64 + dx) as usize, (y as i64 + dy) as usize),
-                );
+            // The disc's half width on this row: the largest `dx` with `dx² + dy² <= r²`.
+            let mut u = 0;
+            while (u + 1) * (u + 1) + dy * dy <= r * r {
+                u += 1;
+            }
+            // Inside: `describe` keeps the disc and its margin within the image.
+            let start = (y as i64 + dy) as usize * w + x - u as usize;
+            let Some(row) = pixels.get(start..=start + 2 * u as usize) else {
+                continue;
+            };
+            for (k, &v) in row.iter().enumerate() {
+                let (dx, v) = (k as i64 - u, f64::from(v));
                 m10 += dx as f64 * v;
                 m01 += dy as f64 * v;
             }
@@ -153,9 +167,11 @@ impl<'a> Describer<'a> {
         let scale = r as f64 / PATTERN_RADIUS;
         let at = |(px, py): (f64, f64)| -> f64 {
             let (px, py) = (px * scale, py * scale);
-            let u = (cx as f64 + cos * px - sin * py).round() as usize;
-            let v = (cy as f64 + sin * px + cos * py).round() as usize;
-            self.box_mean(u, v, half)
+            // The nearest pixel: the turned point lies inside the image (the margin above),
+            // so adding one half and truncating rounds it (without a call to `round`).
+            let u = (cx as f64 + cos * px - sin * py + 0.5) as usize;
+            let v = (cy as f64 + sin * px + cos * py + 0.5) as usize;
+            self.box_sum(u, v, half)
         };
         let mut bits = [0u64; DESCRIPTOR_BITS / 64];
         for (i, (a, b)) in pattern().iter().enumerate() {
