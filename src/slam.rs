@@ -226,3 +226,94 @@ impl Drop for LoopClosing {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use nalgebra::{Point2, Point3};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use sensor_types::{PinholeCamera, StereoRig};
+
+    use super::*;
+
+    /// A textured view (per-pixel noise) and 150 features with stereo points consistent
+    /// with `rig` (camera = body).
+    fn place(rig: &StereoRig, seed: u64) -> (GrayImage, Vec<Feature>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (w, h) = (rig.left.width, rig.left.height);
+        let pixels = (0..w * h).map(|_| rng.random::<u8>()).collect();
+        let image = GrayImage::from_vec(w, h, pixels).unwrap();
+        let mut features = Vec::new();
+        while features.len() < 150 {
+            let p_c = Point3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(1.0..6.0),
+            );
+            let p_r = rig.t_l_r.inverse() * p_c;
+            let (Some(l), Some(r)) = (rig.left.project(&p_c), rig.right.project(&p_r)) else {
+                continue;
+            };
+            let inside = |p: &Point2<f64>| {
+                p.x > 25.0 && p.y > 25.0 && p.x < w as f64 - 25.0 && p.y < h as f64 - 25.0
+            };
+            if inside(&l) && inside(&r) {
+                features.push(Feature {
+                    id: features.len() as u64,
+                    left_px: l,
+                    right_px: Some(r),
+                    point_c: Some(p_c),
+                    age: 1,
+                });
+            }
+        }
+        (image, features)
+    }
+
+    /// Three places 1 m apart, then the first again 20 s later where the odometry, drifted,
+    /// puts it 0.1 m off: inline, on the thread waiting for each result, and on the thread
+    /// taking results when ready, the closer closes the same loop and publishes the same map.
+    #[test]
+    fn inline_and_threaded_loop_closing_publish_the_same_map() {
+        let rig = StereoRig::rectified(PinholeCamera::d455_like(), 0.095);
+        let places: Vec<_> = (0..3).map(|k| place(&rig, k)).collect();
+        let frames = [
+            (0.0, 0.0, 0),
+            (1.0, 1.0, 1),
+            (2.0, 2.0, 2),
+            (20.0, 0.1, 0),
+            (21.0, 1.2, 1),
+        ];
+        let fly = |threaded: bool, wait: bool| {
+            let closer = LoopCloser::new(rig, Isometry3::identity(), SlamSettings::default());
+            let mut closing = LoopClosing::new(closer, threaded, wait).unwrap();
+            for &(t, x, k) in &frames {
+                let (image, features) = &places[k];
+                let pose = Isometry3::translation(x, 0.0, 0.0);
+                closing.offer(Timestamp::from_secs_f64(t), pose, features, image);
+                closing.poll();
+            }
+            closing.sync();
+            closing.map().clone()
+        };
+        let inline = fly(false, false);
+        assert_eq!(inline.keyframes.len(), 5);
+        assert_eq!(inline.closures.len(), 2, "{:?}", inline.closures);
+        assert_eq!(
+            (inline.closures[0].query, inline.closures[0].matched),
+            (3, 0)
+        );
+        // The correction takes most of the 0.2 m of drift out at the end (the pose graph
+        // weighs the loop edges against the odometry's 1.9 m step back, which says 0.1 m
+        // less).
+        let shift = inline.t_world_odom.translation.vector;
+        assert!(
+            shift.x < -0.1 && shift.x > -0.2 && shift.yz().norm() < 1e-6,
+            "{shift}"
+        );
+        assert_eq!(fly(true, true), inline);
+        assert_eq!(fly(true, false), inline);
+    }
+}

@@ -952,4 +952,20 @@ mod tests {
         one.observe(&rays_to(&truth, &centres[..1], 0.0));
         assert_eq!(one.p_w, Point3::new(0.3, 6.5, 1.3));
     }
+
+    #[test]
+    fn loop_closure_is_refused_for_the_feature_vio_and_taken_by_the_image_vio() {
+        let take_off = Isometry3::translation(0.0, 0.0, 1.0);
+        let features = VioEstimator::new(EstimatorSettings::default(), take_off);
+        let refused = features.and_then(|v| v.with_loop_closure(SlamSettings::default()));
+        assert!(matches!(refused, Err(PipelineError::Estimator(_))));
+        let images = VioEstimator::from_images(VioSettings::default(), take_off)
+            .and_then(|v| v.with_threading(VioThreading::WorkerWhenReady))
+            .and_then(|v| v.with_loop_closure(SlamSettings::default()));
+        let Ok(images) = images else {
+            panic!("the image VIO takes loop closure");
+        };
+        // Nothing closed before any data: an empty map at no correction.
+        assert_eq!(images.global_map(), Some(&GlobalMap::default()));
+    }
 }
