@@ -192,14 +192,12 @@ pub fn write_mapped_flight(
 }
 
 /// Writes a SLAM estimator's loop-corrected map into `dir`: `global_keyframes.tum` (the
-/// keyframes' corrected body poses, TUM) and `loop_closures.csv` (one row a closure: the
-/// keyframes and their times, the relative pose `T_matched_query` as translation and
-/// quaternion, the verified inliers and their RMS reprojection error).
+/// keyframes' corrected body poses, TUM) and `loop_closures.csv`
+/// ([`vio_core::slam::closures_csv`]: one row a closure).
 ///
 /// # Errors
 /// [`SimError::Output`] when a file cannot be written.
 pub fn write_global_map(dir: &Path, map: &teleop_safety::GlobalMap) -> Result<(), SimError> {
-    use std::fmt::Write as _;
     std::fs::create_dir_all(dir).map_err(|e| output_error(dir, &e))?;
     let poses: Vec<sensor_types::StampedPose> = map
         .keyframes
@@ -212,32 +210,7 @@ pub fn write_global_map(dir: &Path, map: &teleop_safety::GlobalMap) -> Result<()
     let path = dir.join("global_keyframes.tum");
     std::fs::write(&path, sensor_types::tum::format_tum_trajectory(&poses))
         .map_err(|e| output_error(&path, &e))?;
-    let mut csv = String::from(
-        "query,matched,query_time_s,matched_time_s,x_m,y_m,z_m,qx,qy,qz,qw,inliers,rms_px\n",
-    );
-    for c in &map.closures {
-        let (t, q) = (
-            c.t_matched_query.translation.vector,
-            c.t_matched_query.rotation.coords,
-        );
-        let _ = writeln!(
-            csv,
-            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.9},{},{:.3}",
-            c.query,
-            c.matched,
-            c.query_time.as_secs_f64(),
-            c.matched_time.as_secs_f64(),
-            t.x,
-            t.y,
-            t.z,
-            q.x,
-            q.y,
-            q.z,
-            q.w,
-            c.inliers,
-            c.rms_px
-        );
-    }
+    let csv = vio_core::slam::closures_csv(&map.closures);
     let path = dir.join("loop_closures.csv");
     std::fs::write(&path, csv).map_err(|e| output_error(&path, &e))
 }

@@ -23,7 +23,7 @@ use vio_core::{VioSettings, VisualInertialOdometry};
 
 /// Run the stereo-inertial odometry of vio-core on an EuRoC (ASL) folder: writes the
 /// trajectory (TUM format) and, on request, the time taken per stereo frame, the ground truth
-/// as TUM and a top-down figure; prints the timing summary, the malformed rows skipped and,
+/// as TUM, a top-down figure and the loop-corrected keyframes with the loop closures; prints the timing summary, the malformed rows skipped and,
 /// when the folder has ground truth, the ATE after SE(3) and after position + yaw alignment
 /// and the RPE over 1 s.
 /// Warnings (skipped rows, missing images, IMU gaps) go to stderr; RUST_LOG=info for more.
@@ -48,6 +48,11 @@ struct Args {
     /// Draw the estimate, SE(3)-aligned, over the ground truth, seen from above (SVG).
     #[arg(long, value_name = "FILE.svg")]
     figure: Option<PathBuf>,
+    /// Close loops beside the odometry (vio_core::slam::LoopCloser, inline) and write into
+    /// this folder `global.tum` (the loop-corrected keyframes, TUM) and `loop_closures.csv`
+    /// (the accepted closures: keyframes, times, relative pose, inliers).
+    #[arg(long, value_name = "DIR")]
+    loop_closure: Option<PathBuf>,
 }
 
 /// On-CPU time of the calling thread, ns (Linux `/proc/thread-self/schedstat`): what one
@@ -76,6 +81,13 @@ fn run() -> Result<(), String> {
     let settings =
         VioSettings::from_euroc(&ds).ok_or("the dataset has no cam0/cam1 calibration")?;
     let mut vio = VisualInertialOdometry::new(settings).map_err(|e| e.to_string())?;
+    let mut closer = args.loop_closure.as_ref().map(|_| {
+        vio_core::slam::LoopCloser::new(
+            settings.estimator.rig,
+            settings.estimator.t_b_c,
+            vio_core::slam::SlamSettings::default(),
+        )
+    });
     let (Some(cam0), Some(cam1)) = (ds.cam0.as_ref(), ds.cam1.as_ref()) else {
         return Err("the dataset has no cam0/cam1".into());
     };
@@ -111,10 +123,13 @@ fn run() -> Result<(), String> {
         // Images are read outside the timed part (as a camera driver would deliver them).
         let images = (cam0.load(i0), cam1.load(i1));
         let cpu0 = thread_cpu_ns();
-        let out = match images {
-            (Ok(Some(l)), Ok(Some(r))) => vio.push_stereo_images(t, &l, &r),
+        let (out, left) = match images {
+            (Ok(Some(l)), Ok(Some(r))) => (vio.push_stereo_images(t, &l, &r), Some(l)),
             // Unreadable: the odometry reports it (warning and health).
-            _ => vio.push_stereo_png(t, &cam0.frames[i0].path, &cam1.frames[i1].path),
+            _ => (
+                vio.push_stereo_png(t, &cam0.frames[i0].path, &cam1.frames[i1].path),
+                None,
+            ),
         };
         let cpu_ms = match (cpu0, thread_cpu_ns()) {
             (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-6,
@@ -139,6 +154,18 @@ fn run() -> Result<(), String> {
         ));
         if out.is_trusted() {
             tracked += 1;
+            // A trusted frame far enough from the last keyframe is the loop closer's next.
+            if let (Some(closer), Some(left), Some(frame), Some(s)) = (
+                closer.as_mut(),
+                left.as_ref(),
+                out.frontend.as_ref(),
+                vio.state_at(t),
+            ) && closer.wants_keyframe(&s.t_w_b)
+                && let Some(added) = closer.add_keyframe(t, s.t_w_b, left, &frame.features)
+                && added.closure.is_some()
+            {
+                closer.optimize();
+            }
         }
         if let Some(s) = vio.state_at(t) {
             trajectory.push(StampedPose {
@@ -149,6 +176,26 @@ fn run() -> Result<(), String> {
     }
     bar.finish_and_clear();
     sensor_types::tum::write_tum_trajectory(&args.out, &trajectory).map_err(|e| e.to_string())?;
+    if let (Some(dir), Some(closer)) = (&args.loop_closure, closer.as_mut()) {
+        closer.optimize();
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let global: Vec<StampedPose> = closer
+            .global_keyframes()
+            .into_iter()
+            .map(|(timestamp, t_w_b)| StampedPose { timestamp, t_w_b })
+            .collect();
+        sensor_types::tum::write_tum_trajectory(dir.join("global.tum"), &global)
+            .map_err(|e| e.to_string())?;
+        let csv = vio_core::slam::closures_csv(closer.closures());
+        std::fs::write(dir.join("loop_closures.csv"), csv)
+            .map_err(|e| format!("{}: {e}", dir.display()))?;
+        println!(
+            "loop closure: {} keyframes, {} closures; global.tum and loop_closures.csv in {}",
+            closer.keyframe_count(),
+            closer.closures().len(),
+            dir.display()
+        );
+    }
     if let Some(path) = &args.timing {
         let mut f = std::fs::File::create(path).map_err(|e| e.to_string())?;
         writeln!(f, "{}", timing.join("\n")).map_err(|e| e.to_string())?;

@@ -2,7 +2,7 @@
 //! (rendered stereo, the IMU's noise raised), checks every accepted closure against the
 //! simulator's truth, and prints the odometry's and the loop-corrected trajectory's ATE.
 //! With `--out DIR`, writes per world the keyframes' truth, odometry and global trajectories
-//! (TUM) and the accepted closures (CSV).
+//! (TUM), the accepted closures (CSV) and their errors against the truth (CSV).
 //!
 //! `cargo run --release -p vio-core --features sim --example loop_flights -- --seconds 180`
 
@@ -14,6 +14,7 @@ use sensor_types::StampedPose;
 use sensor_types::tum::format_tum_trajectory;
 use vio_core::sim::WorldFlight;
 use vio_core::sim::loops::{LoopFlightReport, LoopFlightSettings, fly_loops};
+use vio_core::slam::closures_csv;
 
 /// Fly the image odometry with loop closure along the built-in worlds' closed routes and
 /// report drift, closures and their errors against the truth.
@@ -33,7 +34,8 @@ struct Args {
     #[arg(long, value_delimiter = ',', default_value = "depot,forest,bridge",
           value_parser = ["depot", "forest", "bridge"])]
     worlds: Vec<String>,
-    /// Directory for `<world>_{truth,odometry,global}.tum` and `<world>_closures.csv`.
+    /// Directory for `<world>_{truth,odometry,global}.tum`, `<world>_closures.csv` and
+    /// `<world>_closure_errors.csv`.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -62,34 +64,23 @@ fn write(dir: &std::path::Path, r: &LoopFlightReport) -> std::io::Result<()> {
         dir.join(format!("{}_global.tum", r.world)),
         part(|k| k.global),
     )?;
-    let mut csv = String::from(
-        "query,matched,query_time_s,matched_time_s,x_m,y_m,z_m,qx,qy,qz,qw,inliers,rms_px,error_m,error_deg\n",
-    );
+    let closures: Vec<_> = r.closures.iter().map(|c| c.closure).collect();
+    std::fs::write(
+        dir.join(format!("{}_closures.csv", r.world)),
+        closures_csv(&closures),
+    )?;
+    let mut csv = String::from("query,matched,error_m,error_deg,true_distance_m\n");
     for c in &r.closures {
-        let (t, q) = (
-            c.closure.t_matched_query.translation.vector,
-            c.closure.t_matched_query.rotation.coords,
-        );
         csv.push_str(&format!(
-            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.9},{},{:.3},{:.4},{:.3}\n",
+            "{},{},{:.4},{:.3},{:.3}\n",
             c.closure.query,
             c.closure.matched,
-            c.closure.query_time.as_secs_f64(),
-            c.closure.matched_time.as_secs_f64(),
-            t.x,
-            t.y,
-            t.z,
-            q.x,
-            q.y,
-            q.z,
-            q.w,
-            c.closure.inliers,
-            c.closure.rms_px,
             c.error_m,
-            c.error_rad.to_degrees()
+            c.error_rad.to_degrees(),
+            c.true_distance_m
         ));
     }
-    std::fs::write(dir.join(format!("{}_closures.csv", r.world)), csv)
+    std::fs::write(dir.join(format!("{}_closure_errors.csv", r.world)), csv)
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -113,7 +104,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let worst = r.closures.iter().map(|c| c.error_m).fold(0.0, f64::max);
         println!(
-            "{:7} {:4.0} s {:6.1} m: {} keyframes, {} revisits, {} closures ({} false, worst {:.3} m); ATE odometry {:.3} m (max {:.3}), global {:.3} m ({:.1}x lower); keyframe median {:.1} ms p95 {:.1} ms; optimise median {:.1} ms max {:.1} ms; {:.0} s wall",
+            "{:7} {:4.0} s {:6.1} m: {} keyframes, {} revisits, {} closures ({} false, worst {:.3} m; precision {:.2}, closures per revisit {:.2}); ATE odometry {:.3} m (max {:.3}), global {:.3} m ({:.1}x lower); keyframe median {:.1} ms p95 {:.1} ms; optimise median {:.1} ms max {:.1} ms; {:.0} s wall",
             r.world,
             args.seconds,
             r.distance_m,
@@ -122,6 +113,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             r.closures.len(),
             r.false_closures(),
             worst,
+            1.0 - r.false_closures() as f64 / r.closures.len().max(1) as f64,
+            r.closures.len() as f64 / r.revisits.max(1) as f64,
             r.odometry_ate_m,
             r.odometry_max_m,
             r.global_ate_m,

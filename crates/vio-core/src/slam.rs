@@ -136,6 +136,41 @@ pub struct LoopClosure {
     pub rms_px: f64,
 }
 
+/// The closures as CSV with a header: `query,matched,query_time_s,matched_time_s` (the
+/// keyframes and their times), `x_m,y_m,z_m,qx,qy,qz,qw` (`T_matched_query`),
+/// `inliers,rms_px` (the verification).
+#[must_use]
+pub fn closures_csv(closures: &[LoopClosure]) -> String {
+    use std::fmt::Write as _;
+    let mut csv = String::from(
+        "query,matched,query_time_s,matched_time_s,x_m,y_m,z_m,qx,qy,qz,qw,inliers,rms_px\n",
+    );
+    for c in closures {
+        let (t, q) = (
+            c.t_matched_query.translation.vector,
+            c.t_matched_query.rotation.coords,
+        );
+        let _ = writeln!(
+            csv,
+            "{},{},{:.9},{:.9},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.9},{},{:.3}",
+            c.query,
+            c.matched,
+            c.query_time.as_secs_f64(),
+            c.matched_time.as_secs_f64(),
+            t.x,
+            t.y,
+            t.z,
+            q.x,
+            q.y,
+            q.z,
+            q.w,
+            c.inliers,
+            c.rms_px
+        );
+    }
+    csv
+}
+
 /// Why a keyframe's candidates did not close a loop (for logs and tuning).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct KeyframeCounts {

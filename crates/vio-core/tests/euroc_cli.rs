@@ -49,6 +49,7 @@ fn help_and_a_bad_command_line() {
         "--strict",
         "--ground-truth-out",
         "--figure",
+        "--loop-closure",
         "<FOLDER>",
         "[default: traj.txt]",
     ] {
@@ -100,10 +101,13 @@ fn a_missing_image_is_a_warning_on_stderr_not_a_failure() {
     let gone = dir.path().join("mav0/cam0/data/250000000.png");
     std::fs::remove_file(&gone).unwrap();
     let out = dir.path().join("traj.txt");
+    let loops = dir.path().join("loops");
     let run = Command::new(&exe)
         .arg(dir.path())
         .arg("--out")
         .arg(&out)
+        .arg("--loop-closure")
+        .arg(&loops)
         .env_remove("RUST_LOG")
         .output()
         .unwrap();
@@ -114,4 +118,8 @@ fn a_missing_image_is_a_warning_on_stderr_not_a_failure() {
         "the reader's warning: {stderr}"
     );
     assert!(out.is_file());
+    // The loop closer's files, written with their headers even when nothing closed.
+    let closures = std::fs::read_to_string(loops.join("loop_closures.csv")).unwrap();
+    assert!(closures.starts_with("query,matched,"), "{closures}");
+    assert!(loops.join("global.tum").is_file());
 }

@@ -170,3 +170,49 @@ fn the_aisle_of_alike_shelf_units_closes_nothing() {
     );
     assert!(r.closures.is_empty(), "{:?}", r.closures);
 }
+
+/// Issue 25's drift check, in each built-in world: 3 minutes of its closed route on rendered
+/// stereo with 20x EuRoC's IMU noise (the odometry alone strays 0.3 m or more), every
+/// accepted closure true (relative pose within 0.1 m and 2°), and the loop-corrected
+/// keyframes' ATE at least 3x lower than the odometry's. About 6 minutes a world on one core:
+/// `cargo test --release -p vio-core --features sim --test loop_closure -- --ignored
+/// --nocapture` (`examples/loop_flights.rs` prints the same and writes the trajectories).
+#[test]
+#[ignore = "3-minute image-VIO flights in three worlds: run with --release -- --ignored"]
+fn heavy_three_minute_flights_close_their_loops_and_cut_the_drift() {
+    use vio_core::sim::WorldFlight;
+    use vio_core::sim::loops::{LoopFlightSettings, fly_loops};
+    let settings = LoopFlightSettings {
+        imu_noise_scale: 20.0,
+        ..LoopFlightSettings::default()
+    };
+    for flight in WorldFlight::all() {
+        let r = fly_loops(&flight, &settings).unwrap();
+        println!(
+            "{}: {} keyframes, {} revisits, {} closures ({} false); odometry ATE {:.3} m (max {:.3}), global {:.3} m",
+            r.world,
+            r.keyframes,
+            r.revisits,
+            r.closures.len(),
+            r.false_closures(),
+            r.odometry_ate_m,
+            r.odometry_max_m,
+            r.global_ate_m
+        );
+        assert!(
+            r.odometry_max_m >= 0.3,
+            "{}: the odometry strays only {} m",
+            r.world,
+            r.odometry_max_m
+        );
+        assert_eq!(r.false_closures(), 0, "{}: {:?}", r.world, r.closures);
+        assert!(!r.closures.is_empty(), "{}", r.world);
+        assert!(
+            r.global_ate_m * 3.0 <= r.odometry_ate_m,
+            "{}: ATE {} m → {} m",
+            r.world,
+            r.odometry_ate_m,
+            r.global_ate_m
+        );
+    }
+}
