@@ -73,6 +73,27 @@ fn bench(c: &mut Criterion) {
         .add_keyframe(q.t, q.t_w_b, &q.left, &q.features)
         .unwrap();
     assert!(probe.counts.candidates > 0, "{probe:?}");
+    // Where one keyframe's time goes (median of 30 calls), printed beside the figures.
+    let mut parts: Vec<[f64; 4]> = (0..30)
+        .map(|_| {
+            let t = closer
+                .clone()
+                .add_keyframe(q.t, q.t_w_b, &q.left, &q.features)
+                .unwrap()
+                .timing;
+            [t.describe_s, t.query_s, t.verify_s, t.total_s]
+        })
+        .collect();
+    parts.sort_by(|a, b| a[3].total_cmp(&b[3]));
+    let [d, qy, v, total] = parts[15].map(|x| x * 1e3);
+    #[allow(clippy::print_stderr)]
+    {
+        eprintln!(
+            "one keyframe: describe {d:.2} ms, query {qy:.2} ms, verify {v:.2} ms ({} of {} candidates refused), total {total:.2} ms",
+            probe.counts.unverified + probe.counts.gated,
+            probe.counts.candidates.min(closer.settings().candidates)
+        );
+    }
     c.bench_function(
         &format!(
             "loop closer: one keyframe against {n} ({} landmarks, {} candidates, closure {})",

@@ -182,6 +182,19 @@ pub struct KeyframeCounts {
     pub gated: usize,
 }
 
+/// Where a keyframe's time went, s (wall clock).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KeyframeTiming {
+    /// The descriptors (the image's integral image and each stereo feature's descriptor).
+    pub describe_s: f64,
+    /// The place query.
+    pub query_s: f64,
+    /// The geometric verification of the candidates tried.
+    pub verify_s: f64,
+    /// The whole call.
+    pub total_s: f64,
+}
+
 /// What [`LoopCloser::add_keyframe`] did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct KeyframeOutcome {
@@ -194,6 +207,8 @@ pub struct KeyframeOutcome {
     pub closure: Option<LoopClosure>,
     /// Candidates and refusals.
     pub counts: KeyframeCounts,
+    /// Where the time went.
+    pub timing: KeyframeTiming,
 }
 
 #[derive(Clone, Debug)]
@@ -277,6 +292,7 @@ impl LoopCloser {
         {
             return None;
         }
+        let started = std::time::Instant::now();
         let image = FloatImage::from_gray(left);
         let describer = Describer::new(&image, self.settings.descriptor);
         let (mut descriptors, mut points_b, mut factors) = (Vec::new(), Vec::new(), Vec::new());
@@ -295,11 +311,13 @@ impl LoopCloser {
             });
         }
         let landmarks = descriptors.len();
+        let described = started.elapsed().as_secs_f64();
         let cutoff = timestamp.as_secs_f64() - self.settings.exclude_recent_s;
         let before = self
             .keyframes
             .partition_point(|k| k.timestamp.as_secs_f64() < cutoff);
         let candidates = self.index.query(&descriptors, before);
+        let queried = started.elapsed().as_secs_f64();
         let number = self.keyframes.len();
         // The pose graph node, where the odometry and the current correction put it.
         let global_guess = self.t_world_odom * t_odom_b;
@@ -339,6 +357,7 @@ impl LoopCloser {
             });
             break;
         }
+        let verified = started.elapsed().as_secs_f64();
         // Record the keyframe, its odometry edge and the loop edge.
         self.index.insert(descriptors);
         let node = self.graph.add_pose(global_guess);
@@ -386,6 +405,12 @@ impl LoopCloser {
             landmarks,
             closure,
             counts,
+            timing: KeyframeTiming {
+                describe_s: described,
+                query_s: queried - described,
+                verify_s: verified - queried,
+                total_s: started.elapsed().as_secs_f64(),
+            },
         })
     }
 
