@@ -372,14 +372,7 @@ fn fly(o: &Options, world: &World, label: &str) -> Result<Trial, Box<dyn std::er
         "config": o.config(),
     });
     record::write_mapped_flight(&o.out, &report, &perception, start.z, Some(&settings))?;
-    if let Some(map) = estimator.global_map() {
-        record::write_global_map(&o.out, map)?;
-        println!(
-            "{} loop closures over {} keyframes: global_keyframes.tum, loop_closures.csv",
-            map.closures.len(),
-            map.keyframes.len()
-        );
-    }
+    write_global_map(o, estimator.as_ref())?;
     Ok(Trial {
         report,
         frames: perception.frames(),
@@ -601,14 +594,7 @@ fn long_flight(o: &Options, world: &World, minutes: f64) -> Result<(), Box<dyn s
     bar.finish_and_clear();
     std::fs::write(o.out.join("long_flight.csv"), &csv)?;
     print!("{csv}");
-    if let Some(map) = estimator.global_map() {
-        record::write_global_map(&o.out, map)?;
-        println!(
-            "{} loop closures over {} keyframes: global_keyframes.tum, loop_closures.csv",
-            map.closures.len(),
-            map.keyframes.len()
-        );
-    }
+    write_global_map(o, estimator.as_ref())?;
     println!(
         "{:.0} s flown, {distance:.0} m, {collisions} collision steps, {wall:.0} s wall time; \
          long_flight.csv in {}",
@@ -617,6 +603,22 @@ fn long_flight(o: &Options, world: &World, minutes: f64) -> Result<(), Box<dyn s
     );
     if collisions > 0 {
         return Err(format!("{collisions} collision steps").into());
+    }
+    Ok(())
+}
+
+/// With `--state slam`: the loop-corrected keyframes and the closures into the out folder.
+fn write_global_map(
+    o: &Options,
+    estimator: &dyn teleop_safety::StateEstimator,
+) -> Result<(), Box<dyn std::error::Error>> {
+    if let Some(map) = estimator.global_map() {
+        record::write_global_map(&o.out, map)?;
+        println!(
+            "{} loop closures over {} keyframes: global_keyframes.tum, loop_closures.csv",
+            map.closures.len(),
+            map.keyframes.len()
+        );
     }
     Ok(())
 }

@@ -272,17 +272,48 @@ mod tests {
 
     use super::*;
 
-    #[test]
-    fn the_stereo_pose_is_found_from_a_nearby_guess_through_wrong_matches() {
+    /// The D455-like rig, its left camera looking along the body's x (camera z forward, x
+    /// right, y down) 0.1 m ahead of the body origin.
+    fn rig_and_mount() -> (StereoRig, Isometry3<f64>) {
         use sensor_types::PinholeCamera;
         let rig = StereoRig::rectified(PinholeCamera::d455_like(), 0.095);
-        // The camera looking along the body's x (camera z forward, x right, y down).
         let t_b_c = Isometry3::from_parts(
             Translation3::new(0.1, 0.0, 0.0),
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::new(
                 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
             ))),
         );
+        (rig, t_b_c)
+    }
+
+    /// A random point up to `max_depth_m` ahead of the left camera (camera frame) and its
+    /// stereo observation with ±0.5 px of noise, if both cameras see it.
+    fn seen_point(
+        rig: &StereoRig,
+        rng: &mut ChaCha8Rng,
+        max_depth_m: f64,
+    ) -> Option<(Point3<f64>, StereoFactor)> {
+        let p_c = Point3::new(
+            rng.random_range(-4.0..4.0),
+            rng.random_range(-3.0..3.0),
+            rng.random_range(1.0..max_depth_m),
+        );
+        let p_r = rig.t_l_r.inverse() * p_c;
+        let (l, r) = (rig.left.project(&p_c)?, rig.right.project(&p_r)?);
+        let mut noise =
+            || nalgebra::Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+        Some((
+            p_c,
+            StereoFactor {
+                left_px: l + noise(),
+                right_px: r + noise(),
+            },
+        ))
+    }
+
+    #[test]
+    fn the_stereo_pose_is_found_from_a_nearby_guess_through_wrong_matches() {
+        let (rig, t_b_c) = rig_and_mount();
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         for case in 0..10 {
             let truth = Isometry3::new(
@@ -298,21 +329,8 @@ mod tests {
             // in five matched to the wrong point.
             let mut obs = Vec::new();
             while obs.len() < 80 {
-                let p_c = Point3::new(
-                    rng.random_range(-4.0..4.0),
-                    rng.random_range(-3.0..3.0),
-                    rng.random_range(1.0..15.0),
-                );
-                let p_r = rig.t_l_r.inverse() * p_c;
-                let (Some(l), Some(r)) = (rig.left.project(&p_c), rig.right.project(&p_r)) else {
+                let Some((p_c, factor)) = seen_point(&rig, &mut rng, 15.0) else {
                     continue;
-                };
-                let noise = |rng: &mut ChaCha8Rng| {
-                    nalgebra::Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5))
-                };
-                let factor = StereoFactor {
-                    left_px: l + noise(&mut rng),
-                    right_px: r + noise(&mut rng),
                 };
                 let p_w = if obs.len() % 5 == 0 {
                     t_w_c * Point3::new(p_c.y, p_c.x, p_c.z + 1.0)
@@ -345,14 +363,7 @@ mod tests {
 
     #[test]
     fn the_stereo_pose_is_found_from_no_guess_through_many_wrong_matches() {
-        use sensor_types::PinholeCamera;
-        let rig = StereoRig::rectified(PinholeCamera::d455_like(), 0.095);
-        let t_b_c = Isometry3::from_parts(
-            Translation3::new(0.1, 0.0, 0.0),
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::new(
-                0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
-            ))),
-        );
+        let (rig, t_b_c) = rig_and_mount();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let settings = RansacSettings::default();
         for case in 0..10 {
@@ -370,21 +381,8 @@ mod tests {
             // depth error growing with the square of the depth.
             let mut matches = Vec::new();
             while matches.len() < 100 {
-                let p_c = Point3::new(
-                    rng.random_range(-4.0..4.0),
-                    rng.random_range(-3.0..3.0),
-                    rng.random_range(1.0..12.0),
-                );
-                let p_r = rig.t_l_r.inverse() * p_c;
-                let (Some(l), Some(r)) = (rig.left.project(&p_c), rig.right.project(&p_r)) else {
+                let Some((p_c, factor)) = seen_point(&rig, &mut rng, 12.0) else {
                     continue;
-                };
-                let mut noise = || {
-                    nalgebra::Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5))
-                };
-                let factor = StereoFactor {
-                    left_px: l + noise(),
-                    right_px: r + noise(),
                 };
                 let depth_error = rng.random_range(-0.01..0.01) * p_c.z * p_c.z;
                 let point_b = t_b_c * (p_c * (1.0 + depth_error / p_c.z));
