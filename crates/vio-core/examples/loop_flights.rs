@@ -24,9 +24,13 @@ struct Args {
     /// Simulated seconds of each flight (after 2 s of rest and ramp).
     #[arg(long, default_value_t = 180.0)]
     seconds: f64,
-    /// The IMU's noise densities and random walks as a multiple of EuRoC's.
-    #[arg(long, default_value_t = 10.0)]
+    /// The IMU's white-noise densities as a multiple of EuRoC's.
+    #[arg(long, default_value_t = 30.0)]
     imu_noise_scale: f64,
+    /// The IMU's bias random walks as a multiple of EuRoC's (at 20x the accelerometer bias
+    /// leaves the estimator's plausible range within 3 minutes).
+    #[arg(long, default_value_t = 10.0)]
+    imu_bias_walk_scale: f64,
     /// Seed of the image noise and the IMU.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -89,6 +93,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let settings = LoopFlightSettings {
         duration_s: args.seconds,
         imu_noise_scale: args.imu_noise_scale,
+        imu_bias_walk_scale: args.imu_bias_walk_scale,
         seed: args.seed,
         ..LoopFlightSettings::default()
     };

@@ -172,7 +172,8 @@ fn the_aisle_of_alike_shelf_units_closes_nothing() {
 }
 
 /// Issue 25's drift check, in each built-in world: 3 minutes of its closed route on rendered
-/// stereo with 20x EuRoC's IMU noise (the odometry alone strays 0.3 m or more), every
+/// stereo with 30x EuRoC's IMU noise densities and 10x its bias random walks (the odometry
+/// alone strays 0.3 m or more), every
 /// accepted closure true (relative pose within 0.1 m and 2°), and the loop-corrected
 /// keyframes' ATE at least 3x lower than the odometry's. About 6 minutes a world on one core:
 /// `cargo test --release -p vio-core --features sim --test loop_closure -- --ignored
@@ -182,10 +183,7 @@ fn the_aisle_of_alike_shelf_units_closes_nothing() {
 fn heavy_three_minute_flights_close_their_loops_and_cut_the_drift() {
     use vio_core::sim::WorldFlight;
     use vio_core::sim::loops::{LoopFlightSettings, fly_loops};
-    let settings = LoopFlightSettings {
-        imu_noise_scale: 20.0,
-        ..LoopFlightSettings::default()
-    };
+    let settings = LoopFlightSettings::default();
     for flight in WorldFlight::all() {
         let r = fly_loops(&flight, &settings).unwrap();
         println!(

@@ -18,8 +18,13 @@ use crate::{VioError, VioSettings, VisualInertialOdometry};
 pub struct LoopFlightSettings {
     /// Flight time after the 1 s rest and 1 s ramp, s.
     pub duration_s: f64,
-    /// The IMU's noise densities and random walks as a multiple of EuRoC's.
+    /// The IMU's white-noise densities (gyroscope and accelerometer) as a multiple of
+    /// EuRoC's.
     pub imu_noise_scale: f64,
+    /// The IMU's bias random walks as a multiple of EuRoC's. Kept lower than the densities:
+    /// at 20x EuRoC's the simulated accelerometer bias walks past 1.5 m/s² within 3 minutes,
+    /// which the estimator rightly refuses as implausible (`BiasOutOfRange`).
+    pub imu_bias_walk_scale: f64,
     /// Stereo frames per second.
     pub camera_rate_hz: f64,
     /// Seed of the image noise and the IMU.
@@ -32,7 +37,8 @@ impl Default for LoopFlightSettings {
     fn default() -> Self {
         Self {
             duration_s: 180.0,
-            imu_noise_scale: 10.0,
+            imu_noise_scale: 30.0,
+            imu_bias_walk_scale: 10.0,
             camera_rate_hz: 20.0,
             seed: 1,
             slam: SlamSettings::default(),
@@ -113,8 +119,8 @@ impl LoopFlightReport {
 }
 
 /// Flies `flight` (after a 1 s rest for the standstill initialisation and a 1 s ramp) with
-/// rendered stereo at `camera_rate_hz`, the IMU at 200 Hz with `imu_noise_scale` times
-/// EuRoC's noise, the odometry on the images and a [`LoopCloser`] fed its keyframes
+/// rendered stereo at `camera_rate_hz`, the IMU at 200 Hz with its noise densities and bias
+/// random walks scaled from EuRoC's, the odometry on the images and a [`LoopCloser`] fed its keyframes
 /// (optimised after each closure, inline: this runner measures, it does not fly).
 ///
 /// # Errors
@@ -143,9 +149,9 @@ pub fn fly_loops(
     })?;
     let mut noise = ImuSettings::default().noise;
     noise.gyro_noise_density *= s.imu_noise_scale;
-    noise.gyro_random_walk *= s.imu_noise_scale;
+    noise.gyro_random_walk *= s.imu_bias_walk_scale;
     noise.accel_noise_density *= s.imu_noise_scale;
-    noise.accel_random_walk *= s.imu_noise_scale;
+    noise.accel_random_walk *= s.imu_bias_walk_scale;
     let imu_settings = ImuSettings {
         seed: s.seed.wrapping_add(1),
         noise,
