@@ -305,6 +305,8 @@ impl ReplayOperator {
             return Self::from_ticks_csv(header, text);
         }
         let mut samples: Vec<(f64, Reference)> = Vec::new();
+        // One header line is allowed: the first line that is neither empty nor a comment.
+        let mut header_allowed = true;
         for (number, line) in text.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
@@ -312,10 +314,10 @@ impl ReplayOperator {
             }
             let fields: Vec<&str> = line.split(',').map(str::trim).collect();
             let parsed: Result<Vec<f64>, _> = fields.iter().map(|f| f.parse::<f64>()).collect();
+            let header = std::mem::replace(&mut header_allowed, false);
             let values = match parsed {
                 Ok(values) => values,
-                // One header line before any sample is allowed.
-                Err(_) if samples.is_empty() && number == 0 => continue,
+                Err(_) if header => continue,
                 Err(e) => return Err(format!("line {}: {e}", number + 1)),
             };
             if !(values.len() == 4 || values.len() == 5) {
@@ -544,9 +546,16 @@ mod tests {
             "0,0,0,0\n1,0,x,0\n",
             "1,0,0,0\n0,0,0,0\n",
             "0,0,0,inf\n",
+            // A second header, or a header after a sample.
+            "t,x,y,z\nt,x,y,z\n0,0,0,1\n",
+            "0,0,0,1\nt,x,y,z\n1,0,0,1\n",
         ] {
             assert!(ReplayOperator::from_csv(bad).is_err(), "{bad:?}");
         }
+        // Comments may come before the header.
+        let commented =
+            ReplayOperator::from_csv("# a route\n\nt,x,y,z\n0,0,0,1\n2,1,0,1\n").unwrap();
+        assert!((commented.duration_s() - 2.0).abs() < 1e-12);
         assert!(ReplayOperator::from_file("/nonexistent/refs.csv").is_err());
     }
 }
