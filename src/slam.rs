@@ -46,8 +46,14 @@ struct Keyframe {
 }
 
 /// Adds a keyframe and, when it closes a loop, optimises the graph.
-fn close(closer: &mut LoopCloser, k: &Keyframe) {
-    let Some(outcome) = closer.add_keyframe(k.t, k.t_odom_b, &k.left, &k.features) else {
+fn close(
+    closer: &mut LoopCloser,
+    t: Timestamp,
+    t_odom_b: Isometry3<f64>,
+    left: &GrayImage,
+    features: &[Feature],
+) {
+    let Some(outcome) = closer.add_keyframe(t, t_odom_b, left, features) else {
         return;
     };
     if let Some(c) = outcome.closure {
@@ -103,7 +109,7 @@ impl LoopClosing {
                 .name("loop-closer".into())
                 .spawn(move || {
                     for k in rx {
-                        close(&mut closer, &k);
+                        close(&mut closer, k.t, k.t_odom_b, &k.left, &k.features);
                         if tx.send(GlobalMap::of(&closer)).is_err() {
                             break;
                         }
@@ -146,37 +152,27 @@ impl LoopClosing {
             return;
         }
         self.last_keyframe = Some(t_odom_b);
-        let keyframe = Keyframe {
-            t,
-            t_odom_b,
-            left: left.clone(),
-            features: features.to_vec(),
-        };
-        match &mut self.runner {
-            Runner::Inline(closer) => {
-                close(closer, &keyframe);
-                self.map = GlobalMap::of(closer);
-            }
-            Runner::Thread {
-                keyframes,
-                maps,
-                pending,
-                ..
-            } => {
-                if self.wait {
-                    while *pending > 0 {
-                        let Ok(map) = maps.recv() else {
-                            log::warn!("the loop closer has stopped: no more closures");
-                            *pending = 0;
-                            break;
-                        };
-                        self.map = map;
-                        *pending -= 1;
-                    }
-                }
-                if keyframes.as_ref().is_some_and(|k| k.send(keyframe).is_ok()) {
-                    *pending += 1;
-                }
+        if let Runner::Inline(closer) = &mut self.runner {
+            close(closer, t, t_odom_b, left, features);
+            self.map = GlobalMap::of(closer);
+            return;
+        }
+        if self.wait {
+            self.sync();
+        }
+        if let Runner::Thread {
+            keyframes, pending, ..
+        } = &mut self.runner
+        {
+            // The thread owns what it works on: the image and features are copied here.
+            let keyframe = Keyframe {
+                t,
+                t_odom_b,
+                left: left.clone(),
+                features: features.to_vec(),
+            };
+            if keyframes.as_ref().is_some_and(|k| k.send(keyframe).is_ok()) {
+                *pending += 1;
             }
         }
     }
@@ -194,11 +190,14 @@ impl LoopClosing {
         }
     }
 
-    /// Waits for every keyframe handed over (the end of a flight, before the map is read).
+    /// Waits for every keyframe handed over (before the next in the repeatable mode, and at
+    /// the end of a flight, before the map is read).
     pub(crate) fn sync(&mut self) {
         if let Runner::Thread { maps, pending, .. } = &mut self.runner {
             while *pending > 0 {
                 let Ok(map) = maps.recv() else {
+                    log::warn!("the loop closer has stopped: no more closures");
+                    *pending = 0;
                     break;
                 };
                 self.map = map;

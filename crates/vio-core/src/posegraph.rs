@@ -142,6 +142,18 @@ pub struct PoseGraph {
     edges: Vec<PoseEdge>,
 }
 
+/// `t` moved by `d = (δθ, δp)`: the rotation perturbed on the right, the position in the
+/// world (the parameterisation of the Jacobians below).
+fn retract(t: &Isometry3<f64>, d: &Vector6<f64>) -> Isometry3<f64> {
+    let dtheta = nalgebra::Vector3::new(d[0], d[1], d[2]);
+    let dp = nalgebra::Vector3::new(d[3], d[4], d[5]);
+    let r = t.rotation.to_rotation_matrix() * so3_exp(&dtheta);
+    Isometry3::from_parts(
+        Translation3::from(t.translation.vector + dp),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
 /// One edge's residual and its Jacobians with respect to `(δθ_i, δp_i)` and `(δθ_j, δp_j)`
 /// (rotations perturbed on the right, positions in the world).
 fn linearize(
@@ -390,21 +402,7 @@ impl PoseGraph {
                             return *p;
                         }
                         let o = 6 * (i - 1);
-                        let dtheta = nalgebra::Vector3::new(
-                            step[(o, 0)],
-                            step[(o + 1, 0)],
-                            step[(o + 2, 0)],
-                        );
-                        let dp = nalgebra::Vector3::new(
-                            step[(o + 3, 0)],
-                            step[(o + 4, 0)],
-                            step[(o + 5, 0)],
-                        );
-                        let r = p.rotation.to_rotation_matrix() * so3_exp(&dtheta);
-                        Isometry3::from_parts(
-                            Translation3::from(p.translation.vector + dp),
-                            UnitQuaternion::from_rotation_matrix(&r),
-                        )
+                        retract(p, &Vector6::from_fn(|k, _| step[(o + k, 0)]))
                     })
                     .collect();
                 let new_cost = self.cost(&candidate);
@@ -440,16 +438,6 @@ mod tests {
 
     use super::*;
 
-    fn perturbed(t: &Isometry3<f64>, d: &Vector6<f64>) -> Isometry3<f64> {
-        let dtheta = Vector3::new(d[0], d[1], d[2]);
-        let dp = Vector3::new(d[3], d[4], d[5]);
-        let r = t.rotation.to_rotation_matrix() * so3_exp(&dtheta);
-        Isometry3::from_parts(
-            Translation3::from(t.translation.vector + dp),
-            UnitQuaternion::from_rotation_matrix(&r),
-        )
-    }
-
     #[test]
     fn the_jacobians_match_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -466,8 +454,8 @@ mod tests {
             for k in 0..6 {
                 let mut d = Vector6::zeros();
                 d[k] = h;
-                let (ri, _, _) = linearize(&perturbed(&t_i, &d), &t_j, &m);
-                let (rj, _, _) = linearize(&t_i, &perturbed(&t_j, &d), &m);
+                let (ri, _, _) = linearize(&retract(&t_i, &d), &t_j, &m);
+                let (rj, _, _) = linearize(&t_i, &retract(&t_j, &d), &m);
                 let (ni, nj) = ((ri - r0) / h, (rj - r0) / h);
                 assert!(
                     (ni - ji.column(k)).amax() < 1e-4,
@@ -507,7 +495,7 @@ mod tests {
             } else {
                 Vector6::from_fn(|_, _| rng.random_range(-0.05..0.05))
             };
-            graph.add_pose(perturbed(t, &noise));
+            graph.add_pose(retract(t, &noise));
         }
         for k in 0..truth.len() {
             let j = (k + 1) % truth.len();

@@ -217,6 +217,8 @@ struct Keyframe {
     t_odom_b: Isometry3<f64>,
     /// Stereo landmarks, body frame, in descriptor order.
     points_b: Vec<Point3<f64>>,
+    /// Odometry path length from the first keyframe, m.
+    path_m: f64,
 }
 
 /// Keyframes, place recognition, verification and the pose graph (see the module docs).
@@ -229,8 +231,6 @@ pub struct LoopCloser {
     keyframes: Vec<Keyframe>,
     graph: PoseGraph,
     closures: Vec<LoopClosure>,
-    /// Odometry path length at each keyframe, m.
-    path_m: Vec<f64>,
     /// Path length at the last accepted closure, m.
     closed_at_m: f64,
     t_world_odom: Isometry3<f64>,
@@ -253,7 +253,6 @@ impl LoopCloser {
             settings,
             keyframes: Vec::new(),
             closures: Vec::new(),
-            path_m: Vec::new(),
             closed_at_m: 0.0,
             t_world_odom: Isometry3::identity(),
         }
@@ -322,7 +321,7 @@ impl LoopCloser {
         // The pose graph node, where the odometry and the current correction put it.
         let global_guess = self.t_world_odom * t_odom_b;
         let path = self.keyframes.last().map_or(0.0, |k| {
-            self.path_m[number - 1] + (k.t_odom_b.inverse() * t_odom_b).translation.vector.norm()
+            k.path_m + (k.t_odom_b.inverse() * t_odom_b).translation.vector.norm()
         });
         let mut counts = KeyframeCounts {
             candidates: candidates.len(),
@@ -398,8 +397,8 @@ impl LoopCloser {
             timestamp,
             t_odom_b,
             points_b,
+            path_m: path,
         });
-        self.path_m.push(path);
         Some(KeyframeOutcome {
             keyframe: number,
             landmarks,
